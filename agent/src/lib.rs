@@ -1,0 +1,1 @@
+//! MACT agent (burn): placeholder until the agent issues land.

@@ -1,0 +1,497 @@
+//! [`TissueScanEnv`]: the scanning task with the gymnasium contract, as a library.
+
+use crate::camera::PinholeCamera;
+use crate::error::EnvError;
+use crate::expert::ScriptedExpert;
+use crate::metric::EpisodeMetric;
+use crate::region::{RegionSize, TargetRegion};
+use crate::rng::Rng;
+use crate::scene::Scene;
+use crate::tissue::{TISSUE_NAMES, Tissue, TissueLibrary};
+use rapier3d::math::{Pose3, Rot3, Vec3};
+use std::str::FromStr;
+use std::sync::Arc;
+
+/// Default per-step motion limit (metres).
+pub const DEFAULT_MAX_STEP: f32 = 0.010;
+/// Largest supported image side (pixels).
+pub const MAX_IMAGE_SIZE: u32 = 1024;
+/// Start height of the tip above the surface (metres).
+const START_HEIGHT: (f64, f64) = (0.02, 0.05);
+/// Margin of the workspace box around the tissue in plan view, room for dynamic shifts (metres).
+const WORKSPACE_MARGIN: f32 = 0.06;
+/// Height of the workspace box above the tissue's top (metres).
+const WORKSPACE_HEADROOM: f32 = 0.08;
+/// Dynamic shift: largest translation (metres) and rotation (degrees) in the plane.
+const SHIFT_MAX: (f64, f64) = (0.03, 20.0);
+/// Distance at which the tip counts as in contact (mm).
+const CONTACT_MM: f64 = 1.0;
+/// Attempts at a start pose from which a region can be drawn.
+const START_ATTEMPTS: usize = 20;
+
+/// Which scan the episode asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Task {
+    /// Trace the boundary of the target region.
+    Contour,
+    /// Sweep parallel lines across the whole region.
+    Raster,
+}
+
+impl Task {
+    /// Wire / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Contour => "contour",
+            Task::Raster => "raster",
+        }
+    }
+
+    /// The paper's episode lengths: 100 steps (contour), 150 (raster).
+    pub fn default_max_episode_steps(self) -> u32 {
+        match self {
+            Task::Contour => 100,
+            Task::Raster => 150,
+        }
+    }
+
+    /// Steps the expert's plan may take, so it finishes inside the default episode with a margin
+    /// (a dynamic episode also reserves steps for the return after the shift).
+    fn expert_budget(self, dynamic: bool) -> usize {
+        let steps = self.default_max_episode_steps() as usize * 9 / 10;
+        if dynamic { steps - 15 } else { steps }
+    }
+
+    /// Region size bounds in plan view.
+    fn region_size(self, dynamic: bool) -> RegionSize {
+        match (self, dynamic) {
+            (Task::Contour, false) => RegionSize::Perimeter(0.15, 0.32),
+            (Task::Contour, true) => RegionSize::Perimeter(0.15, 0.27),
+            (Task::Raster, false) => RegionSize::Area(0.0012, 0.0028),
+            (Task::Raster, true) => RegionSize::Area(0.0012, 0.0024),
+        }
+    }
+}
+
+impl FromStr for Task {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s {
+            "contour" => Ok(Task::Contour),
+            "raster" => Ok(Task::Raster),
+            _ => Err(EnvError::option("task", format!("unknown task {s:?} (expected \"contour\" or \"raster\")"))),
+        }
+    }
+}
+
+/// Which tissue an episode uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum TissueChoice {
+    /// One model, by index into [`TISSUE_NAMES`].
+    Named(usize),
+    /// One of the five drawn per episode.
+    All,
+}
+
+impl TissueChoice {
+    /// Wire / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            TissueChoice::Named(i) => TISSUE_NAMES[i],
+            TissueChoice::All => "all",
+        }
+    }
+}
+
+impl FromStr for TissueChoice {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        if s == "all" {
+            return Ok(TissueChoice::All);
+        }
+        TISSUE_NAMES.iter().position(|n| *n == s).map(TissueChoice::Named).ok_or_else(|| {
+            EnvError::option("tissue", format!("unknown tissue {s:?} (expected one of {} or \"all\")", TISSUE_NAMES.join(", ")))
+        })
+    }
+}
+
+/// Everything fixed when an environment is created.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvConfig {
+    /// Contour or raster scanning.
+    pub task: Task,
+    /// Tissue model, or all five.
+    pub tissue: TissueChoice,
+    /// Shift and rotate the tissue once per episode at a random step.
+    pub dynamic: bool,
+    /// Truncation length; `None` takes the task's default (100 / 150).
+    pub max_episode_steps: Option<u32>,
+    /// Largest tip motion per step (metres).
+    pub max_step: f32,
+    /// Wrist image side in pixels (square).
+    pub image_size: u32,
+    /// Whether observations carry depth.
+    pub depth: bool,
+    /// Seed of the first episode when `reset` is given none; later unseeded resets continue
+    /// from it. `None` seeds from 0.
+    pub seed: Option<u64>,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            task: Task::Contour,
+            tissue: TissueChoice::Named(0),
+            dynamic: false,
+            max_episode_steps: None,
+            max_step: DEFAULT_MAX_STEP,
+            image_size: 240,
+            depth: true,
+            seed: None,
+        }
+    }
+}
+
+impl EnvConfig {
+    /// Checks every field, naming the first bad one.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        if !(1..=MAX_IMAGE_SIZE).contains(&self.image_size) {
+            return Err(EnvError::option("image_size", format!("{} is outside 1..={MAX_IMAGE_SIZE}", self.image_size)));
+        }
+        if !(self.max_step.is_finite() && self.max_step > 0.0 && self.max_step <= 0.1) {
+            return Err(EnvError::option("max_step", format!("{} m is outside (0, 0.1]", self.max_step)));
+        }
+        if self.max_episode_steps == Some(0) {
+            return Err(EnvError::option("max_episode_steps", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// Effective truncation length.
+    pub fn episode_steps(&self) -> u32 {
+        self.max_episode_steps.unwrap_or(self.task.default_max_episode_steps())
+    }
+}
+
+/// Per-reset overrides.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ResetOptions {
+    /// Use this tissue for this episode instead of the configured one.
+    pub tissue: Option<TissueChoice>,
+}
+
+/// What the agent observes. Wrist images join this once the renderer exists.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Probe tip position (metres, world frame).
+    pub position: [f32; 3],
+}
+
+/// Metric and diagnostics after a reset or step.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StepInfo {
+    /// Steps taken in this episode.
+    pub step: u32,
+    /// Tissue model of this episode.
+    pub tissue: &'static str,
+    /// Coverage in percent.
+    pub coverage: f64,
+    /// Penalty `0.5 * mean e`.
+    pub penalty: f64,
+    /// Score `coverage - penalty`.
+    pub score: f64,
+    /// Tip-to-surface distance after this step (mm).
+    pub e_mm: f64,
+    /// Mean of `e_mm` over the episode so far.
+    pub mean_e_mm: f64,
+    /// Covered coverage points.
+    pub covered_points: usize,
+    /// All coverage points.
+    pub total_points: usize,
+    /// Coverage >= 90 and mean e < 5 mm.
+    pub is_success: bool,
+    /// The action was limited by the step size or the workspace box.
+    pub clamped: bool,
+    /// The tip touches or penetrates the surface (within 1 mm).
+    pub in_contact: bool,
+    /// The tissue was shifted at the end of this step (dynamic episodes).
+    pub tissue_shifted: bool,
+    /// Reward term: change of coverage this step.
+    pub reward_coverage: f64,
+    /// Reward term: minus the change of penalty this step.
+    pub reward_penalty: f64,
+}
+
+/// Result of one step, as gymnasium returns it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    /// Observation after the step.
+    pub observation: Observation,
+    /// Increment of the score; an episode's rewards sum to its final score.
+    pub reward: f64,
+    /// Always false: episodes have the paper's fixed length (100 / 150 steps) and end by
+    /// truncation; the field is kept for the gymnasium contract.
+    pub terminated: bool,
+    /// The step limit was reached.
+    pub truncated: bool,
+    /// Metric and diagnostics.
+    pub info: StepInfo,
+}
+
+/// Axis-aligned box the tip is kept in (world frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Workspace {
+    /// Lower corner.
+    pub min: Vec3,
+    /// Upper corner.
+    pub max: Vec3,
+}
+
+struct Episode {
+    seed: u64,
+    tissue_index: usize,
+    scene: Scene,
+    region: TargetRegion,
+    metric: EpisodeMetric,
+    workspace: Workspace,
+    tip: Vec3,
+    path: Vec<Vec3>,
+    steps: u32,
+    ended: bool,
+    shift: Option<(u32, Pose3)>,
+    expert: ScriptedExpert,
+}
+
+/// The tissue-scanning environment. See the crate docs and the README for the task.
+pub struct TissueScanEnv {
+    config: EnvConfig,
+    library: Arc<TissueLibrary>,
+    camera: PinholeCamera,
+    seeds: Rng,
+    episode: Option<Episode>,
+}
+
+impl TissueScanEnv {
+    /// An environment over the loaded `library`; fails on an invalid `config`.
+    pub fn new(config: EnvConfig, library: Arc<TissueLibrary>) -> Result<Self, EnvError> {
+        config.validate()?;
+        let seeds = Rng::new(config.seed.unwrap_or(0));
+        Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, episode: None })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// The wrist camera model.
+    pub fn camera(&self) -> &PinholeCamera {
+        &self.camera
+    }
+
+    /// Starts an episode. The same `seed` and options always give the same episode.
+    pub fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Observation, StepInfo), EnvError> {
+        let seed = seed.unwrap_or_else(|| self.seeds.next_u64());
+        let mut rng = Rng::new(seed);
+        let tissue_index = match options.tissue.unwrap_or(self.config.tissue) {
+            TissueChoice::Named(i) => i,
+            TissueChoice::All => rng.below(TISSUE_NAMES.len()),
+        };
+        let tissue = self.library.by_index(tissue_index).clone();
+        let scene = Scene::new(&tissue);
+        let size = self.config.task.region_size(self.config.dynamic);
+        let (tip, region, expert) = self.draw_start(&scene, &tissue, size, &mut rng)?;
+        let points = match self.config.task {
+            Task::Contour => region.contour_points(&scene),
+            Task::Raster => region.area_points(&scene),
+        };
+        let horizon = self.config.episode_steps();
+        let shift = self.config.dynamic.then(|| {
+            let step = (horizon as f64 * rng.uniform(0.25, 0.6)) as u32;
+            let (heading, distance) = (rng.uniform(0.0, std::f64::consts::TAU), rng.uniform(0.3, 1.0) * SHIFT_MAX.0);
+            let angle = rng.uniform(-1.0, 1.0) * SHIFT_MAX.1.to_radians();
+            let translation = Vec3::new((distance * heading.cos()) as f32, (distance * heading.sin()) as f32, 0.0);
+            (step.max(1), Pose3::from_parts(translation, Rot3::from_rotation_z(angle as f32)))
+        });
+        let (lo, hi) = tissue.mesh.bounds();
+        let workspace = Workspace {
+            min: Vec3::new(lo[0] - WORKSPACE_MARGIN, lo[1] - WORKSPACE_MARGIN, 0.0),
+            max: Vec3::new(hi[0] + WORKSPACE_MARGIN, hi[1] + WORKSPACE_MARGIN, hi[2] + WORKSPACE_HEADROOM),
+        };
+        self.episode = Some(Episode {
+            seed,
+            tissue_index,
+            scene,
+            region,
+            metric: EpisodeMetric::new(points),
+            workspace,
+            tip,
+            path: vec![tip],
+            steps: 0,
+            ended: false,
+            shift,
+            expert,
+        });
+        let episode = self.episode.as_ref().unwrap();
+        Ok((episode.observation(), episode.info(false, false, 0.0, (0.0, 0.0))))
+    }
+
+    /// A random start above the tissue from which a region can be drawn that the expert scans
+    /// within its step budget; returns the start tip, the region and the expert's plan.
+    fn draw_start(&self, scene: &Scene, tissue: &Tissue, size: RegionSize, rng: &mut Rng) -> Result<(Vec3, TargetRegion, ScriptedExpert), EnvError> {
+        let (task, budget) = (self.config.task, self.config.task.expert_budget(self.config.dynamic));
+        let (lo, hi) = tissue.mesh.bounds();
+        let mut last_error = EnvError::RegionGeneration(0);
+        for _ in 0..START_ATTEMPTS {
+            // Aim the view centre at the inner half of the tissue; the tip sits behind it.
+            let view = [
+                rng.uniform(0.25, 0.75) * (hi[0] - lo[0]) as f64 + lo[0] as f64,
+                rng.uniform(0.25, 0.75) * (hi[1] - lo[1]) as f64 + lo[1] as f64,
+            ];
+            let Some(centre) = scene.surface_local(view[0] as f32, view[1] as f32) else { continue };
+            let (x, y) = (centre.x, centre.y - 0.035);
+            let below = scene.surface_local(x, y).map_or(0.0, |s| s.z);
+            let z = below.max(centre.z) + rng.uniform(START_HEIGHT.0, START_HEIGHT.1) as f32;
+            let tip = Vec3::new(x, y, z);
+            match TargetRegion::draw(scene, &self.camera, tip, size, rng) {
+                Ok(region) => {
+                    let expert = ScriptedExpert::plan(task, scene, &region, tip);
+                    if expert.planned_steps(scene, tip) <= budget {
+                        return Ok((tip, region, expert));
+                    }
+                    last_error = EnvError::RegionGeneration(START_ATTEMPTS);
+                }
+                Err(e) => last_error = e,
+            }
+        }
+        Err(last_error)
+    }
+
+    /// Moves the probe towards `action` (the next tip position, metres, world frame).
+    pub fn step(&mut self, action: &[f32]) -> Result<StepResult, EnvError> {
+        let max_step = self.config.max_step;
+        let horizon = self.config.episode_steps();
+        let episode = self.episode.as_mut().ok_or(EnvError::NotReset)?;
+        if episode.ended {
+            return Err(EnvError::EpisodeEnded);
+        }
+        let target = parse_action(action)?;
+        let (tip, clamped) = clamp_motion(episode.tip, target, max_step, &episode.workspace);
+        episode.tip = tip;
+        episode.path.push(tip);
+        episode.steps += 1;
+
+        let before = (episode.metric.coverage(), episode.metric.penalty());
+        let e_mm = (episode.scene.signed_distance(tip) as f64 * 1000.0).abs();
+        episode.metric.record(episode.scene.to_local(tip), e_mm);
+        let terms = (episode.metric.coverage() - before.0, before.1 - episode.metric.penalty());
+
+        // The dynamic shift happens after this step's measurement: the next observation shows it.
+        let shifted = match episode.shift {
+            Some((step, pose)) if step == episode.steps => {
+                episode.scene.set_pose(pose);
+                true
+            }
+            _ => false,
+        };
+        // Episodes have the paper's fixed length: no terminal state, truncation at the horizon.
+        let (terminated, truncated) = (false, episode.steps >= horizon);
+        episode.ended = truncated;
+        let info = episode.info(clamped, shifted, e_mm, terms);
+        Ok(StepResult { observation: episode.observation(), reward: terms.0 + terms.1, terminated, truncated, info })
+    }
+
+    /// The scripted expert's next action for the current state.
+    pub fn expert_action(&mut self) -> Result<[f32; 3], EnvError> {
+        let episode = self.episode.as_mut().ok_or(EnvError::NotReset)?;
+        Ok(episode.expert.act(&episode.scene, episode.tip).to_array())
+    }
+
+    fn current(&self) -> Result<&Episode, EnvError> {
+        self.episode.as_ref().ok_or(EnvError::NotReset)
+    }
+
+    /// Seed of the current episode.
+    pub fn episode_seed(&self) -> Result<u64, EnvError> {
+        Ok(self.current()?.seed)
+    }
+
+    /// The current episode's tissue (mesh and collider shape).
+    pub fn tissue(&self) -> Result<&Tissue, EnvError> {
+        Ok(self.library.by_index(self.current()?.tissue_index))
+    }
+
+    /// The current scene (tissue collider and its pose).
+    pub fn scene(&self) -> Result<&Scene, EnvError> {
+        Ok(&self.current()?.scene)
+    }
+
+    /// The current target region (tissue frame).
+    pub fn region(&self) -> Result<&TargetRegion, EnvError> {
+        Ok(&self.current()?.region)
+    }
+
+    /// The current metric state, including coverage points and which are covered.
+    pub fn metric(&self) -> Result<&EpisodeMetric, EnvError> {
+        Ok(&self.current()?.metric)
+    }
+
+    /// Tip positions so far (world frame), starting with the start position.
+    pub fn path(&self) -> Result<&[Vec3], EnvError> {
+        Ok(&self.current()?.path)
+    }
+
+    /// The workspace box of the current episode.
+    pub fn workspace(&self) -> Result<Workspace, EnvError> {
+        Ok(self.current()?.workspace)
+    }
+}
+
+impl Episode {
+    fn observation(&self) -> Observation {
+        Observation { position: self.tip.to_array() }
+    }
+
+    fn info(&self, clamped: bool, tissue_shifted: bool, e_mm: f64, terms: (f64, f64)) -> StepInfo {
+        let m = &self.metric;
+        let (covered_points, total_points) = m.counts();
+        StepInfo {
+            step: self.steps,
+            tissue: TISSUE_NAMES[self.tissue_index],
+            coverage: m.coverage(),
+            penalty: m.penalty(),
+            score: m.score(),
+            e_mm,
+            mean_e_mm: m.mean_error_mm(),
+            covered_points,
+            total_points,
+            is_success: m.coverage() >= 90.0 && m.mean_error_mm() < 5.0,
+            clamped,
+            in_contact: self.steps > 0 && self.scene.signed_distance(self.tip) as f64 * 1000.0 <= CONTACT_MM,
+            tissue_shifted,
+            reward_coverage: terms.0,
+            reward_penalty: terms.1,
+        }
+    }
+}
+
+/// A three-element, finite action.
+fn parse_action(action: &[f32]) -> Result<Vec3, EnvError> {
+    if action.len() != 3 {
+        return Err(EnvError::InvalidAction(format!("expected 3 values (x, y, z in metres), got {}", action.len())));
+    }
+    if let Some(i) = action.iter().position(|v| !v.is_finite()) {
+        return Err(EnvError::InvalidAction(format!("component {i} is {}", action[i])));
+    }
+    Ok(Vec3::from_slice(action))
+}
+
+/// Limits the move from `tip` towards `target` to `max_step`, then to the workspace box.
+/// Returns the new tip and whether anything was limited.
+pub fn clamp_motion(tip: Vec3, target: Vec3, max_step: f32, workspace: &Workspace) -> (Vec3, bool) {
+    let delta = target - tip;
+    let length = delta.length();
+    let stepped = if length > max_step { tip + delta * (max_step / length) } else { target };
+    let boxed = stepped.clamp(workspace.min, workspace.max);
+    (boxed, length > max_step || boxed != stepped)
+}

@@ -1,0 +1,222 @@
+//! The scripted expert: plans a path on the surface from the simulator's geometry and follows it
+//! in 5 mm steps (the paper's demonstrations).
+//!
+//! * Contour: the projected region outline, lifted onto the surface, starting at the outline
+//!   point nearest the tip and closing the loop.
+//! * Raster: parallel lines from the region's upper edge (image up, world +y) to its lower edge,
+//!   [`LINE_SPACING`] apart and offset half a spacing inside the region so every point lies within
+//!   reach of a line, each line bounded by the outline, joined boustrophedon-style, z following
+//!   the surface.
+//!
+//! The plan lives in the tissue's frame, so when a dynamic episode moves the tissue the expert
+//! replans implicitly: it heads for its next waypoint where the waypoint now is, sliding along
+//! the surface, and carries on.
+
+use crate::env::Task;
+use crate::geom2d::{self, P2};
+use crate::region::{TargetRegion, lift};
+use crate::scene::Scene;
+use rapier3d::math::Vec3;
+
+/// Step length of the demonstrations (metres).
+pub const STEP: f32 = 0.005;
+/// Distance between raster lines (metres). With 5 mm steps the farthest point from the path is
+/// sqrt(3.25^2 + 2.5^2) = 4.1 mm in plan view, inside the 5 mm reach even on 30-degree slopes.
+pub const LINE_SPACING: f64 = 0.0065;
+/// Spacing of the planned path's points (metres).
+const PATH_RESOLUTION: f64 = 0.001;
+
+/// Expert state for one episode.
+#[derive(Clone, Debug)]
+pub struct ScriptedExpert {
+    /// Planned path on the surface (tissue frame).
+    path: Vec<Vec3>,
+    /// Path points that must be visited, not cut (raster line ends).
+    corner: Vec<bool>,
+    /// Index of the next path point to reach.
+    cursor: usize,
+    /// Whether the probe has reached the path (then it stays on the surface).
+    on_surface: bool,
+}
+
+impl ScriptedExpert {
+    /// Plans the episode's path from the region and the tip position (world).
+    pub fn plan(task: Task, scene: &Scene, region: &TargetRegion, tip: Vec3) -> Self {
+        let start = scene.to_local(tip);
+        let start = [start.x as f64, start.y as f64];
+        let (waypoints, corner_waypoints) = match task {
+            Task::Contour => (contour_waypoints(&region.outline_xy, start), vec![]),
+            Task::Raster => raster_waypoints(&region.outline_xy, start),
+        };
+        let mut xy = Vec::new();
+        let mut corner = Vec::new();
+        for (i, w) in waypoints.iter().enumerate() {
+            if i > 0 {
+                let prev = waypoints[i - 1];
+                let pieces = (geom2d::dist(prev, *w) / PATH_RESOLUTION).ceil().max(1.0) as usize;
+                for k in 1..pieces {
+                    let t = k as f64 / pieces as f64;
+                    xy.push([prev[0] + t * (w[0] - prev[0]), prev[1] + t * (w[1] - prev[1])]);
+                    corner.push(false);
+                }
+            }
+            xy.push(*w);
+            corner.push(corner_waypoints.contains(&i));
+        }
+        // Lift onto the surface; drop the rare point off the tissue together with its flag.
+        let (mut path, mut flags) = (Vec::new(), Vec::new());
+        for (p, c) in xy.into_iter().zip(corner) {
+            if let Some(s) = lift(scene, vec![p]).pop() {
+                path.push(s);
+                flags.push(c);
+            }
+        }
+        ScriptedExpert { path, corner: flags, cursor: 0, on_surface: false }
+    }
+
+    /// The planned path (tissue frame).
+    pub fn path(&self) -> &[Vec3] {
+        &self.path
+    }
+
+    /// Steps the plan takes from the tip at `tip` (world) if nothing moves: the approach, the
+    /// path in one-step chords, and one extra step per corner.
+    pub fn planned_steps(&self, scene: &Scene, tip: Vec3) -> usize {
+        let Some(first) = self.path.first() else { return 0 };
+        let approach = ((*first - scene.to_local(tip)).length() / STEP).ceil() as usize;
+        let length: f32 = self.path.windows(2).map(|w| (w[1] - w[0]).length()).sum();
+        let corners = self.corner.iter().filter(|c| **c).count();
+        approach + (length / STEP).ceil() as usize + corners
+    }
+
+    /// Next tip target (world) for the tip at `tip` (world).
+    pub fn act(&mut self, scene: &Scene, tip: Vec3) -> Vec3 {
+        let here = scene.to_local(tip);
+        let Some(&next) = self.path.get(self.cursor) else {
+            // Done: stay in contact where the probe is (the tissue may have moved under it).
+            return scene.surface_world(tip.x, tip.y).filter(|_| self.on_surface).unwrap_or(tip);
+        };
+        if (next - here).length() > STEP {
+            // Travel towards the path: descend onto it, or slide along the surface back to it.
+            let mut p = here + (next - here).normalize() * STEP;
+            if let Some(s) = scene.surface_local(p.x, p.y) {
+                p.z = if self.on_surface { s.z } else { p.z.max(s.z) };
+            }
+            return scene.to_world(p);
+        }
+        // On the path: the farthest point within one step, never cutting a corner.
+        let mut j = self.cursor;
+        while j + 1 < self.path.len() && !self.corner[j] && (self.path[j + 1] - here).length() <= STEP {
+            j += 1;
+        }
+        self.cursor = j + 1;
+        self.on_surface = true;
+        scene.to_world(self.path[j])
+    }
+}
+
+/// The outline, starting at its point nearest `start` and closing the loop.
+fn contour_waypoints(outline: &[P2], start: P2) -> Vec<P2> {
+    let ring = geom2d::resample_closed(outline, PATH_RESOLUTION);
+    let first = (0..ring.len()).min_by(|&a, &b| geom2d::dist(ring[a], start).total_cmp(&geom2d::dist(ring[b], start))).unwrap_or(0);
+    (0..=ring.len()).map(|k| ring[(first + k) % ring.len()]).collect()
+}
+
+/// Boustrophedon lines from the top (+y) of the outline to its bottom, the first line starting
+/// at the end nearer `start`. Returns the waypoints and the indices of the line ends.
+fn raster_waypoints(outline: &[P2], start: P2) -> (Vec<P2>, Vec<usize>) {
+    let (lo, hi) = geom2d::bounds(outline);
+    let lines = ((hi[1] - lo[1]) / LINE_SPACING).ceil().max(1.0) as usize;
+    let spacing = (hi[1] - lo[1]) / lines as f64;
+    let mut waypoints = Vec::new();
+    let mut left_to_right = None;
+    for k in 0..lines {
+        let y = hi[1] - spacing * (k as f64 + 0.5);
+        let xs = geom2d::crossings_at_y(outline, y);
+        let (Some(&x0), Some(&x1)) = (xs.first(), xs.last()) else { continue };
+        let forward = *left_to_right.get_or_insert((start[0] - x0).abs() <= (start[0] - x1).abs());
+        let (a, b) = if forward == (waypoints.len() % 4 == 0) { (x0, x1) } else { (x1, x0) };
+        waypoints.push([a, y]);
+        waypoints.push([b, y]);
+    }
+    let corners = (0..waypoints.len()).collect();
+    (waypoints, corners)
+}
+
+/// Mean results of the expert over a set of episodes.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ExpertSummary {
+    /// Task name.
+    pub task: &'static str,
+    /// Tissue name or "all".
+    pub tissue: &'static str,
+    /// Dynamic episodes.
+    pub dynamic: bool,
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Mean final score.
+    pub mean_score: f64,
+    /// Mean final coverage (percent).
+    pub mean_coverage: f64,
+    /// Mean final penalty.
+    pub mean_penalty: f64,
+    /// Lowest final score.
+    pub min_score: f64,
+    /// Share of episodes with `is_success`.
+    pub success_rate: f64,
+    /// Mean episode length (steps).
+    pub mean_steps: f64,
+}
+
+/// Runs the expert in-process for `episodes` episodes seeded `seed, seed + 1, ...`, on all
+/// cores; the result does not depend on the number of threads.
+pub fn run_expert(
+    config: &crate::EnvConfig,
+    library: &std::sync::Arc<crate::TissueLibrary>,
+    episodes: usize,
+    seed: u64,
+) -> Result<ExpertSummary, crate::EnvError> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.max(1));
+    let finals: Vec<crate::StepInfo> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..threads)
+            .map(|t| {
+                s.spawn(move || {
+                    let mut env = crate::TissueScanEnv::new(config.clone(), library.clone())?;
+                    (t..episodes).step_by(threads).map(|i| run_episode(&mut env, seed + i as u64).map(|info| (i, info))).collect::<Result<Vec<_>, _>>()
+                })
+            })
+            .collect();
+        let mut all: Vec<(usize, crate::StepInfo)> = Vec::new();
+        for w in workers {
+            all.extend(w.join().expect("expert worker panicked")?);
+        }
+        all.sort_by_key(|(i, _)| *i);
+        Ok::<_, crate::EnvError>(all.into_iter().map(|(_, info)| info).collect())
+    })?;
+    let n = finals.len().max(1) as f64;
+    let mean = |f: fn(&crate::StepInfo) -> f64| finals.iter().map(f).sum::<f64>() / n;
+    Ok(ExpertSummary {
+        task: config.task.name(),
+        tissue: config.tissue.name(),
+        dynamic: config.dynamic,
+        episodes: finals.len(),
+        mean_score: mean(|i| i.score),
+        mean_coverage: mean(|i| i.coverage),
+        mean_penalty: mean(|i| i.penalty),
+        min_score: finals.iter().map(|i| i.score).fold(f64::INFINITY, f64::min),
+        success_rate: mean(|i| i.is_success as u8 as f64),
+        mean_steps: mean(|i| i.step as f64),
+    })
+}
+
+/// One expert episode to its end; returns the final info.
+pub fn run_episode(env: &mut crate::TissueScanEnv, seed: u64) -> Result<crate::StepInfo, crate::EnvError> {
+    env.reset(Some(seed), &crate::ResetOptions::default())?;
+    loop {
+        let action = env.expert_action()?;
+        let result = env.step(&action)?;
+        if result.terminated || result.truncated {
+            return Ok(result.info);
+        }
+    }
+}

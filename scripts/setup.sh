@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Installs what TissueScan needs on a fresh Debian machine and builds the workspace.
+# Idempotent: re-running only does what is missing. Sourced by run-all.sh and test-all.sh.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+
+# System packages (root on our machines; sudo elsewhere).
+packages=(pkg-config python3-venv)
+missing=()
+for p in "${packages[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+if [ ${#missing[@]} -gt 0 ]; then
+  sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  $sudo_cmd apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq "${missing[@]}"
+fi
+
+# One shared build directory, reused across clones when it exists (compile time is scarce).
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/tissuescan/target}"
+mkdir -p "$CARGO_TARGET_DIR"
+
+cd "$repo"
+cargo build --workspace --locked --bins
+export PATH="$CARGO_TARGET_DIR/debug:$PATH"
