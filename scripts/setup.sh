@@ -5,7 +5,8 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
 # System packages (root on our machines; sudo elsewhere).
-packages=(pkg-config python3-venv)
+# mesa-vulkan-drivers: lavapipe, the CPU Vulkan driver the renderer uses when there is no GPU.
+packages=(pkg-config python3-venv mesa-vulkan-drivers)
 missing=()
 for p in "${packages[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
 if [ ${#missing[@]} -gt 0 ]; then

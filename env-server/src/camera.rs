@@ -28,7 +28,7 @@ impl Default for PinholeCamera {
     fn default() -> Self {
         PinholeCamera {
             fov_deg: 58.0,
-            mount_offset: Vec3::new(0.0, -0.03, 0.12),
+            mount_offset: Vec3::new(0.0, -0.025, 0.09),
             look_offset: Vec3::new(0.0, 0.02, 0.0),
         }
     }

@@ -5,6 +5,7 @@ use crate::error::EnvError;
 use crate::expert::ScriptedExpert;
 use crate::metric::EpisodeMetric;
 use crate::region::{RegionSize, TargetRegion};
+use crate::render::{EnvRenderer, GpuContext, OVERVIEW_SIZE, WristImages};
 use crate::rng::Rng;
 use crate::scene::Scene;
 use crate::tissue::{TISSUE_NAMES, Tissue, TissueLibrary};
@@ -65,8 +66,8 @@ impl Task {
     /// Region size bounds in plan view.
     fn region_size(self, dynamic: bool) -> RegionSize {
         match (self, dynamic) {
-            (Task::Contour, false) => RegionSize::Perimeter(0.15, 0.32),
-            (Task::Contour, true) => RegionSize::Perimeter(0.15, 0.27),
+            (Task::Contour, false) => RegionSize::Perimeter(0.15, 0.28),
+            (Task::Contour, true) => RegionSize::Perimeter(0.15, 0.25),
             (Task::Raster, false) => RegionSize::Area(0.0012, 0.0028),
             (Task::Raster, true) => RegionSize::Area(0.0012, 0.0024),
         }
@@ -180,11 +181,14 @@ pub struct ResetOptions {
     pub tissue: Option<TissueChoice>,
 }
 
-/// What the agent observes. Wrist images join this once the renderer exists.
+/// What the agent observes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Observation {
     /// Probe tip position (metres, world frame).
     pub position: [f32; 3],
+    /// Wrist camera RGB (and depth unless switched off); `None` for an environment made
+    /// without a renderer.
+    pub images: Option<WristImages>,
 }
 
 /// Metric and diagnostics after a reset or step.
@@ -269,6 +273,7 @@ pub struct TissueScanEnv {
     camera: PinholeCamera,
     seeds: Rng,
     episode: Option<Episode>,
+    renderer: Option<EnvRenderer>,
 }
 
 impl TissueScanEnv {
@@ -276,7 +281,19 @@ impl TissueScanEnv {
     pub fn new(config: EnvConfig, library: Arc<TissueLibrary>) -> Result<Self, EnvError> {
         config.validate()?;
         let seeds = Rng::new(config.seed.unwrap_or(0));
-        Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, episode: None })
+        Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, episode: None, renderer: None })
+    }
+
+    /// Adds wrist images to every observation and enables [`TissueScanEnv::render_overview`],
+    /// drawing on the shared `gpu`.
+    pub fn with_renderer(mut self, gpu: Arc<GpuContext>) -> Self {
+        self.renderer = Some(EnvRenderer::new(gpu, self.camera, self.config.image_size));
+        self
+    }
+
+    /// Whether observations carry images.
+    pub fn has_renderer(&self) -> bool {
+        self.renderer.is_some()
     }
 
     /// The configuration.
@@ -298,7 +315,7 @@ impl TissueScanEnv {
             TissueChoice::All => rng.below(TISSUE_NAMES.len()),
         };
         let tissue = self.library.by_index(tissue_index).clone();
-        let scene = Scene::new(&tissue);
+        let mut scene = Scene::new(&tissue);
         let size = self.config.task.region_size(self.config.dynamic);
         let (tip, region, expert) = self.draw_start(&scene, &tissue, size, &mut rng)?;
         let points = match self.config.task {
@@ -313,6 +330,10 @@ impl TissueScanEnv {
             let translation = Vec3::new((distance * heading.cos()) as f32, (distance * heading.sin()) as f32, 0.0);
             (step.max(1), Pose3::from_parts(translation, Rot3::from_rotation_z(angle as f32)))
         });
+        scene.set_probe(tip);
+        if let Some(renderer) = &mut self.renderer {
+            renderer.begin_episode(tissue_index, scene.pose(), &region);
+        }
         let (lo, hi) = tissue.mesh.bounds();
         let workspace = Workspace {
             min: Vec3::new(lo[0] - WORKSPACE_MARGIN, lo[1] - WORKSPACE_MARGIN, 0.0),
@@ -333,7 +354,8 @@ impl TissueScanEnv {
             expert,
         });
         let episode = self.episode.as_ref().unwrap();
-        Ok((episode.observation(), episode.info(false, false, 0.0, (0.0, 0.0))))
+        let observation = observe(episode, self.renderer.as_mut(), self.config.depth)?;
+        Ok((observation, episode.info(false, false, 0.0, (0.0, 0.0))))
     }
 
     /// A random start above the tissue from which a region can be drawn that the expert scans
@@ -378,6 +400,7 @@ impl TissueScanEnv {
         let target = parse_action(action)?;
         let (tip, clamped) = clamp_motion(episode.tip, target, max_step, &episode.workspace);
         episode.tip = tip;
+        episode.scene.set_probe(tip);
         episode.path.push(tip);
         episode.steps += 1;
 
@@ -390,6 +413,9 @@ impl TissueScanEnv {
         let shifted = match episode.shift {
             Some((step, pose)) if step == episode.steps => {
                 episode.scene.set_pose(pose);
+                if let Some(renderer) = &mut self.renderer {
+                    renderer.set_tissue_pose(pose);
+                }
                 true
             }
             _ => false,
@@ -398,7 +424,16 @@ impl TissueScanEnv {
         let (terminated, truncated) = (false, episode.steps >= horizon);
         episode.ended = truncated;
         let info = episode.info(clamped, shifted, e_mm, terms);
-        Ok(StepResult { observation: episode.observation(), reward: terms.0 + terms.1, terminated, truncated, info })
+        let observation = observe(episode, self.renderer.as_mut(), self.config.depth)?;
+        Ok(StepResult { observation, reward: terms.0 + terms.1, terminated, truncated, info })
+    }
+
+    /// The overview (third-person) camera's RGB image of the current state, with the probe's path
+    /// drawn over the surface: `(rgb, width, height)`.
+    pub fn render_overview(&mut self) -> Result<(Vec<u8>, u32, u32), EnvError> {
+        let episode = self.episode.as_ref().ok_or(EnvError::NotReset)?;
+        let renderer = self.renderer.as_mut().ok_or_else(|| EnvError::Render("this environment has no renderer".into()))?;
+        Ok((renderer.overview(episode.tip, &episode.path)?, OVERVIEW_SIZE.0, OVERVIEW_SIZE.1))
     }
 
     /// The scripted expert's next action for the current state.
@@ -448,10 +483,6 @@ impl TissueScanEnv {
 }
 
 impl Episode {
-    fn observation(&self) -> Observation {
-        Observation { position: self.tip.to_array() }
-    }
-
     fn info(&self, clamped: bool, tissue_shifted: bool, e_mm: f64, terms: (f64, f64)) -> StepInfo {
         let m = &self.metric;
         let (covered_points, total_points) = m.counts();
@@ -473,6 +504,12 @@ impl Episode {
             reward_penalty: terms.1,
         }
     }
+}
+
+/// The observation of `episode`'s current state, rendered if there is a renderer.
+fn observe(episode: &Episode, renderer: Option<&mut EnvRenderer>, depth: bool) -> Result<Observation, EnvError> {
+    let images = renderer.map(|r| r.wrist(episode.tip, depth)).transpose()?;
+    Ok(Observation { position: episode.tip.to_array(), images })
 }
 
 /// A three-element, finite action.

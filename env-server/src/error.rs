@@ -29,6 +29,9 @@ pub enum EnvError {
         /// What was wrong with it.
         reason: String,
     },
+    /// The renderer could not start or failed (no adapter, lost device, readback error).
+    #[error("renderer: {0}")]
+    Render(String),
     /// No scannable target region could be drawn for this seed (should not happen with the
     /// shipped tissues; reported instead of looping forever).
     #[error("could not draw a target region after {0} attempts")]

@@ -8,6 +8,7 @@
 //! demonstrations. Nothing here knows about gRPC or the agent.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod camera;
 pub mod env;
 pub mod error;
@@ -16,6 +17,7 @@ pub mod geom2d;
 pub mod metric;
 pub mod plot;
 pub mod region;
+pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod tissue;
@@ -25,6 +27,7 @@ pub use env::{EnvConfig, Observation, ResetOptions, StepInfo, StepResult, Task, 
 pub use error::EnvError;
 pub use expert::ScriptedExpert;
 pub use region::TargetRegion;
+pub use render::{GpuContext, WristImages};
 pub use tissue::{TISSUE_NAMES, TissueLibrary, TissueMesh};
 
 /// Re-exported vector type used across the API (metres, world frame, z up).

@@ -125,3 +125,14 @@ fn draw_line(image: &mut [u8], w: usize, h: usize, a: (f32, f32), b: (f32, f32),
         draw_disc(image, w, h, (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1)), 0.9, rgb);
     }
 }
+
+/// Writes a 16-bit greyscale image (e.g. depth in millimetres).
+pub fn write_gray16_png(path: &Path, width: usize, height: usize, values: &[u16]) -> std::io::Result<()> {
+    let file = BufWriter::new(std::fs::File::create(path)?);
+    let mut encoder = png::Encoder::new(file, width as u32, height as u32);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Sixteen);
+    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
+    writer.write_image_data(&bytes).map_err(std::io::Error::other)
+}

@@ -15,7 +15,7 @@ use spade::{ConstrainedDelaunayTriangulation, Point2, Triangulation};
 /// Vertices of the image outline.
 const OUTLINE_VERTICES: usize = 96;
 /// Surface spacing of the interior image grid that is triangulated (metres).
-const PATCH_GRID: f64 = 0.002;
+const PATCH_GRID: f64 = 0.003;
 /// Plan-view spacing of the coverage points (metres); on slopes up to 60 degrees their spacing
 /// on the surface stays <= 2 mm.
 pub const POINT_SPACING: f64 = 0.001;

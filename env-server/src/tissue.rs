@@ -35,10 +35,24 @@ pub struct TissueMesh {
     pub uvs: Vec<[f32; 2]>,
     /// Counter-clockwise (seen from above) triangles.
     pub triangles: Vec<[u32; 3]>,
+    /// The same surface at a coarser sampling, drawn by the renderer (software rasterisers pay
+    /// per triangle; a test bounds its distance to the collider mesh).
+    pub render_lod: RenderLod,
     /// RGB8 texture, row-major, `texture_size` x `texture_size`.
     pub texture: Vec<u8>,
     /// Texture side length in pixels.
     pub texture_size: usize,
+}
+
+/// A coarser triangulation of a tissue's surface, for drawing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderLod {
+    /// Vertex positions.
+    pub positions: Vec<[f32; 3]>,
+    /// Texture coordinates (same mapping as the full mesh).
+    pub uvs: Vec<[f32; 2]>,
+    /// Counter-clockwise (seen from above) triangles.
+    pub triangles: Vec<[u32; 3]>,
 }
 
 impl TissueMesh {
@@ -163,7 +177,7 @@ const ORGANS: [OrganShape; 5] = [
     OrganShape {
         name: "kidney",
         seed: 22,
-        half_extent: [0.065, 0.042],
+        half_extent: [0.075, 0.05],
         lobes: &[(2.0, 0.04, 0.0), (3.0, 0.02, 0.7)],
         indent: 0.5,
         bend: 0.0,
@@ -185,7 +199,7 @@ const ORGANS: [OrganShape; 5] = [
         height: 0.035,
         dome_power: 1.1,
         tilt: -0.15,
-        folds: (0.0015, 0.012, 0.5),
+        folds: (0.001, 0.015, 0.5),
         nodules: (3, 0.003, 0.02),
         base_rgb: [196.0, 120.0, 110.0],
         vessel_rgb: [150.0, 60.0, 80.0],
@@ -284,13 +298,14 @@ fn smoothstep(t: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
-/// Generates the named tissue (deterministic).
+/// Generates the named tissue (deterministic), with its rendering level of detail.
 pub fn generate(name: &str) -> Option<TissueMesh> {
     let organ = ORGANS.iter().find(|o| o.name == name)?;
     let nodules = organ.nodules();
     let [hx, hy] = organ.half_extent;
     // Outline bounds with margin for lobes and bend.
-    let (x0, x1, y0, y1) = (-1.4 * hx, 1.4 * hx, -1.4 * hy, 1.4 * hy + organ.bend * 2.0 * hx);
+    let bounds = (-1.4 * hx, 1.4 * hx, -1.4 * hy, 1.4 * hy + organ.bend * 2.0 * hx);
+    let (x0, x1, y0, y1) = bounds;
     // Area inside the outline, on a coarse grid, sets the spacing for the triangle budget.
     let coarse = 200;
     let (cw, ch) = ((x1 - x0) / coarse as f64, (y1 - y0) / coarse as f64);
@@ -299,41 +314,140 @@ pub fn generate(name: &str) -> Option<TissueMesh> {
         .count();
     let area = inside as f64 * cw * ch;
     let spacing = (2.0 * area / TARGET_TRIANGLES).sqrt();
-    let (nx, ny) = (((x1 - x0) / spacing) as usize + 1, ((y1 - y0) / spacing) as usize + 1);
-
-    let mut index = vec![u32::MAX; nx * ny];
-    let mut positions = Vec::new();
-    let mut uvs = Vec::new();
-    for j in 0..ny {
-        for i in 0..nx {
-            let (x, y) = (x0 + i as f64 * spacing, y0 + j as f64 * spacing);
-            if let Some(z) = organ.height(&nodules, x, y) {
-                index[j * nx + i] = positions.len() as u32;
-                positions.push([x as f32, y as f32, z as f32]);
-                uvs.push([((x - x0) / (x1 - x0)) as f32, ((y1 - y) / (y1 - y0)) as f32]);
-            }
-        }
-    }
-    let mut triangles = Vec::new();
-    for j in 0..ny - 1 {
-        for i in 0..nx - 1 {
-            let [a, b, c, d] = [index[j * nx + i], index[j * nx + i + 1], index[(j + 1) * nx + i + 1], index[(j + 1) * nx + i]];
-            // Split each cell along a-c; keep the halves whose corners are all inside.
-            for tri in [[a, b, c], [a, c, d]] {
-                if tri.iter().all(|&v| v != u32::MAX) {
-                    triangles.push(tri);
-                }
-            }
-        }
-    }
+    let grid = Grid::sample(organ, &nodules, bounds, spacing);
+    let (positions, uvs, triangles) = (grid.positions.clone(), grid.uvs.clone(), grid.fine_triangles());
+    let (lod_positions, lod_uvs, lod_triangles) = grid.render_lod();
     Some(TissueMesh {
         name: name.to_string(),
         positions,
         uvs,
         triangles,
+        render_lod: RenderLod { positions: lod_positions, uvs: lod_uvs, triangles: lod_triangles },
         texture: texture(organ),
         texture_size: TEXTURE_SIZE,
     })
+}
+
+type GridMesh = (Vec<[f32; 3]>, Vec<[f32; 2]>, Vec<[u32; 3]>);
+
+/// The surface sampled on a regular grid; `index[j * nx + i]` is the vertex at grid point
+/// (i, j), or `u32::MAX` outside the outline.
+struct Grid {
+    nx: usize,
+    ny: usize,
+    index: Vec<u32>,
+    positions: Vec<[f32; 3]>,
+    uvs: Vec<[f32; 2]>,
+}
+
+impl Grid {
+    fn sample(organ: &OrganShape, nodules: &[Nodule], bounds: (f64, f64, f64, f64), spacing: f64) -> Self {
+        let (x0, x1, y0, y1) = bounds;
+        let (nx, ny) = (((x1 - x0) / spacing) as usize + 1, ((y1 - y0) / spacing) as usize + 1);
+        let mut index = vec![u32::MAX; nx * ny];
+        let (mut positions, mut uvs) = (Vec::new(), Vec::new());
+        for j in 0..ny {
+            for i in 0..nx {
+                let (x, y) = (x0 + i as f64 * spacing, y0 + j as f64 * spacing);
+                if let Some(z) = organ.height(nodules, x, y) {
+                    index[j * nx + i] = positions.len() as u32;
+                    positions.push([x as f32, y as f32, z as f32]);
+                    uvs.push([((x - x0) / (x1 - x0)) as f32, ((y1 - y) / (y1 - y0)) as f32]);
+                }
+            }
+        }
+        Grid { nx, ny, index, positions, uvs }
+    }
+
+    /// Vertex at grid point (i, j), if inside.
+    fn at(&self, i: usize, j: usize) -> Option<u32> {
+        (i < self.nx && j < self.ny).then(|| self.index[j * self.nx + i]).filter(|&v| v != u32::MAX)
+    }
+
+    /// The two triangles of the quad with corners (i, j) and (i + s, j + s), split along the
+    /// same diagonal everywhere; halves with a corner outside are dropped.
+    fn quad(&self, i: usize, j: usize, s: usize, out: &mut Vec<[u32; 3]>) {
+        let corners = [self.at(i, j), self.at(i + s, j), self.at(i + s, j + s), self.at(i, j + s)];
+        for [p, q, r] in [[0, 1, 2], [0, 2, 3]] {
+            if let (Some(a), Some(b), Some(c)) = (corners[p], corners[q], corners[r]) {
+                out.push([a, b, c]);
+            }
+        }
+    }
+
+    /// Full-resolution triangles: the collider mesh.
+    fn fine_triangles(&self) -> Vec<[u32; 3]> {
+        let mut out = Vec::new();
+        for j in 0..self.ny - 1 {
+            for i in 0..self.nx - 1 {
+                self.quad(i, j, 1, &mut out);
+            }
+        }
+        out
+    }
+
+    /// Whether all nine grid points of the 2 x 2 block at (2 ci, 2 cj) are inside.
+    fn full_block(&self, ci: usize, cj: usize) -> bool {
+        (0..3).all(|dj| (0..3).all(|di| self.at(2 * ci + di, 2 * cj + dj).is_some()))
+    }
+
+    /// Rendering level of detail: 2 x 2 blocks drawn as one quad where the whole block is inside,
+    /// the full-resolution triangles along the rim (so the outline is exactly the collider's),
+    /// and blocks next to the rim fanned from their centre through the midpoints they share with
+    /// rim blocks, so no T-junction opens a crack. Unused vertices are dropped.
+    fn render_lod(&self) -> GridMesh {
+        let (bx, by) = (self.nx / 2, self.ny / 2);
+        let full: Vec<bool> = (0..bx * by).map(|b| self.full_block(b % bx, b / bx)).collect();
+        let is_full = |ci: isize, cj: isize| ci >= 0 && cj >= 0 && (ci as usize) < bx && (cj as usize) < by && full[cj as usize * bx + ci as usize];
+        let mut triangles = Vec::new();
+        for cj in 0..by {
+            for ci in 0..bx {
+                let (i, j) = (2 * ci, 2 * cj);
+                if !full[cj * bx + ci] {
+                    for (di, dj) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                        self.quad(i + di, j + dj, 1, &mut triangles);
+                    }
+                    continue;
+                }
+                let (c, r) = (ci as isize, cj as isize);
+                let neighbours = [is_full(c, r - 1), is_full(c + 1, r), is_full(c, r + 1), is_full(c - 1, r)];
+                if neighbours.iter().all(|&n| n) {
+                    self.quad(i, j, 2, &mut triangles);
+                    continue;
+                }
+                // Counter-clockwise ring: bottom, right, top, left edges; a midpoint where the
+                // neighbour across that edge is drawn at full resolution.
+                let corner = [(i, j), (i + 2, j), (i + 2, j + 2), (i, j + 2)];
+                let middle = [(i + 1, j), (i + 2, j + 1), (i + 1, j + 2), (i, j + 1)];
+                let mut ring = Vec::new();
+                for e in 0..4 {
+                    ring.push(corner[e]);
+                    if !neighbours[e] {
+                        ring.push(middle[e]);
+                    }
+                }
+                let centre = self.at(i + 1, j + 1).expect("full block");
+                for k in 0..ring.len() {
+                    let (a, b) = (ring[k], ring[(k + 1) % ring.len()]);
+                    triangles.push([centre, self.at(a.0, a.1).unwrap(), self.at(b.0, b.1).unwrap()]);
+                }
+            }
+        }
+        // Keep only the vertices the LOD uses.
+        let mut remap = vec![u32::MAX; self.positions.len()];
+        let (mut positions, mut uvs) = (Vec::new(), Vec::new());
+        for t in &mut triangles {
+            for v in t.iter_mut() {
+                if remap[*v as usize] == u32::MAX {
+                    remap[*v as usize] = positions.len() as u32;
+                    positions.push(self.positions[*v as usize]);
+                    uvs.push(self.uvs[*v as usize]);
+                }
+                *v = remap[*v as usize];
+            }
+        }
+        (positions, uvs, triangles)
+    }
 }
 
 /// Smooth value noise in [0, 1] on a lattice hashed from `seed`.
@@ -379,6 +493,10 @@ fn ply_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.ply"))
 }
 
+fn lod_path(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.render.ply"))
+}
+
 fn png_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.png"))
 }
@@ -386,36 +504,61 @@ fn png_path(dir: &Path, name: &str) -> PathBuf {
 const PLY_PROPERTIES: &str = "property float x\nproperty float y\nproperty float z\nproperty float s\nproperty float t\n";
 const PLY_FACE: &str = "property list uchar uint vertex_indices\n";
 
-/// Writes `mesh` as `dir/NAME.ply` (binary little-endian PLY with x y z s t) and `dir/NAME.png`.
+/// Writes `mesh` as `dir/NAME.ply` (binary little-endian PLY with x y z s t), its rendering
+/// level of detail as `dir/NAME.render.ply`, and its texture as `dir/NAME.png`.
 pub fn write_tissue(dir: &Path, mesh: &TissueMesh) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
+    let lod = &mesh.render_lod;
+    write_ply(&ply_path(dir, &mesh.name), &mesh.name, &mesh.positions, &mesh.uvs, &mesh.triangles)?;
+    write_ply(&lod_path(dir, &mesh.name), &format!("{} (render LOD)", mesh.name), &lod.positions, &lod.uvs, &lod.triangles)?;
+    crate::plot::write_rgb_png(&png_path(dir, &mesh.name), mesh.texture_size, mesh.texture_size, &mesh.texture)
+}
+
+fn write_ply(path: &Path, what: &str, positions: &[[f32; 3]], uvs: &[[f32; 2]], triangles: &[[u32; 3]]) -> std::io::Result<()> {
     let mut ply = format!(
-        "ply\nformat binary_little_endian 1.0\ncomment TissueScan tissue '{}' (metres, z up), made by `tissue-scan assets`\nelement vertex {}\n{PLY_PROPERTIES}element face {}\n{PLY_FACE}end_header\n",
-        mesh.name,
-        mesh.positions.len(),
-        mesh.triangles.len()
+        "ply\nformat binary_little_endian 1.0\ncomment TissueScan tissue '{what}' (metres, z up), made by `tissue-scan assets`\nelement vertex {}\n{PLY_PROPERTIES}element face {}\n{PLY_FACE}end_header\n",
+        positions.len(),
+        triangles.len()
     )
     .into_bytes();
-    for (p, uv) in mesh.positions.iter().zip(&mesh.uvs) {
+    for (p, uv) in positions.iter().zip(uvs) {
         for v in p.iter().chain(uv) {
             ply.extend_from_slice(&v.to_le_bytes());
         }
     }
-    for t in &mesh.triangles {
+    for t in triangles {
         ply.push(3);
         for i in t {
             ply.extend_from_slice(&i.to_le_bytes());
         }
     }
-    std::fs::write(ply_path(dir, &mesh.name), ply)?;
-    crate::plot::write_rgb_png(&png_path(dir, &mesh.name), mesh.texture_size, mesh.texture_size, &mesh.texture)
+    std::fs::write(path, ply)
 }
 
-/// Reads `dir/NAME.ply` and `dir/NAME.png`, as written by [`write_tissue`].
+/// Reads `dir/NAME.ply`, `dir/NAME.render.ply` and `dir/NAME.png`, as written by [`write_tissue`].
 pub fn read_tissue(dir: &Path, name: &str) -> Result<TissueMesh, EnvError> {
-    let path = ply_path(dir, name);
+    let (positions, uvs, triangles) = read_ply(&ply_path(dir, name))?;
+    let (lod_positions, lod_uvs, lod_triangles) = read_ply(&lod_path(dir, name))?;
+    let png = png_path(dir, name);
+    let (texture, w, h) = crate::plot::read_rgb_png(&png)
+        .map_err(|reason| EnvError::Asset { path: png.display().to_string(), reason })?;
+    if w != h {
+        return Err(EnvError::Asset { path: png.display().to_string(), reason: "texture must be square".into() });
+    }
+    Ok(TissueMesh {
+        name: name.to_string(),
+        positions,
+        uvs,
+        triangles,
+        render_lod: RenderLod { positions: lod_positions, uvs: lod_uvs, triangles: lod_triangles },
+        texture,
+        texture_size: w,
+    })
+}
+
+fn read_ply(path: &Path) -> Result<GridMesh, EnvError> {
     let bad = |reason: String| EnvError::Asset { path: path.display().to_string(), reason };
-    let bytes = std::fs::read(&path).map_err(|e| bad(format!("{e} (regenerate with `tissue-scan assets`)")))?;
+    let bytes = std::fs::read(path).map_err(|e| bad(format!("{e} (regenerate with `tissue-scan assets`)")))?;
     let end = b"end_header\n";
     let header_len = bytes.windows(end.len()).position(|w| w == end).ok_or_else(|| bad("no PLY header".into()))? + end.len();
     let header = std::str::from_utf8(&bytes[..header_len]).map_err(|_| bad("header is not text".into()))?;
@@ -438,23 +581,16 @@ pub fn read_tissue(dir: &Path, name: &str) -> Result<TissueMesh, EnvError> {
     let u32_at = |o: usize| u32::from_le_bytes(body[o..o + 4].try_into().unwrap());
     let positions = (0..nv).map(|i| [f32_at(20 * i), f32_at(20 * i + 4), f32_at(20 * i + 8)]).collect();
     let uvs = (0..nv).map(|i| [f32_at(20 * i + 12), f32_at(20 * i + 16)]).collect();
-    let faces = &body[nv * 20..];
     let mut triangles = Vec::with_capacity(nf);
     for f in 0..nf {
-        let o = f * 13;
-        let tri = [u32_at(nv * 20 + o + 1), u32_at(nv * 20 + o + 5), u32_at(nv * 20 + o + 9)];
-        if faces[o] != 3 || tri.iter().any(|&i| i as usize >= nv) {
+        let o = nv * 20 + f * 13;
+        let tri = [u32_at(o + 1), u32_at(o + 5), u32_at(o + 9)];
+        if body[o] != 3 || tri.iter().any(|&i| i as usize >= nv) {
             return Err(bad(format!("face {f} is not a triangle of valid vertex indices")));
         }
         triangles.push(tri);
     }
-    let png = png_path(dir, name);
-    let (texture, w, h) = crate::plot::read_rgb_png(&png)
-        .map_err(|reason| EnvError::Asset { path: png.display().to_string(), reason })?;
-    if w != h {
-        return Err(EnvError::Asset { path: png.display().to_string(), reason: "texture must be square".into() });
-    }
-    Ok(TissueMesh { name: name.to_string(), positions, uvs, triangles, texture, texture_size: w })
+    Ok((positions, uvs, triangles))
 }
 
 #[cfg(test)]
@@ -481,6 +617,31 @@ mod tests {
     }
 
     #[test]
+    fn render_lod_stays_within_half_a_millimetre_of_the_collider_surface() {
+        use rapier3d::prelude::Ray;
+        for name in TISSUE_NAMES {
+            let m = generate(name).unwrap();
+            let lod = &m.render_lod;
+            assert!(lod.triangles.len() * 3 < m.triangles.len(), "{name}: LOD not coarser");
+            let lod_mesh = SharedShape::trimesh(lod.positions.iter().map(|p| Vec3::from_array(*p)).collect(), lod.triangles.clone()).unwrap();
+            let mut worst = 0f32;
+            // Triangle centroids of the collider mesh (rays through its vertices may graze edges).
+            let centroids = m.triangles.iter().map(|t| {
+                let [a, b, c] = t.map(|i| Vec3::from_array(m.positions[i as usize]));
+                ((a + b + c) / 3.0).to_array()
+            });
+            for p in centroids {
+                let ray = Ray::new(Vec3::new(p[0], p[1], 1.0), Vec3::NEG_Z);
+                // Every point of the collider surface is covered by the LOD (no hole, same rim).
+                let t = lod_mesh.cast_local_ray(&ray, 2.0, true).unwrap_or_else(|| panic!("{name}: LOD hole at {p:?}"));
+                worst = worst.max((ray.point_at(t).z - p[2]).abs());
+            }
+            println!("{name}: render LOD {} triangles, deviates at most {:.3} mm", lod.triangles.len(), worst * 1e3);
+            assert!(worst < 0.0005, "{name}: LOD deviates {} mm", worst * 1e3);
+        }
+    }
+
+    #[test]
     fn ply_and_png_round_trip_exactly() {
         let dir = std::env::temp_dir().join(format!("tissue-ply-{}", std::process::id()));
         let mesh = generate("kidney").unwrap();
@@ -490,6 +651,7 @@ mod tests {
         assert_eq!(back.uvs, mesh.uvs);
         assert_eq!(back.triangles, mesh.triangles);
         assert_eq!(back.texture, mesh.texture);
+        assert_eq!(back.render_lod, mesh.render_lod);
         std::fs::write(ply_path(&dir, "kidney"), b"ply\nformat ascii 1.0\nend_header\n").unwrap();
         let err = read_tissue(&dir, "kidney").unwrap_err().to_string();
         assert!(err.contains("kidney.ply"), "{err}");
@@ -507,6 +669,7 @@ mod tests {
                 assert!((0..3).all(|i| (a[i] - b[i]).abs() < 1e-6), "{name}: vertex moved");
             }
             assert_eq!(stored.texture, fresh.texture, "{name}: texture differs");
+            assert_eq!(stored.render_lod.triangles, fresh.render_lod.triangles, "{name}: render LOD differs");
         }
     }
 }
