@@ -4,13 +4,16 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
-use tissue_scan::bench::bench_inproc;
+use std::time::Duration;
 use tissue_scan::expert::run_expert;
+use tissue_scan_server::bench::{self, Wire};
+use tissue_scan_server::server::{LogLevel, ServerConfig, serve, termination_signal};
+use tissue_scan_server::service::ServiceOptions;
 use tissue_scan::plot::{write_gray16_png, write_rgb_png};
 use tissue_scan::{EnvConfig, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
 
 #[derive(Parser)]
-#[command(name = "tissue-scan", version, about = "TissueScan simulator: tissues, expert, (later) server and renderer")]
+#[command(name = "tissue-scan", version, about = "TissueScan: tissue-scanning simulator, renderer, scripted expert and gRPC server")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -70,14 +73,53 @@ enum Command {
         #[arg(long)]
         backend: Option<String>,
     },
-    /// Measure in-process step() throughput with RGB-D rendering.
+    /// Serve the environment over gRPC (tissuescan.v1, with health checking and reflection).
+    Serve {
+        /// Address to listen on (port 0: any free port; the bound address is printed).
+        #[arg(long, env = "TISSUE_SCAN_ADDR", default_value = "127.0.0.1:50051")]
+        addr: std::net::SocketAddr,
+        /// Most environments open at once.
+        #[arg(long, env = "TISSUE_SCAN_MAX_SESSIONS", default_value_t = 64)]
+        max_sessions: usize,
+        /// Close sessions unused for this many seconds.
+        #[arg(long, env = "TISSUE_SCAN_IDLE_TIMEOUT", default_value_t = 600.0)]
+        idle_timeout: f64,
+        /// Async worker threads (stepping runs on the blocking pool); default: one per core.
+        #[arg(long, env = "TISSUE_SCAN_WORKERS")]
+        workers: Option<usize>,
+        /// wgpu backend list (vulkan, gl, ...); default: $WGPU_BACKEND, else any.
+        #[arg(long, env = "TISSUE_SCAN_BACKEND")]
+        backend: Option<String>,
+        /// error, warn, info or debug.
+        #[arg(long, env = "TISSUE_SCAN_LOG", value_enum, default_value = "info")]
+        log_level: LogLevel,
+        /// PEM certificate chain: serve TLS (with --tls-key).
+        #[arg(long, env = "TISSUE_SCAN_TLS_CERT", requires = "tls_key")]
+        tls_cert: Option<PathBuf>,
+        /// PEM private key for --tls-cert.
+        #[arg(long, env = "TISSUE_SCAN_TLS_KEY", requires = "tls_cert")]
+        tls_key: Option<PathBuf>,
+        /// Require `authorization: Bearer TOKEN` on every TissueScan call.
+        #[arg(long, env = "TISSUE_SCAN_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// Testing aid: a reset with this seed panics inside its session.
+        #[arg(long, hide = true)]
+        panic_on_seed: Option<u64>,
+    },
+    /// Measure step() throughput with RGB-D rendering, in-process or over gRPC.
     Bench {
         /// Wrist image side; default: both 96 and 240.
         #[arg(long)]
         size: Option<u32>,
-        /// Steps to time per size.
-        #[arg(long, default_value_t = 2000)]
+        /// Steps to time per session.
+        #[arg(long, default_value_t = 1000)]
         steps: usize,
+        /// inproc, or over gRPC to a server started on loopback: unary or stream.
+        #[arg(long, value_enum, default_value = "inproc")]
+        wire: Wire,
+        /// Concurrent sessions.
+        #[arg(long, default_value_t = 1)]
+        sessions: usize,
         /// One JSON object per line instead of a table.
         #[arg(long)]
         json: bool,
@@ -122,7 +164,7 @@ fn quiet_headless_vulkan() {
     }
 }
 
-fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
+fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     match cli.command {
         Command::Assets { out } => {
             for name in TISSUE_NAMES {
@@ -184,18 +226,32 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             write_rgb_png(&out.join("overview.png"), w as usize, h as usize, &rgb)?;
             println!("{} ({:?}): wrote wrist_rgb.png, wrist_depth.png, wrist_depth_view.png, overview.png to {}", gpu.adapter().name, gpu.adapter().backend, out.display());
         }
-        Command::Bench { size, steps, json, backend } => {
-            let library = Arc::new(TissueLibrary::load_default()?);
-            let gpu = GpuContext::new(&library, backend.as_deref())?;
-            if !json {
-                println!("adapter: {} ({:?}, {:?})", gpu.adapter().name, gpu.adapter().backend, gpu.adapter().device_type);
+        Command::Serve { addr, max_sessions, idle_timeout, workers, backend, log_level, tls_cert, tls_key, token, panic_on_seed } => {
+            let config = ServerConfig {
+                address: addr,
+                service: ServiceOptions { max_sessions, idle_timeout: Duration::from_secs_f64(idle_timeout.max(0.001)), panic_on_seed },
+                backend,
+                tls: tls_cert.zip(tls_key),
+                token,
+                log_level,
+            };
+            let mut runtime = tokio::runtime::Builder::new_multi_thread();
+            if let Some(n) = workers {
+                runtime.worker_threads(n.max(1));
             }
+            let runtime = runtime.max_blocking_threads(max_sessions.max(1) + 4).enable_all().build()?;
+            runtime.block_on(serve(config, termination_signal(), |a| {
+                // One machine-readable line on stdout, for launchers that asked for port 0.
+                println!("listening on {a}");
+            }))?;
+        }
+        Command::Bench { size, steps, wire, sessions, json, backend } => {
             for size in size.map_or(vec![96, 240], |s| vec![s]) {
-                let r = bench_inproc(library.clone(), gpu.clone(), size, steps)?;
+                let r = bench::run(wire, sessions, size, steps, backend.clone())?;
                 if json {
                     println!("{}", serde_json::to_string(&r)?);
                 } else {
-                    println!("{0}x{0} RGB-D, in-process: {1:.0} steps/s over {2} steps", r.size, r.steps_per_s, r.steps);
+                    println!("{0}x{0} RGB-D, {1:?}, {2} session(s): {3:.0} steps/s over {4} steps", r.size, r.wire, r.sessions, r.steps_per_s, r.steps);
                 }
             }
         }

@@ -52,7 +52,7 @@ fn step_is_limited_to_max_step_and_to_the_workspace_box() {
     assert!(!r.info.clamped);
     assert_eq!(r.observation.position, target);
     // Below the table: z stops at the box floor (z = 0).
-    let ws = env.workspace().unwrap();
+    let ws = env.workspace();
     for _ in 0..20 {
         let p = env.path().unwrap().last().unwrap().to_array();
         env.step(&[p[0], p[1], -1.0]).unwrap();

@@ -94,7 +94,7 @@ impl TissueLibrary {
     pub fn default_dir() -> PathBuf {
         std::env::var_os("TISSUE_SCAN_ASSETS")
             .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/tissues"))
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/tissues"))
     }
 
     /// Loads all five tissues from `dir` (`NAME.ply` and `NAME.png` each).

@@ -136,6 +136,8 @@ pub struct EnvConfig {
     /// Seed of the first episode when `reset` is given none; later unseeded resets continue
     /// from it. `None` seeds from 0.
     pub seed: Option<u64>,
+    /// Strength of the training image augmentations of the wrist RGB, 0 (off) to 1.
+    pub augmentation: f32,
 }
 
 impl Default for EnvConfig {
@@ -149,6 +151,7 @@ impl Default for EnvConfig {
             image_size: 240,
             depth: true,
             seed: None,
+            augmentation: 0.0,
         }
     }
 }
@@ -161,6 +164,9 @@ impl EnvConfig {
         }
         if !(self.max_step.is_finite() && self.max_step > 0.0 && self.max_step <= 0.1) {
             return Err(EnvError::option("max_step", format!("{} m is outside (0, 0.1]", self.max_step)));
+        }
+        if !(0.0..=1.0).contains(&self.augmentation) {
+            return Err(EnvError::option("augmentation", format!("strength {} is outside [0, 1]", self.augmentation)));
         }
         if self.max_episode_steps == Some(0) {
             return Err(EnvError::option("max_episode_steps", "must be at least 1"));
@@ -251,13 +257,28 @@ pub struct Workspace {
     pub max: Vec3,
 }
 
+impl Workspace {
+    /// The box around all five tissues with room for dynamic shifts, from the table (z = 0)
+    /// to well above the highest tissue.
+    pub fn around(library: &TissueLibrary) -> Self {
+        let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+        for i in 0..TISSUE_NAMES.len() {
+            let (a, b) = library.by_index(i).mesh.bounds();
+            (lo, hi) = (lo.min(Vec3::from_array(a)), hi.max(Vec3::from_array(b)));
+        }
+        Workspace {
+            min: Vec3::new(lo.x - WORKSPACE_MARGIN, lo.y - WORKSPACE_MARGIN, 0.0),
+            max: Vec3::new(hi.x + WORKSPACE_MARGIN, hi.y + WORKSPACE_MARGIN, hi.z + WORKSPACE_HEADROOM),
+        }
+    }
+}
+
 struct Episode {
     seed: u64,
     tissue_index: usize,
     scene: Scene,
     region: TargetRegion,
     metric: EpisodeMetric,
-    workspace: Workspace,
     tip: Vec3,
     path: Vec<Vec3>,
     steps: u32,
@@ -272,6 +293,7 @@ pub struct TissueScanEnv {
     library: Arc<TissueLibrary>,
     camera: PinholeCamera,
     seeds: Rng,
+    workspace: Workspace,
     episode: Option<Episode>,
     renderer: Option<EnvRenderer>,
 }
@@ -281,7 +303,8 @@ impl TissueScanEnv {
     pub fn new(config: EnvConfig, library: Arc<TissueLibrary>) -> Result<Self, EnvError> {
         config.validate()?;
         let seeds = Rng::new(config.seed.unwrap_or(0));
-        Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, episode: None, renderer: None })
+        let workspace = Workspace::around(&library);
+        Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, workspace, episode: None, renderer: None })
     }
 
     /// Adds wrist images to every observation and enables [`TissueScanEnv::render_overview`],
@@ -334,18 +357,12 @@ impl TissueScanEnv {
         if let Some(renderer) = &mut self.renderer {
             renderer.begin_episode(tissue_index, scene.pose(), &region);
         }
-        let (lo, hi) = tissue.mesh.bounds();
-        let workspace = Workspace {
-            min: Vec3::new(lo[0] - WORKSPACE_MARGIN, lo[1] - WORKSPACE_MARGIN, 0.0),
-            max: Vec3::new(hi[0] + WORKSPACE_MARGIN, hi[1] + WORKSPACE_MARGIN, hi[2] + WORKSPACE_HEADROOM),
-        };
         self.episode = Some(Episode {
             seed,
             tissue_index,
             scene,
             region,
             metric: EpisodeMetric::new(points),
-            workspace,
             tip,
             path: vec![tip],
             steps: 0,
@@ -354,7 +371,7 @@ impl TissueScanEnv {
             expert,
         });
         let episode = self.episode.as_ref().unwrap();
-        let observation = observe(episode, self.renderer.as_mut(), self.config.depth)?;
+        let observation = observe(episode, self.renderer.as_mut(), &self.config)?;
         Ok((observation, episode.info(false, false, 0.0, (0.0, 0.0))))
     }
 
@@ -398,7 +415,7 @@ impl TissueScanEnv {
             return Err(EnvError::EpisodeEnded);
         }
         let target = parse_action(action)?;
-        let (tip, clamped) = clamp_motion(episode.tip, target, max_step, &episode.workspace);
+        let (tip, clamped) = clamp_motion(episode.tip, target, max_step, &self.workspace);
         episode.tip = tip;
         episode.scene.set_probe(tip);
         episode.path.push(tip);
@@ -424,7 +441,7 @@ impl TissueScanEnv {
         let (terminated, truncated) = (false, episode.steps >= horizon);
         episode.ended = truncated;
         let info = episode.info(clamped, shifted, e_mm, terms);
-        let observation = observe(episode, self.renderer.as_mut(), self.config.depth)?;
+        let observation = observe(episode, self.renderer.as_mut(), &self.config)?;
         Ok(StepResult { observation, reward: terms.0 + terms.1, terminated, truncated, info })
     }
 
@@ -476,9 +493,10 @@ impl TissueScanEnv {
         Ok(&self.current()?.path)
     }
 
-    /// The workspace box of the current episode.
-    pub fn workspace(&self) -> Result<Workspace, EnvError> {
-        Ok(self.current()?.workspace)
+    /// The box the tip is kept in: the same for every episode and tissue, so that an action
+    /// space can be built once.
+    pub fn workspace(&self) -> Workspace {
+        self.workspace
     }
 }
 
@@ -507,8 +525,13 @@ impl Episode {
 }
 
 /// The observation of `episode`'s current state, rendered if there is a renderer.
-fn observe(episode: &Episode, renderer: Option<&mut EnvRenderer>, depth: bool) -> Result<Observation, EnvError> {
-    let images = renderer.map(|r| r.wrist(episode.tip, depth)).transpose()?;
+fn observe(episode: &Episode, renderer: Option<&mut EnvRenderer>, config: &EnvConfig) -> Result<Observation, EnvError> {
+    let mut images = renderer.map(|r| r.wrist(episode.tip, config.depth)).transpose()?;
+    if let Some(img) = images.as_mut().filter(|_| config.augmentation > 0.0) {
+        // Seeded by episode and step: the same episode is augmented the same way.
+        let mut rng = Rng::new(episode.seed ^ (episode.steps as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        crate::augment::augment(&mut img.rgb, img.size as usize, config.augmentation, &mut rng);
+    }
     Ok(Observation { position: episode.tip.to_array(), images })
 }
 

@@ -1,0 +1,215 @@
+//! The one boundary between the wire (`tissuescan.v1` protobuf types) and the domain types of
+//! the simulation core, both directions, and the one table from domain errors to status codes.
+
+use std::collections::HashMap;
+use tissue_scan::env::Workspace;
+use tissue_scan::{EnvConfig, EnvError, Observation, StepInfo, StepResult, TISSUE_NAMES, TissueChoice, WristImages};
+use tissuescan_proto::v1 as pb;
+use tonic::{Code, Status};
+
+/// Observation field names, as in the spec.
+pub const RGB: &str = "rgb";
+/// Depth field name.
+pub const DEPTH: &str = "depth";
+/// Tip position field name.
+pub const POSITION: &str = "position";
+/// The overview camera's frame rate for `render_fps` (the paper recorded at 4 Hz).
+pub const RENDER_FPS: f64 = 4.0;
+
+/// Every domain error has exactly one status code.
+pub fn status(e: EnvError) -> Status {
+    let code = match &e {
+        EnvError::InvalidOption { .. } | EnvError::InvalidAction(_) => Code::InvalidArgument,
+        EnvError::NotReset | EnvError::EpisodeEnded => Code::FailedPrecondition,
+        EnvError::Asset { .. } | EnvError::Render(_) | EnvError::RegionGeneration(_) => Code::Internal,
+    };
+    Status::new(code, e.to_string())
+}
+
+/// The domain configuration of a wire config; proto3 zero values mean "default".
+pub fn env_config(c: &pb::EnvConfig) -> Result<EnvConfig, Status> {
+    let defaults = EnvConfig::default();
+    let config = EnvConfig {
+        task: if c.task.is_empty() { defaults.task } else { c.task.parse().map_err(status)? },
+        tissue: if c.tissue.is_empty() { defaults.tissue } else { c.tissue.parse().map_err(status)? },
+        dynamic: c.dynamic,
+        max_episode_steps: (c.max_episode_steps > 0).then_some(c.max_episode_steps),
+        max_step: if c.max_step == 0.0 { defaults.max_step } else { c.max_step },
+        image_size: if c.image_size == 0 { defaults.image_size } else { c.image_size },
+        depth: c.depth.unwrap_or(defaults.depth),
+        seed: c.seed,
+        augmentation: c.augmentation.as_ref().map_or(0.0, |a| a.strength),
+    };
+    config.validate().map_err(status)?;
+    Ok(config)
+}
+
+/// The wire form of an effective configuration (every default filled in).
+pub fn pb_config(c: &EnvConfig) -> pb::EnvConfig {
+    pb::EnvConfig {
+        task: c.task.name().into(),
+        tissue: c.tissue.name().into(),
+        image_size: c.image_size,
+        depth: Some(c.depth),
+        dynamic: c.dynamic,
+        max_episode_steps: c.episode_steps(),
+        max_step: c.max_step,
+        seed: c.seed,
+        augmentation: Some(pb::Augmentation { strength: c.augmentation }),
+    }
+}
+
+fn field(name: &str, dtype: pb::Dtype, shape: &[i64], low: Vec<f64>, high: Vec<f64>, description: &str) -> pb::TensorSpec {
+    pb::TensorSpec { name: name.into(), dtype: dtype as i32, shape: shape.to_vec(), low, high, description: description.into() }
+}
+
+/// The spec of an environment: every observation field and the action, with bounds.
+pub fn spec(env_id: &str, config: &EnvConfig, workspace: &Workspace) -> pb::EnvSpec {
+    let n = config.image_size as i64;
+    let (lo, hi) = (workspace.min.to_array().map(f64::from).to_vec(), workspace.max.to_array().map(f64::from).to_vec());
+    let mut observations = vec![field(RGB, pb::Dtype::Uint8, &[n, n, 3], vec![0.0], vec![255.0], "wrist camera RGB")];
+    if config.depth {
+        let about = "wrist depth along the optical axis (m); 0 = no surface or outside 7-30 cm";
+        observations.push(field(DEPTH, pb::Dtype::Float32, &[n, n, 1], vec![0.0], vec![f64::INFINITY], about));
+    }
+    observations.push(field(POSITION, pb::Dtype::Float32, &[3], lo.clone(), hi.clone(), "probe tip (m, world frame)"));
+    let (w, h) = tissue_scan::render::OVERVIEW_SIZE;
+    pb::EnvSpec {
+        env_id: env_id.into(),
+        config: Some(pb_config(config)),
+        observations,
+        action: Some(field("action", pb::Dtype::Float32, &[3], lo, hi, "next tip position (m, world frame)")),
+        max_episode_steps: config.episode_steps(),
+        render_fps: RENDER_FPS,
+        render_width: w,
+        render_height: h,
+    }
+}
+
+/// A float32 tensor.
+pub fn f32_tensor(shape: &[i64], values: &[f32]) -> pb::Tensor {
+    pb::Tensor { dtype: pb::Dtype::Float32 as i32, shape: shape.to_vec(), data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+}
+
+/// A uint8 tensor.
+pub fn u8_tensor(shape: &[i64], values: Vec<u8>) -> pb::Tensor {
+    pb::Tensor { dtype: pb::Dtype::Uint8 as i32, shape: shape.to_vec(), data: values }
+}
+
+/// The observation as named tensors.
+pub fn pb_observation(o: Observation) -> HashMap<String, pb::Tensor> {
+    let mut out = HashMap::from([(POSITION.to_string(), f32_tensor(&[3], &o.position))]);
+    if let Some(img) = o.images {
+        let n = img.size as i64;
+        out.insert(RGB.into(), u8_tensor(&[n, n, 3], img.rgb));
+        if let Some(depth) = img.depth {
+            out.insert(DEPTH.into(), f32_tensor(&[n, n, 1], &depth));
+        }
+    }
+    out
+}
+
+/// The wire form of the step info (and the episode's seed).
+pub fn pb_info(i: &StepInfo, episode_seed: u64) -> pb::Info {
+    pb::Info {
+        step: i.step,
+        tissue: i.tissue.into(),
+        coverage: i.coverage,
+        penalty: i.penalty,
+        score: i.score,
+        e_mm: i.e_mm,
+        mean_e_mm: i.mean_e_mm,
+        covered_points: i.covered_points as u64,
+        total_points: i.total_points as u64,
+        is_success: i.is_success,
+        clamped: i.clamped,
+        in_contact: i.in_contact,
+        tissue_shifted: i.tissue_shifted,
+        reward_coverage: i.reward_coverage,
+        reward_penalty: i.reward_penalty,
+        episode_seed,
+    }
+}
+
+/// The values of a float tensor (float32 or float64), checked against its shape.
+pub fn floats(t: &pb::Tensor, name: &'static str) -> Result<Vec<f32>, Status> {
+    let invalid = |why: String| Status::invalid_argument(format!("invalid `{name}`: {why}"));
+    let count: i64 = t.shape.iter().product();
+    let (size, decode): (usize, fn(&[u8]) -> f32) = match pb::Dtype::try_from(t.dtype) {
+        Ok(pb::Dtype::Float32) => (4, |b| f32::from_le_bytes(b.try_into().unwrap())),
+        Ok(pb::Dtype::Float64) => (8, |b| f64::from_le_bytes(b.try_into().unwrap()) as f32),
+        _ => return Err(invalid(format!("dtype {} is not float32 or float64", t.dtype))),
+    };
+    if t.shape.iter().any(|&d| d < 0) || t.data.len() != count as usize * size {
+        return Err(invalid(format!("{} bytes do not hold shape {:?}", t.data.len(), t.shape)));
+    }
+    Ok(t.data.chunks_exact(size).map(decode).collect())
+}
+
+/// The action carried by a step request: three finite values (the core checks the values).
+pub fn action(t: Option<&pb::Tensor>) -> Result<Vec<f32>, Status> {
+    let t = t.ok_or_else(|| Status::invalid_argument("invalid `action`: missing"))?;
+    let values = floats(t, "action")?;
+    if t.shape != [3] {
+        return Err(Status::invalid_argument(format!("invalid `action`: shape {:?}, expected [3]", t.shape)));
+    }
+    Ok(values)
+}
+
+/// The tissue override of reset options ("" = none).
+pub fn reset_tissue(o: Option<&pb::ResetOptions>) -> Result<Option<TissueChoice>, Status> {
+    match o.map(|o| o.tissue.as_str()) {
+        None | Some("") => Ok(None),
+        Some(name) => name.parse().map(Some).map_err(status),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Wire to domain, for the client.
+
+/// A domain observation from named tensors.
+pub fn observation(mut m: HashMap<String, pb::Tensor>) -> Result<Observation, Status> {
+    let position = m.get(POSITION).map(|t| floats(t, "position")).transpose()?.unwrap_or_default();
+    let position: [f32; 3] = position.try_into().map_err(|_| Status::internal("observation without a 3-D position"))?;
+    let images = match m.remove(RGB) {
+        Some(rgb) => {
+            let size = rgb.shape.first().copied().unwrap_or(0) as u32;
+            let depth = m.get(DEPTH).map(|t| floats(t, "depth")).transpose()?;
+            Some(WristImages { size, rgb: rgb.data, depth })
+        }
+        None => None,
+    };
+    Ok(Observation { position, images })
+}
+
+/// A domain step info from the wire (the tissue name is one of the five).
+pub fn step_info(i: &pb::Info) -> StepInfo {
+    StepInfo {
+        step: i.step,
+        tissue: TISSUE_NAMES.iter().find(|n| **n == i.tissue).copied().unwrap_or("unknown"),
+        coverage: i.coverage,
+        penalty: i.penalty,
+        score: i.score,
+        e_mm: i.e_mm,
+        mean_e_mm: i.mean_e_mm,
+        covered_points: i.covered_points as usize,
+        total_points: i.total_points as usize,
+        is_success: i.is_success,
+        clamped: i.clamped,
+        in_contact: i.in_contact,
+        tissue_shifted: i.tissue_shifted,
+        reward_coverage: i.reward_coverage,
+        reward_penalty: i.reward_penalty,
+    }
+}
+
+/// A domain step result from the wire.
+pub fn step_result(r: pb::StepResponse) -> Result<StepResult, Status> {
+    Ok(StepResult {
+        info: step_info(&r.info.unwrap_or_default()),
+        observation: observation(r.observation)?,
+        reward: r.reward,
+        terminated: r.terminated,
+        truncated: r.truncated,
+    })
+}

@@ -1,0 +1,161 @@
+//! Running the service: TCP (optionally TLS) on an address, bearer-token check, message size
+//! limits, health and reflection, idle-session reaping and graceful shutdown.
+
+use crate::service::{ServiceOptions, Sessions, TissueScanService};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+use tissue_scan::{GpuContext, TissueLibrary};
+use tissuescan_proto::v1::tissue_scan_server::TissueScanServer;
+use tonic::transport::server::TcpIncoming;
+use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic::{Request, Status};
+
+/// Largest request the server accepts (requests are small; images only flow back).
+pub const MAX_REQUEST_BYTES: usize = 1 << 20;
+/// Largest response it sends: a 1024 x 1024 RGB-D observation fits.
+pub const MAX_RESPONSE_BYTES: usize = 16 << 20;
+/// How long a shutdown waits for open connections to finish.
+pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+/// HTTP/2 flow-control window (stream and connection), both sides.
+pub const HTTP2_WINDOW: u32 = 16 << 20;
+
+/// Everything `tissue-scan serve` configures.
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    /// Address to listen on; port 0 picks a free one (the bound address is reported).
+    pub address: SocketAddr,
+    /// Limits of the session table.
+    pub service: ServiceOptions,
+    /// wgpu backend list, or `None` for `$WGPU_BACKEND` / any.
+    pub backend: Option<String>,
+    /// PEM certificate chain and private key: serve TLS.
+    pub tls: Option<(PathBuf, PathBuf)>,
+    /// Required bearer token (`authorization: Bearer TOKEN`) for the TissueScan service.
+    pub token: Option<String>,
+    /// Print one line per event at or above this level: error, warn, info, debug.
+    pub log_level: LogLevel,
+}
+
+/// Log verbosity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum)]
+pub enum LogLevel {
+    /// Errors only.
+    Error,
+    /// Also warnings.
+    Warn,
+    /// Also start-up, shutdown and session reaping.
+    Info,
+    /// Everything.
+    Debug,
+}
+
+/// Serves until `shutdown` resolves, then drains in-flight requests for at most
+/// [`SHUTDOWN_GRACE`] (clients may keep idle connections open). Calls `on_bound` with the bound
+/// address before accepting connections.
+pub async fn serve(
+    config: ServerConfig,
+    shutdown: impl std::future::Future<Output = ()> + Send,
+    on_bound: impl FnOnce(SocketAddr),
+) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let log = |level: LogLevel, message: &str| {
+        if level <= config.log_level {
+            eprintln!("tissue-scan serve [{level:?}] {message}");
+        }
+    };
+    let library = Arc::new(TissueLibrary::load_default()?);
+    let gpu = GpuContext::new(&library, config.backend.as_deref())?;
+    log(LogLevel::Info, &format!("renderer: {} ({:?})", gpu.adapter().name, gpu.adapter().backend));
+    let sessions = Sessions::new(library, gpu, config.service.clone());
+
+    let token = config.token.clone().map(|t| format!("Bearer {t}"));
+    let check_token = move |request: Request<()>| -> Result<Request<()>, Status> {
+        match &token {
+            None => Ok(request),
+            Some(expected) => match request.metadata().get("authorization") {
+                Some(v) if v.as_bytes() == expected.as_bytes() => Ok(request),
+                Some(_) => Err(Status::unauthenticated("wrong bearer token")),
+                None => Err(Status::unauthenticated("missing `authorization: Bearer <token>` metadata")),
+            },
+        }
+    };
+    let service = TissueScanServer::new(TissueScanService::new(sessions.clone()))
+        .max_decoding_message_size(MAX_REQUEST_BYTES)
+        .max_encoding_message_size(MAX_RESPONSE_BYTES);
+    let service = tonic::service::interceptor::InterceptedService::new(service, check_token);
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<TissueScanServer<TissueScanService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(tissuescan_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+
+    let reaper = {
+        let sessions = sessions.clone();
+        let period = (config.service.idle_timeout / 4).clamp(Duration::from_millis(100), Duration::from_secs(10));
+        let verbose = LogLevel::Info <= config.log_level;
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            loop {
+                tick.tick().await;
+                let closed = sessions.reap_idle();
+                if closed > 0 && verbose {
+                    eprintln!("tissue-scan serve [Info] closed {closed} idle session(s)");
+                }
+            }
+        })
+    };
+
+    // Wide HTTP/2 windows: an observation is ~0.4 MB at 240 px, and the default 64 KiB window
+    // would cost several round trips per step.
+    let mut builder = Server::builder()
+        .initial_stream_window_size(HTTP2_WINDOW)
+        .initial_connection_window_size(HTTP2_WINDOW)
+        .tcp_nodelay(true);
+    if let Some((cert, key)) = &config.tls {
+        let identity = Identity::from_pem(std::fs::read(cert)?, std::fs::read(key)?);
+        builder = builder.tls_config(ServerTlsConfig::new().identity(identity))?;
+    }
+    let listener = tokio::net::TcpListener::bind(config.address).await?;
+    let bound = listener.local_addr()?;
+    log(LogLevel::Info, &format!("listening on {bound}{}", if config.tls.is_some() { " (TLS)" } else { "" }));
+    on_bound(bound);
+    let stopping = std::sync::Arc::new(tokio::sync::Notify::new());
+    let signal = {
+        let stopping = stopping.clone();
+        async move {
+            shutdown.await;
+            stopping.notify_waiters();
+        }
+    };
+    let serving = builder
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal);
+    let grace = async {
+        stopping.notified().await;
+        tokio::time::sleep(SHUTDOWN_GRACE).await;
+    };
+    let result = tokio::select! {
+        r = serving => r,
+        _ = grace => {
+            log(LogLevel::Info, "connections still open after the grace period; stopping anyway");
+            Ok(())
+        }
+    };
+    reaper.abort();
+    log(LogLevel::Info, "shut down");
+    Ok(result?)
+}
+
+/// Resolves on SIGINT or SIGTERM.
+pub async fn termination_signal() {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}

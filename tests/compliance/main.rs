@@ -1,0 +1,337 @@
+//! Compliance suite: the real `tissue-scan serve` binary on a free loopback port, driven over
+//! real gRPC. Every server build must pass it: every RPC and error code, determinism over the
+//! wire, the streaming session, health and reflection, TLS with a token, idle reclaim, session
+//! limits, crash isolation, many concurrent clients with flat memory, and graceful shutdown.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+use tissue_scan_server::client::{ClientOptions, EnvClient};
+use tissuescan_proto::v1 as pb;
+use tonic::Code;
+
+/// A server process, killed when dropped (`child` is `None` for the shared server, whose
+/// process belongs to a thread that never ends).
+struct Server {
+    child: Option<Child>,
+    address: String,
+}
+
+impl Server {
+    fn start(extra: &[&str]) -> Server {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_tissue-scan"));
+        command.args(["serve", "--addr", "127.0.0.1:0", "--log-level", "warn"]).args(extra).stdout(Stdio::piped());
+        // The shared server lives in a static that is never dropped: have the kernel stop the
+        // server when the test process exits.
+        // SAFETY: prctl is async-signal-safe and touches only the child.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            command.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        let mut child = command.spawn().expect("start tissue-scan serve");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let address = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected first line {line:?}")).to_string();
+        Server { child: Some(child), address }
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.as_ref().expect("an owned server").id()
+    }
+
+    fn client(&self) -> EnvClient {
+        EnvClient::connect(&self.address, ClientOptions::default()).unwrap()
+    }
+
+    fn streaming_client(&self) -> EnvClient {
+        EnvClient::connect(&self.address, ClientOptions { streaming: true, ..ClientOptions::default() }).unwrap()
+    }
+
+    /// Resident memory of the server process, KiB.
+    fn rss_kib(&self) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).unwrap();
+        status.lines().find_map(|l| l.strip_prefix("VmRSS:")).unwrap().trim().trim_end_matches(" kB").parse().unwrap()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(child) = &mut self.child {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// One server for the tests that need no special flags. It is started from a thread that never
+/// ends, because the kernel's parent-death signal follows the thread that spawned the child.
+fn shared() -> &'static Server {
+    static SERVER: OnceLock<Server> = OnceLock::new();
+    SERVER.get_or_init(|| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let server = Server::start(&[]);
+            tx.send(server.address.clone()).unwrap();
+            loop {
+                std::thread::park();
+            }
+        });
+        Server { child: None, address: rx.recv().unwrap() }
+    })
+}
+
+fn config(task: &str, tissue: &str, size: u32) -> pb::EnvConfig {
+    pb::EnvConfig { task: task.into(), tissue: tissue.into(), image_size: size, ..Default::default() }
+}
+
+fn code<T: std::fmt::Debug>(r: Result<T, tonic::Status>) -> (Code, String) {
+    let e = r.expect_err("expected an error");
+    (e.code(), e.message().to_string())
+}
+
+#[test]
+fn every_rpc_answers_with_a_spec_driven_shape() {
+    let mut c = shared().client();
+    let tissues = c.list_tissues().unwrap();
+    assert_eq!(tissues.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(), tissue_scan::TISSUE_NAMES);
+    assert!(tissues.iter().all(|t| (10_000..=30_000).contains(&t.triangles) && t.size.len() == 3));
+
+    let spec = c.create_env(config("raster", "all", 96)).unwrap();
+    assert_eq!(spec.max_episode_steps, 150);
+    assert_eq!(c.spec(&spec.env_id).unwrap(), spec);
+    let field = |name: &str| spec.observations.iter().find(|f| f.name == name).unwrap_or_else(|| panic!("no {name}")).clone();
+    assert_eq!((field("rgb").shape, field("rgb").dtype), (vec![96, 96, 3], pb::Dtype::Uint8 as i32));
+    assert_eq!((field("depth").shape, field("depth").dtype), (vec![96, 96, 1], pb::Dtype::Float32 as i32));
+    assert_eq!(field("position").shape, vec![3]);
+    let action = spec.action.clone().unwrap();
+    assert_eq!((action.shape, action.low.len(), action.high.len()), (vec![3], 3, 3));
+    assert!(action.low.iter().zip(&action.high).all(|(l, h)| l < h));
+
+    let (obs, info, seed) = c.reset(&spec.env_id, Some(3), None).unwrap();
+    assert_eq!(seed, 3);
+    let images = obs.images.unwrap();
+    assert_eq!((images.rgb.len(), images.depth.unwrap().len()), (96 * 96 * 3, 96 * 96));
+    assert!((0..3).all(|i| (action.low[i]..=action.high[i]).contains(&(obs.position[i] as f64))));
+    assert_eq!((info.step, info.score), (0, 0.0));
+    let a = c.expert_action(&spec.env_id).unwrap();
+    let r = c.step(&spec.env_id, a).unwrap();
+    assert_eq!(r.info.step, 1);
+    assert!(!r.terminated && !r.truncated);
+    let (rgb, w, h) = c.render(&spec.env_id).unwrap();
+    assert_eq!((w, h, rgb.len()), (spec.render_width, spec.render_height, (w * h * 3) as usize));
+    c.close_env(&spec.env_id).unwrap();
+    assert_eq!(code(c.step(&spec.env_id, a)).0, Code::NotFound);
+}
+
+#[test]
+fn every_error_has_its_code_and_names_the_field() {
+    let mut c = shared().client();
+    assert_eq!(code(c.reset("env-0-nope", None, None)).0, Code::NotFound);
+    for (bad, field) in [
+        (config("spiral", "liver", 96), "task"),
+        (config("contour", "heart", 96), "tissue"),
+        (config("contour", "liver", 5000), "image_size"),
+        (pb::EnvConfig { max_step: -1.0, ..config("contour", "liver", 96) }, "max_step"),
+        (pb::EnvConfig { augmentation: Some(pb::Augmentation { strength: 3.0 }), ..config("contour", "liver", 96) }, "augmentation"),
+    ] {
+        let (code, message) = code(c.create_env(bad));
+        assert_eq!(code, Code::InvalidArgument, "{message}");
+        assert!(message.contains(field), "{message} should name {field}");
+    }
+    let env = c.create_env(pb::EnvConfig { max_episode_steps: 2, ..config("contour", "liver", 96) }).unwrap().env_id;
+    assert_eq!(code(c.step(&env, [0.0, 0.0, 0.1])).0, Code::FailedPrecondition);
+    let (obs, _, _) = c.reset(&env, Some(1), None).unwrap();
+    let p = obs.position;
+    let (nan_code, message) = code(c.step(&env, [f32::NAN, p[1], p[2]]));
+    assert_eq!(nan_code, Code::InvalidArgument);
+    assert!(message.contains("action"), "{message}");
+    assert_eq!(code(c.reset(&env, None, Some("heart"))).0, Code::InvalidArgument);
+    c.reset(&env, Some(1), None).unwrap();
+    c.step(&env, p).unwrap();
+    assert!(c.step(&env, p).unwrap().truncated);
+    assert_eq!(code(c.step(&env, p)).0, Code::FailedPrecondition);
+
+    // Raw requests: a wrong-length action, and a request over the size limit.
+    c.reset(&env, Some(1), None).unwrap();
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let mut raw = pb::tissue_scan_client::TissueScanClient::connect(format!("http://{}", shared().address)).await.unwrap();
+        let short = pb::StepRequest { env_id: env.clone(), action: Some(tissue_scan_server::convert::f32_tensor(&[2], &[0.0, 0.1])) };
+        let e = raw.step(short).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument);
+        assert!(e.message().contains("action"), "{}", e.message());
+        let huge = pb::StepRequest { env_id: env.clone(), action: Some(pb::Tensor { dtype: 2, shape: vec![3], data: vec![0; 4 << 20] }) };
+        let e = raw.step(huge).await.unwrap_err();
+        assert!(matches!(e.code(), Code::OutOfRange | Code::ResourceExhausted), "{e:?}");
+    });
+    // The session survived all of it.
+    c.reset(&env, Some(1), None).unwrap();
+    c.close_env(&env).unwrap();
+}
+
+#[test]
+fn same_seed_gives_identical_episodes_over_the_wire() {
+    let (mut a, mut b) = (shared().client(), shared().streaming_client());
+    let ea = a.create_env(config("raster", "all", 96)).unwrap().env_id;
+    let eb = b.create_env(config("raster", "all", 96)).unwrap().env_id;
+    let (oa, ia, _) = a.reset(&ea, Some(42), None).unwrap();
+    let (ob, ib, _) = b.reset(&eb, Some(42), None).unwrap();
+    assert_eq!((oa, ia), (ob, ib));
+    for _ in 0..30 {
+        let (xa, xb) = (a.expert_action(&ea).unwrap(), b.expert_action(&eb).unwrap());
+        assert_eq!(xa, xb);
+        let (ra, rb) = (a.step(&ea, xa).unwrap(), b.step(&eb, xb).unwrap());
+        assert_eq!(ra, rb);
+    }
+    let (other, _, _) = a.reset(&ea, Some(43), None).unwrap();
+    assert_ne!(other.position, b.reset(&eb, Some(42), None).unwrap().0.position);
+}
+
+#[test]
+fn streaming_session_answers_in_order_survives_errors_and_cleans_up() {
+    let mut s = shared().streaming_client();
+    let env = s.create_env(config("contour", "kidney", 96)).unwrap().env_id;
+    s.reset(&env, Some(5), None).unwrap();
+    assert_eq!(code(s.step("env-0-missing", [0.0; 3])).0, Code::NotFound);
+    for _ in 0..5 {
+        let a = s.expert_action(&env).unwrap();
+        s.step(&env, a).unwrap();
+    }
+    drop(s);
+    // Environments created on a stream close with it.
+    let mut c = shared().client();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while c.spec(&env).is_ok() {
+        assert!(Instant::now() < deadline, "stream's environment still open");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(code(c.spec(&env)).0, Code::NotFound);
+}
+
+#[test]
+fn health_and_reflection_answer_stock_clients() {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", shared().address)).unwrap().connect().await.unwrap();
+        let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+        for service in ["", "tissuescan.v1.TissueScan"] {
+            let r = health.check(tonic_health::pb::HealthCheckRequest { service: service.into() }).await.unwrap().into_inner();
+            assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32, "{service:?}");
+        }
+        use tonic_reflection::pb::v1::{ServerReflectionRequest, server_reflection_client::ServerReflectionClient, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse};
+        let mut reflection = ServerReflectionClient::new(channel);
+        let request = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+        let mut responses = reflection.server_reflection_info(tokio_stream::iter([request])).await.unwrap().into_inner();
+        let Some(MessageResponse::ListServicesResponse(list)) = responses.message().await.unwrap().unwrap().message_response else { panic!("no service list") };
+        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        assert!(names.contains(&"tissuescan.v1.TissueScan".to_string()) && names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
+    });
+}
+
+fn certs() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/compliance/certs")
+}
+
+#[test]
+fn tls_with_a_bearer_token() {
+    let (cert, key) = (certs().join("server.crt"), certs().join("server.key"));
+    let server = Server::start(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--token", "s3cret"]);
+    let tls = |token: Option<&str>| ClientOptions { tls_ca: Some(certs().join("ca.crt")), token: token.map(String::from), ..ClientOptions::default() };
+    let mut good = EnvClient::connect(&server.address, tls(Some("s3cret"))).unwrap();
+    let env = good.create_env(config("contour", "liver", 96)).unwrap().env_id;
+    good.reset(&env, Some(1), None).unwrap();
+    for token in [None, Some("wrong")] {
+        let mut c = EnvClient::connect(&server.address, tls(token)).unwrap();
+        assert_eq!(code(c.list_tissues()).0, Code::Unauthenticated, "token {token:?}");
+    }
+    // Plain text cannot talk to the TLS port.
+    let plain = EnvClient::connect(&server.address, ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() });
+    assert!(plain.and_then(|mut c| c.list_tissues()).is_err());
+}
+
+#[test]
+fn idle_sessions_are_reclaimed() {
+    let server = Server::start(&["--idle-timeout", "1"]);
+    let mut c = server.client();
+    let env = c.create_env(config("contour", "liver", 96)).unwrap().env_id;
+    c.reset(&env, Some(1), None).unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    assert_eq!(code(c.reset(&env, Some(1), None)).0, Code::NotFound);
+}
+
+#[test]
+fn session_limit_and_crash_isolation() {
+    let server = Server::start(&["--max-sessions", "2", "--panic-on-seed", "13"]);
+    let mut c = server.client();
+    let a = c.create_env(config("contour", "liver", 96)).unwrap().env_id;
+    let b = c.create_env(config("contour", "liver", 96)).unwrap().env_id;
+    assert_eq!(code(c.create_env(config("contour", "liver", 96))).0, Code::ResourceExhausted);
+    // A panic inside session a's reset: a is closed, the server and b carry on.
+    let (crash, message) = code(c.reset(&a, Some(13), None));
+    assert_eq!(crash, Code::Internal, "{message}");
+    assert_eq!(code(c.reset(&a, Some(1), None)).0, Code::NotFound);
+    c.reset(&b, Some(1), None).unwrap();
+    let x = c.expert_action(&b).unwrap();
+    c.step(&b, x).unwrap();
+    c.create_env(config("contour", "liver", 96)).unwrap();
+}
+
+#[test]
+fn many_concurrent_clients_succeed_with_flat_memory() {
+    let server = Server::start(&[]);
+    let clients = 32;
+    let run = |steps: usize| {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..clients)
+                .map(|i| {
+                    let address = server.address.clone();
+                    s.spawn(move || {
+                        let mut c = EnvClient::connect(&address, ClientOptions { streaming: i % 2 == 0, ..ClientOptions::default() }).unwrap();
+                        let env = c.create_env(config("raster", "all", 96)).unwrap().env_id;
+                        c.reset(&env, Some(i as u64), None).unwrap();
+                        for _ in 0..steps {
+                            let a = c.expert_action(&env).unwrap();
+                            if c.step(&env, a).unwrap().truncated {
+                                c.reset(&env, None, None).unwrap();
+                            }
+                        }
+                        c.close_env(&env).unwrap();
+                    })
+                })
+                .collect();
+            for h in handles {
+                h.join().expect("a client failed");
+            }
+        })
+    };
+    run(10); // warm up allocators and the renderer
+    let before = server.rss_kib();
+    let start = Instant::now();
+    run(100);
+    let after = server.rss_kib();
+    println!("{} steps by {clients} clients in {:.1} s; server RSS {before} -> {after} KiB", clients * 100, start.elapsed().as_secs_f64());
+    assert!(after < before + 40 * 1024, "server memory grew from {before} to {after} KiB");
+}
+
+#[test]
+fn sigterm_shuts_down_gracefully() {
+    let mut server = Server::start(&[]);
+    let mut c = server.client();
+    c.create_env(config("contour", "liver", 96)).unwrap();
+    // SAFETY: sending a signal to our own child process.
+    unsafe { libc::kill(server.pid() as i32, libc::SIGTERM) };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(status) = server.child.as_mut().unwrap().try_wait().unwrap() {
+            assert!(status.success(), "exit status {status}");
+            break;
+        }
+        assert!(Instant::now() < deadline, "server did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
