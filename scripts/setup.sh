@@ -22,3 +22,9 @@ mkdir -p "$CARGO_TARGET_DIR"
 cd "$repo"
 cargo build --workspace --locked --bins
 export PATH="$CARGO_TARGET_DIR/debug:$PATH"
+
+# Python: a venv with the gymnasium package (editable) and its test tools.
+if [ ! -x .venv/bin/python ]; then
+  python3 -m venv .venv
+fi
+.venv/bin/pip install -q --disable-pip-version-check -e "./python[test]"

@@ -331,7 +331,8 @@ impl TissueScanEnv {
 
     /// Starts an episode. The same `seed` and options always give the same episode.
     pub fn reset(&mut self, seed: Option<u64>, options: &ResetOptions) -> Result<(Observation, StepInfo), EnvError> {
-        let seed = seed.unwrap_or_else(|| self.seeds.next_u64());
+        // 63-bit, so that the seed fits a signed 64-bit integer in any client.
+        let seed = seed.unwrap_or_else(|| self.seeds.next_u64() >> 1);
         let mut rng = Rng::new(seed);
         let tissue_index = match options.tissue.unwrap_or(self.config.tissue) {
             TissueChoice::Named(i) => i,

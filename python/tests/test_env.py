@@ -1,0 +1,144 @@
+"""TissueScan-v0 through real gymnasium, against real `tissue-scan serve` processes."""
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tissue_scan_gym
+from tissue_scan_gym.env import TissueScanConnectionError, TissueScanEnv, _find_server_binary
+
+SMALL = dict(image_size=32)
+
+
+def server_processes() -> int:
+    """Running `tissue-scan serve` processes started by this test process."""
+    out = subprocess.run(["ps", "-o", "pid=,ppid=,args=", "-e"], capture_output=True, text=True).stdout
+    return sum(1 for line in out.splitlines() if "tissue-scan serve" in line and line.split()[1] == str(os.getpid()))
+
+
+@pytest.mark.parametrize("task", ["contour", "raster"])
+def test_check_env_passes(task):
+    env = gym.make("TissueScan-v0", task=task, render_mode="rgb_array", **SMALL)
+    check_env(env.unwrapped, skip_render_check=False)
+    frame = env.unwrapped.render()
+    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
+    env.close()
+
+
+def test_both_ids_make_the_env_with_spaces_from_the_spec():
+    for env_id in ["TissueScan-v0", "tissue_scan_gym:TissueScan-v0"]:
+        env = gym.make(env_id, task="raster", tissue="all", image_size=48)
+        assert env.spec.max_episode_steps == 150
+        space = env.observation_space
+        assert space["rgb"].shape == (48, 48, 3) and space["rgb"].dtype == np.uint8
+        assert space["depth"].shape == (48, 48, 1) and space["depth"].high.max() == np.inf
+        assert space["position"].shape == (3,) and env.action_space.shape == (3,)
+        obs, info = env.reset(seed=3)
+        assert space.contains(obs)
+        assert {"coverage", "penalty", "score", "e_mm", "reward_coverage", "reward_penalty", "is_success"} <= set(info)
+        env.close()
+    env = gym.make("TissueScan-v0", depth=False, **SMALL)
+    assert "depth" not in env.observation_space.spaces
+    env.close()
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_vector_envs_autoreset(mode):
+    envs = gym.make_vec("TissueScan-v0", num_envs=4, vectorization_mode=mode, task="contour", **SMALL)
+    envs.reset(seed=0)
+    truncations = 0
+    for _ in range(200):
+        obs, rewards, terminated, truncated, infos = envs.step(envs.action_space.sample())
+        assert obs["rgb"].shape == (4, 32, 32, 3) and rewards.shape == (4,)
+        truncations += int(truncated.sum())
+    assert truncations >= 4, "contour episodes (100 steps) must have been truncated and auto-reset"
+    envs.close()
+
+
+def test_same_seed_same_first_observation_and_rewards():
+    a, b = (gym.make("TissueScan-v0", task="raster", **SMALL) for _ in range(2))
+    oa, _ = a.reset(seed=11)
+    ob, _ = b.reset(seed=11)
+    for k in oa:
+        np.testing.assert_array_equal(oa[k], ob[k])
+    action = a.action_space.sample()
+    ra, rb = a.step(action)[1], b.step(action)[1]
+    assert ra == rb
+    a.close()
+    b.close()
+
+
+def test_expert_through_python_scores_like_the_in_process_expert():
+    seed = 4
+    env = gym.make("TissueScan-v0", task="contour", tissue="liver", **SMALL)
+    env.reset(seed=seed)
+    total, info = 0.0, None
+    while True:
+        _, reward, terminated, truncated, info = env.step(env.unwrapped.expert_action())
+        total += reward
+        if terminated or truncated:
+            break
+    env.close()
+    out = subprocess.run(
+        [_find_server_binary(), "expert", "--task", "contour", "--tissue", "liver", "--episodes", "1", "--seed", str(seed), "--json"],
+        capture_output=True, text=True, check=True,
+    )
+    in_process = json.loads(out.stdout)["mean_score"]
+    assert info["score"] == pytest.approx(in_process, abs=1e-9)
+    assert total == pytest.approx(info["score"], abs=1e-6)
+    assert info["score"] > 90
+
+
+def test_bad_inputs_raise_documented_exceptions_and_the_env_survives():
+    env = gym.make("TissueScan-v0", **SMALL)
+    env.reset(seed=1)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.array([np.nan, 0.0, 0.1], dtype=np.float32))
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ValueError, match="tissue"):
+        env.reset(options={"tissue": "heart"})
+    obs, _ = env.reset(seed=1)
+    env.step(obs["position"])
+    env.close()
+    with pytest.raises(ValueError, match="task"):
+        gym.make("TissueScan-v0", task="spiral", **SMALL)
+    assert issubclass(TissueScanConnectionError, RuntimeError)
+    with pytest.raises(TissueScanConnectionError, match="127.0.0.1:9"):
+        TissueScanEnv(address="127.0.0.1:9", timeout=2)
+
+
+def test_close_leaves_no_server_process():
+    before = server_processes()
+    env = gym.make("TissueScan-v0", **SMALL)
+    assert server_processes() == before + 1
+    env.close()
+    assert server_processes() == before
+
+
+def test_render_modes():
+    env = gym.make("TissueScan-v0", render_mode="rgbd_tuple", **SMALL)
+    env.reset(seed=2)
+    rgb, depth = env.render()
+    assert rgb.shape == (32, 32, 3) and depth.shape == (32, 32)
+    env.close()
+    with pytest.raises(ValueError, match="render_mode"):
+        TissueScanEnv(render_mode="human")
+
+
+def test_committed_stubs_match_the_proto():
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+    import generate_stubs
+
+    package = pathlib.Path(tissue_scan_gym.__file__).parent / "_pb"
+    with tempfile.TemporaryDirectory() as tmp:
+        generate_stubs.generate(pathlib.Path(tmp))
+        for name in ["env_pb2.py", "env_pb2_grpc.py"]:
+            assert (pathlib.Path(tmp) / name).read_text() == (package / name).read_text(), f"{name} is stale: run python/generate_stubs.py"
