@@ -6,7 +6,7 @@ use crate::server::{LogLevel, ServerConfig, serve};
 use crate::service::ServiceOptions;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use tissue_scan::{EnvConfig, GpuContext, ResetOptions, TissueLibrary, TissueScanEnv};
+use tissue_scan::{EnvConfig, ResetOptions, TissueLibrary, TissueScanEnv};
 use tissuescan_proto::v1 as pb;
 
 /// How the benchmark reaches the environment.
@@ -52,9 +52,9 @@ pub fn run(wire: Wire, sessions: usize, size: u32, steps: usize, backend: Option
     let elapsed = match wire {
         Wire::Inproc => {
             let library = Arc::new(TissueLibrary::load_default()?);
-            let gpu = GpuContext::new(&library, backend.as_deref())?;
+            let gpus = crate::service::gpu_pool(&library, backend.as_deref())?;
             timed(sessions, |session| {
-                let mut env = TissueScanEnv::new(config(size), library.clone())?.with_renderer(gpu.clone());
+                let mut env = TissueScanEnv::new(config(size), library.clone())?.with_renderer(gpus[session % gpus.len()].clone());
                 let start_all = Instant::now();
                 let (mut start, mut t, mut seed) = (env.reset(Some(session as u64), &ResetOptions::default())?.0.position, 0, session as u64);
                 for _ in 0..steps {

@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
-use tissue_scan::{GpuContext, TissueLibrary};
+use tissue_scan::TissueLibrary;
 use tissuescan_proto::v1::tissue_scan_server::TissueScanServer;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
@@ -65,9 +65,10 @@ pub async fn serve(
         }
     };
     let library = Arc::new(TissueLibrary::load_default()?);
-    let gpu = GpuContext::new(&library, config.backend.as_deref())?;
-    log(LogLevel::Info, &format!("renderer: {} ({:?})", gpu.adapter().name, gpu.adapter().backend));
-    let sessions = Sessions::new(library, gpu, config.service.clone());
+    let gpus = crate::service::gpu_pool(&library, config.backend.as_deref())?;
+    let adapter = gpus[0].adapter();
+    log(LogLevel::Info, &format!("renderer: {} ({:?}), {} device(s)", adapter.name, adapter.backend, gpus.len()));
+    let sessions = Sessions::new(library, gpus, config.service.clone());
 
     let token = config.token.clone().map(|t| format!("Bearer {t}"));
     let check_token = move |request: Request<()>| -> Result<Request<()>, Status> {

@@ -31,10 +31,18 @@ struct Slot {
     last_used: AtomicU64,
 }
 
+/// One GPU device per core, sessions spread over them round-robin: a device has one queue, and
+/// on lavapipe (Vulkan on the CPU) a second device lets two sessions render at once (measured:
+/// 2 sessions 1.0x one session's throughput with one device, 1.24x with two).
+pub fn gpu_pool(library: &TissueLibrary, backend: Option<&str>) -> Result<Vec<Arc<GpuContext>>, EnvError> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
+    (0..n).map(|_| GpuContext::new(library, backend)).collect()
+}
+
 /// Shared state behind the gRPC service.
 pub struct Sessions {
     library: Arc<TissueLibrary>,
-    gpu: Arc<GpuContext>,
+    gpus: Vec<Arc<GpuContext>>,
     options: ServiceOptions,
     sessions: Mutex<HashMap<String, Arc<Slot>>>,
     next_id: AtomicU64,
@@ -42,9 +50,10 @@ pub struct Sessions {
 }
 
 impl Sessions {
-    /// Empty session table over the loaded tissues and GPU.
-    pub fn new(library: Arc<TissueLibrary>, gpu: Arc<GpuContext>, options: ServiceOptions) -> Arc<Self> {
-        Arc::new(Sessions { library, gpu, options, sessions: Mutex::new(HashMap::new()), next_id: AtomicU64::new(1), started: Instant::now() })
+    /// Empty session table over the loaded tissues and a pool of GPU devices (at least one).
+    pub fn new(library: Arc<TissueLibrary>, gpus: Vec<Arc<GpuContext>>, options: ServiceOptions) -> Arc<Self> {
+        assert!(!gpus.is_empty(), "at least one GPU context");
+        Arc::new(Sessions { library, gpus, options, sessions: Mutex::new(HashMap::new()), next_id: AtomicU64::new(1), started: Instant::now() })
     }
 
     fn now_ms(&self) -> u64 {
@@ -111,12 +120,12 @@ impl Sessions {
         if self.len() >= self.options.max_sessions {
             return Err(Status::resource_exhausted(format!("{} sessions are open, the server's maximum", self.options.max_sessions)));
         }
-        let (library, gpu) = (self.library.clone(), self.gpu.clone());
+        let n = self.next_id.fetch_add(1, Ordering::Relaxed);
+        let (library, gpu) = (self.library.clone(), self.gpus[n as usize % self.gpus.len()].clone());
         let env = tokio::task::spawn_blocking(move || TissueScanEnv::new(config, library).map(|e| e.with_renderer(gpu)))
             .await
             .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
             .map_err(convert::status)?;
-        let n = self.next_id.fetch_add(1, Ordering::Relaxed);
         // Unguessable ids: a counter mixed with the clock through SplitMix64.
         let salt = tissue_scan::rng::Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
         let env_id = format!("env-{n}-{salt:016x}");
