@@ -7,30 +7,59 @@ use crate::geom2d;
 use crate::tissue::Tissue;
 use rapier3d::math::Vec3;
 use rapier3d::prelude::{FeatureId, Ray};
-use std::io::{BufReader, BufWriter};
 use std::path::Path;
+
+/// Encodes an 8-bit RGB or 16-bit greyscale image as PNG bytes.
+fn encode_png(width: usize, height: usize, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
+        encoder.set_color(color);
+        encoder.set_depth(depth);
+        // Fast: recording a dataset encodes two images per step.
+        encoder.set_compression(png::Compression::Fast);
+        let mut writer = encoder.write_header().expect("in-memory PNG header");
+        writer.write_image_data(data).expect("image data matches its size");
+    }
+    out
+}
+
+/// PNG bytes of an RGB8 image.
+pub fn encode_rgb_png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
+    encode_png(width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)
+}
+
+/// PNG bytes of a 16-bit greyscale image (e.g. depth in millimetres).
+pub fn encode_gray16_png(width: usize, height: usize, values: &[u16]) -> Vec<u8> {
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
+    encode_png(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)
+}
+
+/// A decoded PNG: raw samples (16-bit ones big-endian), width, height, colour type, bit depth.
+pub type DecodedPng = (Vec<u8>, usize, usize, png::ColorType, png::BitDepth);
+
+/// Decodes PNG bytes without any conversion.
+pub fn decode_png(bytes: &[u8]) -> Result<DecodedPng, String> {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes)).read_info().map_err(|e| e.to_string())?;
+    let mut buf = vec![0; reader.output_buffer_size().ok_or("image too large")?];
+    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
+    buf.truncate(info.buffer_size());
+    Ok((buf, info.width as usize, info.height as usize, info.color_type, info.bit_depth))
+}
 
 /// Writes an RGB8 image.
 pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> std::io::Result<()> {
-    let file = BufWriter::new(std::fs::File::create(path)?);
-    let mut encoder = png::Encoder::new(file, width as u32, height as u32);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
-    writer.write_image_data(rgb).map_err(std::io::Error::other)
+    std::fs::write(path, encode_rgb_png(width, height, rgb))
 }
 
 /// Reads an 8-bit RGB image: `(pixels, width, height)`.
 pub fn read_rgb_png(path: &Path) -> Result<(Vec<u8>, usize, usize), String> {
-    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
-    let mut reader = png::Decoder::new(BufReader::new(file)).read_info().map_err(|e| e.to_string())?;
-    let mut buf = vec![0; reader.output_buffer_size().ok_or("image too large")?];
-    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
-    if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
-        return Err(format!("expected 8-bit RGB, found {:?} {:?}", info.color_type, info.bit_depth));
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let (buf, w, h, color, depth) = decode_png(&bytes)?;
+    if color != png::ColorType::Rgb || depth != png::BitDepth::Eight {
+        return Err(format!("expected 8-bit RGB, found {color:?} {depth:?}"));
     }
-    buf.truncate(info.buffer_size());
-    Ok((buf, info.width as usize, info.height as usize))
+    Ok((buf, w, h))
 }
 
 /// A plan-view picture of the current episode: the textured, shaded tissue, the target region
@@ -128,11 +157,5 @@ fn draw_line(image: &mut [u8], w: usize, h: usize, a: (f32, f32), b: (f32, f32),
 
 /// Writes a 16-bit greyscale image (e.g. depth in millimetres).
 pub fn write_gray16_png(path: &Path, width: usize, height: usize, values: &[u16]) -> std::io::Result<()> {
-    let file = BufWriter::new(std::fs::File::create(path)?);
-    let mut encoder = png::Encoder::new(file, width as u32, height as u32);
-    encoder.set_color(png::ColorType::Grayscale);
-    encoder.set_depth(png::BitDepth::Sixteen);
-    let mut writer = encoder.write_header().map_err(std::io::Error::other)?;
-    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
-    writer.write_image_data(&bytes).map_err(std::io::Error::other)
+    std::fs::write(path, encode_gray16_png(width, height, values))
 }

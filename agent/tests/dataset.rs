@@ -1,0 +1,144 @@
+//! Datasets recorded through a real server on loopback: exact round trip, resume after a real
+//! SIGINT, and clear errors for foreign or corrupt files.
+
+use mact::collect::{CollectOptions, collect};
+use mact::dataset::{Dataset, Recording, data_path};
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+use tissue_scan::plot::decode_png;
+use tissue_scan::{EnvConfig, GpuContext, ResetOptions, TissueLibrary, TissueScanEnv};
+use tissue_scan_server::server::{LogLevel, ServerConfig, serve};
+use tissue_scan_server::service::ServiceOptions;
+
+/// One server for the whole test binary, on a thread of its own.
+fn server() -> &'static str {
+    static ADDRESS: OnceLock<String> = OnceLock::new();
+    ADDRESS.get_or_init(|| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let config = ServerConfig {
+                address: "127.0.0.1:0".parse().unwrap(),
+                service: ServiceOptions { max_sessions: 16, idle_timeout: Duration::from_secs(600), panic_on_seed: None },
+                backend: None,
+                tls: None,
+                token: None,
+                log_level: LogLevel::Warn,
+            };
+            tokio::runtime::Runtime::new().unwrap().block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap())).unwrap();
+        });
+        rx.recv().unwrap()
+    })
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mact-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn recording(steps: u32) -> Recording {
+    Recording { task: "raster".into(), tissue: "all".into(), dynamic: false, image_size: 48, episode_steps: steps, seed: 100 }
+}
+
+#[test]
+fn recorded_episodes_round_trip_exactly() {
+    let out = temp_dir("roundtrip");
+    let options = CollectOptions { recording: recording(12), episodes: 3, workers: 2, progress: false };
+    collect(server(), &out, &options).unwrap();
+    let dataset = Dataset::open(&out).unwrap();
+    assert_eq!(dataset.episodes().iter().map(|e| e.index).collect::<Vec<_>>(), vec![0, 1, 2]);
+
+    // An independent in-process rollout of the same seeds must match every field.
+    let library = Arc::new(TissueLibrary::load_default().unwrap());
+    let gpu = GpuContext::new(&library, None).unwrap();
+    let config = EnvConfig { task: "raster".parse().unwrap(), tissue: "all".parse().unwrap(), image_size: 48, max_episode_steps: Some(12), ..EnvConfig::default() };
+    let mut env = TissueScanEnv::new(config, library).unwrap().with_renderer(gpu);
+    for summary in dataset.episodes() {
+        let episode = dataset.read_episode(summary.index).unwrap();
+        assert_eq!(episode.seed, 100 + summary.index as u64);
+        assert_eq!(episode.frames.len(), 12);
+        let (mut obs, _) = env.reset(Some(episode.seed), &ResetOptions::default()).unwrap();
+        for (t, frame) in episode.frames.iter().enumerate() {
+            let images = obs.images.clone().unwrap();
+            let (rgb, w, h, ..) = decode_png(&frame.rgb_png).unwrap();
+            assert_eq!((w, h), (48, 48));
+            assert_eq!(rgb, images.rgb, "episode {} frame {t}: RGB differs", summary.index);
+            let (depth, ..) = decode_png(&frame.depth_png).unwrap();
+            let mm: Vec<u16> = depth.chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]])).collect();
+            let expected: Vec<u16> = images.depth.unwrap().iter().map(|d| (d * 1000.0).round() as u16).collect();
+            assert_eq!(mm, expected, "depth differs");
+            assert_eq!(frame.state, obs.position);
+            let action = env.expert_action().unwrap();
+            assert_eq!(frame.action, action);
+            let r = env.step(&action).unwrap();
+            assert_eq!(frame.reward, r.reward);
+            assert_eq!((frame.terminated, frame.truncated), (r.terminated, r.truncated));
+            obs = r.observation;
+        }
+        assert!((summary.score - episode.frames.iter().map(|f| f.reward).sum::<f64>()).abs() < 1e-9);
+    }
+    // Decoded frames come from the cache the second time.
+    let first = dataset.decoded_frame(1, 5).unwrap();
+    assert!(Arc::ptr_eq(&first, &dataset.decoded_frame(1, 5).unwrap()));
+    assert_eq!((first.0.len(), first.1.len()), (48 * 48 * 3, 48 * 48));
+    std::fs::remove_dir_all(out).unwrap();
+}
+
+#[test]
+fn foreign_and_corrupt_files_are_named_in_the_error() {
+    let out = temp_dir("foreign");
+    collect(server(), &out, &CollectOptions { recording: recording(5), episodes: 2, workers: 1, progress: false }).unwrap();
+    std::fs::write(out.join("data/notes.txt"), "hello").unwrap();
+    let err = Dataset::open(&out).err().unwrap().to_string();
+    assert!(err.contains("notes.txt"), "{err}");
+    std::fs::remove_file(out.join("data/notes.txt")).unwrap();
+    std::fs::write(out.join(data_path(1)), b"not parquet").unwrap();
+    let err = Dataset::open(&out).unwrap().read_episode(1).unwrap_err().to_string();
+    assert!(err.contains("file-001.parquet"), "{err}");
+    // A different recording in the same folder is refused.
+    let err = Dataset::create_or_resume(&out, recording(6)).err().unwrap().to_string();
+    assert!(err.contains("info.json"), "{err}");
+    std::fs::remove_dir_all(out).unwrap();
+}
+
+#[test]
+fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
+    let out = temp_dir("resume");
+    let args = |out: &PathBuf| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_mact"));
+        c.args(["collect", "--task", "raster", "--tissue", "all", "--episodes", "20", "--size", "48", "--max-steps", "40", "--workers", "1", "--seed", "100"])
+            .arg("--out")
+            .arg(out)
+            .args(["--server", server()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        c
+    };
+    let mut child = args(&out).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let finished = |out: &PathBuf| Dataset::open(out).map(|d| d.episodes().len()).unwrap_or(0);
+    while finished(&out) < 2 {
+        assert!(Instant::now() < deadline, "collection made no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    child.wait().unwrap();
+    let interrupted = Dataset::open(&out).unwrap();
+    let done = interrupted.episodes();
+    assert!((2..20).contains(&done.len()), "{} episodes after the interrupt", done.len());
+    for e in &done {
+        assert_eq!(interrupted.read_episode(e.index).unwrap().frames.len(), 40);
+    }
+    assert!(args(&out).status().unwrap().success());
+    let resumed = Dataset::open(&out).unwrap();
+    assert_eq!(resumed.episodes().iter().map(|e| e.index).collect::<Vec<_>>(), (0..20).collect::<Vec<_>>());
+    let data_files = std::fs::read_dir(out.join("data/chunk-000")).unwrap().count();
+    assert_eq!(data_files, 20, "no stray or duplicate episode files");
+    // Episodes recorded before the interrupt are unchanged (same seeds, same content).
+    for e in &done {
+        assert_eq!(resumed.episodes()[e.index], *e);
+    }
+    std::fs::remove_dir_all(out).unwrap();
+}

@@ -1,0 +1,38 @@
+"""A dataset recorded by `mact collect` opens in the Python world: pyarrow and Pillow."""
+import io
+import json
+import pathlib
+import subprocess
+
+import numpy as np
+import pyarrow.parquet as pq
+from PIL import Image
+
+from tissue_scan_gym.env import _find_server_binary
+
+
+def test_pyarrow_and_pillow_read_a_recorded_dataset(tmp_path: pathlib.Path):
+    mact = pathlib.Path(_find_server_binary()).with_name("mact")
+    out = tmp_path / "demo"
+    subprocess.run(
+        [str(mact), "collect", "--task", "contour", "--tissue", "kidney", "--episodes", "3", "--size", "32", "--max-steps", "6", "--out", str(out)],
+        check=True, capture_output=True,
+    )
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert (info["total_episodes"], info["total_frames"], info["fps"]) == (3, 18, 4.0)
+    frames = pq.read_table(out / "data")
+    assert frames.num_rows == info["total_frames"]
+    for name in info["features"]:
+        assert name in frames.column_names, name
+    assert sorted(set(frames.column("episode_index").to_pylist())) == [0, 1, 2]
+    episodes = pq.read_table(out / "meta" / "episodes")
+    assert episodes.num_rows == info["total_episodes"]
+    assert set(episodes.column_names) >= {"episode_index", "length", "seed", "tissue", "score"}
+
+    row = frames.slice(4, 1).to_pylist()[0]
+    rgb = np.asarray(Image.open(io.BytesIO(row["observation.images.wrist_rgb"])))
+    assert rgb.shape == tuple(info["features"]["observation.images.wrist_rgb"]["shape"]) and rgb.dtype == np.uint8
+    depth = np.asarray(Image.open(io.BytesIO(row["observation.images.wrist_depth"])))
+    assert depth.shape == tuple(info["features"]["observation.images.wrist_depth"]["shape"][:2])
+    assert 70 <= depth[depth > 0].min() and depth.max() <= 300, "depth in millimetres within the sensor's range"
+    assert len(row["observation.state"]) == 3 and len(row["action"]) == 3
