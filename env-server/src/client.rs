@@ -74,7 +74,8 @@ impl EnvClient {
             .connect_timeout(options.connect_timeout)
             .tcp_nodelay(true)
             .initial_stream_window_size(crate::server::HTTP2_WINDOW)
-            .initial_connection_window_size(crate::server::HTTP2_WINDOW);
+            .initial_connection_window_size(crate::server::HTTP2_WINDOW)
+            .max_frame_size(crate::server::HTTP2_MAX_FRAME);
         if let Some(ca) = &options.tls_ca {
             let pem = std::fs::read(ca).map_err(|e| Status::invalid_argument(format!("invalid `tls_ca` {}: {e}", ca.display())))?;
             let tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)).domain_name(options.tls_domain.clone().unwrap_or("localhost".into()));

@@ -20,6 +20,9 @@ pub const MAX_RESPONSE_BYTES: usize = 16 << 20;
 pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
 /// HTTP/2 flow-control window (stream and connection), both sides.
 pub const HTTP2_WINDOW: u32 = 16 << 20;
+/// Largest HTTP/2 frame either side accepts: an observation travels in a few frames, not dozens
+/// of the default 16 KiB ones.
+pub const HTTP2_MAX_FRAME: u32 = (1 << 24) - 1;
 
 /// Everything `tissue-scan serve` configures.
 #[derive(Clone, Debug)]
@@ -114,6 +117,7 @@ pub async fn serve(
     let mut builder = Server::builder()
         .initial_stream_window_size(HTTP2_WINDOW)
         .initial_connection_window_size(HTTP2_WINDOW)
+        .max_frame_size(HTTP2_MAX_FRAME)
         .tcp_nodelay(true);
     if let Some((cert, key)) = &config.tls {
         let identity = Identity::from_pem(std::fs::read(cert)?, std::fs::read(key)?);
