@@ -373,7 +373,7 @@ impl TissueScanEnv {
         });
         let episode = self.episode.as_ref().unwrap();
         let observation = observe(episode, self.renderer.as_mut(), &self.config)?;
-        Ok((observation, episode.info(false, false, 0.0, (0.0, 0.0))))
+        Ok((observation, episode.info(false, false, None, (0.0, 0.0))))
     }
 
     /// A random start above the tissue from which a region can be drawn that the expert scans
@@ -423,7 +423,8 @@ impl TissueScanEnv {
         episode.steps += 1;
 
         let before = (episode.metric.coverage(), episode.metric.penalty());
-        let e_mm = (episode.scene.signed_distance(tip) as f64 * 1000.0).abs();
+        let signed_mm = episode.scene.signed_distance(tip) as f64 * 1000.0;
+        let e_mm = signed_mm.abs();
         episode.metric.record(episode.scene.to_local(tip), e_mm);
         let terms = (episode.metric.coverage() - before.0, before.1 - episode.metric.penalty());
 
@@ -441,7 +442,7 @@ impl TissueScanEnv {
         // Episodes have the paper's fixed length: no terminal state, truncation at the horizon.
         let (terminated, truncated) = (false, episode.steps >= horizon);
         episode.ended = truncated;
-        let info = episode.info(clamped, shifted, e_mm, terms);
+        let info = episode.info(clamped, shifted, Some(signed_mm), terms);
         let observation = observe(episode, self.renderer.as_mut(), &self.config)?;
         Ok(StepResult { observation, reward: terms.0 + terms.1, terminated, truncated, info })
     }
@@ -502,7 +503,8 @@ impl TissueScanEnv {
 }
 
 impl Episode {
-    fn info(&self, clamped: bool, tissue_shifted: bool, e_mm: f64, terms: (f64, f64)) -> StepInfo {
+    /// `signed_mm`: this step's signed tip-to-surface distance (none before the first step).
+    fn info(&self, clamped: bool, tissue_shifted: bool, signed_mm: Option<f64>, terms: (f64, f64)) -> StepInfo {
         let m = &self.metric;
         let (covered_points, total_points) = m.counts();
         StepInfo {
@@ -511,13 +513,13 @@ impl Episode {
             coverage: m.coverage(),
             penalty: m.penalty(),
             score: m.score(),
-            e_mm,
+            e_mm: signed_mm.map_or(0.0, f64::abs),
             mean_e_mm: m.mean_error_mm(),
             covered_points,
             total_points,
             is_success: m.coverage() >= 90.0 && m.mean_error_mm() < 5.0,
             clamped,
-            in_contact: self.steps > 0 && self.scene.signed_distance(self.tip) as f64 * 1000.0 <= CONTACT_MM,
+            in_contact: signed_mm.is_some_and(|d| d <= CONTACT_MM),
             tissue_shifted,
             reward_coverage: terms.0,
             reward_penalty: terms.1,

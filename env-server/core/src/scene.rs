@@ -7,7 +7,7 @@
 
 use crate::tissue::Tissue;
 use rapier3d::math::{Pose3, Vec3};
-use rapier3d::prelude::{ColliderBuilder, ColliderHandle, ColliderSet, Ray};
+use rapier3d::prelude::{ColliderBuilder, ColliderHandle, ColliderSet, Ray, SharedShape};
 
 /// Height from which vertical probing rays start (above any tissue).
 const RAY_START_Z: f32 = 1.0;
@@ -55,6 +55,17 @@ pub fn probe_mesh() -> (Vec<Vec3>, Vec<Vec3>, Vec<[u32; 3]>) {
     (positions, normals, triangles)
 }
 
+/// The probe's collider shape, built once per process (its BVH need not be rebuilt per reset).
+fn probe_shape() -> SharedShape {
+    static SHAPE: std::sync::OnceLock<SharedShape> = std::sync::OnceLock::new();
+    SHAPE
+        .get_or_init(|| {
+            let (positions, _, triangles) = probe_mesh();
+            SharedShape::trimesh(positions, triangles).expect("valid probe mesh")
+        })
+        .clone()
+}
+
 /// The scene's colliders in their set, addressed by handles.
 pub struct Scene {
     colliders: ColliderSet,
@@ -71,8 +82,7 @@ impl Scene {
         colliders.insert(table.build());
         // The probe is the very triangle mesh the renderer draws (parry's analytic Cylinder
         // ray cast was measured millimetres off for the camera's steep rays).
-        let (positions, _, triangles) = probe_mesh();
-        let probe = colliders.insert(ColliderBuilder::trimesh(positions, triangles).expect("valid probe mesh").build());
+        let probe = colliders.insert(ColliderBuilder::new(probe_shape()).build());
         let mut scene = Scene { colliders, tissue: handle, probe };
         scene.set_probe(Vec3::new(0.0, 0.0, 0.2));
         scene
