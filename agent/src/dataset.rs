@@ -215,6 +215,18 @@ pub struct Dataset {
     episodes: Mutex<BTreeMap<usize, EpisodeSummary>>,
     /// Decoded frames, cached for training: (episode, frame) -> (rgb, depth in metres).
     cache: Mutex<HashMap<(usize, usize), Arc<DecodedFrame>>>,
+    /// Per episode: state, action and reward of every frame, for `stats.json`.
+    numbers: Mutex<HashMap<usize, Arc<Vec<[f64; 7]>>>>,
+}
+
+fn frame_numbers(frames: &[Frame]) -> Vec<[f64; 7]> {
+    frames
+        .iter()
+        .map(|f| {
+            let (s, a) = (f.state.map(f64::from), f.action.map(f64::from));
+            [s[0], s[1], s[2], a[0], a[1], a[2], f.reward]
+        })
+        .collect()
 }
 
 impl Dataset {
@@ -223,6 +235,7 @@ impl Dataset {
     /// are removed; any other unexpected file is an error naming it.
     pub fn create_or_resume(root: &Path, recording: Recording) -> Result<Self, DatasetError> {
         if root.join("meta/info.json").exists() {
+            check_files(root, true)?;
             let dataset = Self::open(root)?;
             if dataset.recording != recording {
                 return Err(invalid(&root.join("meta/info.json"), format!("records {:?}, not the requested {:?}", dataset.recording, recording)));
@@ -231,14 +244,15 @@ impl Dataset {
         }
         std::fs::create_dir_all(root).map_err(io(root))?;
         check_files(root, true)?;
-        let dataset = Dataset { root: root.to_path_buf(), recording, episodes: Mutex::new(BTreeMap::new()), cache: Mutex::new(HashMap::new()) };
+        let dataset = Dataset { root: root.to_path_buf(), recording, episodes: Mutex::new(BTreeMap::new()), cache: Mutex::new(HashMap::new()), numbers: Mutex::new(HashMap::new()) };
         dataset.write_meta(&BTreeMap::new())?;
         Ok(dataset)
     }
 
-    /// Opens an existing dataset and checks its files.
+    /// Opens an existing dataset and checks its files. Reading is passive: temporary files of
+    /// a collection that may still be running are left alone.
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
-        check_files(root, true)?;
+        check_files(root, false)?;
         let info_path = root.join("meta/info.json");
         let text = std::fs::read_to_string(&info_path).map_err(io(&info_path))?;
         let info: serde_json::Value = serde_json::from_str(&text).map_err(|e| invalid(&info_path, e))?;
@@ -269,7 +283,7 @@ impl Dataset {
                 }
             }
         }
-        Ok(Dataset { root: root.to_path_buf(), recording, episodes: Mutex::new(episodes), cache: Mutex::new(HashMap::new()) })
+        Ok(Dataset { root: root.to_path_buf(), recording, episodes: Mutex::new(episodes), cache: Mutex::new(HashMap::new()), numbers: Mutex::new(HashMap::new()) })
     }
 
     /// The recording settings.
@@ -311,6 +325,7 @@ impl Dataset {
         ];
         let path = self.root.join(data_path(episode.index));
         write_parquet(&path, RecordBatch::try_new(frame_schema(), columns).map_err(|e| invalid(&path, e))?)?;
+        self.numbers.lock().unwrap().insert(episode.index, Arc::new(frame_numbers(&episode.frames)));
         let mut episodes = self.episodes.lock().unwrap();
         episodes.insert(
             episode.index,
@@ -386,21 +401,27 @@ impl Dataset {
     }
 
     /// `meta/stats.json`: min, max, mean, std of state, action and reward over all frames.
+    /// Each episode's numbers are kept in memory once known, so adding an episode does not
+    /// re-read the others (episodes found on disk at a resume are read once).
     fn write_stats(&self, rows: &[&EpisodeSummary]) -> Result<(), DatasetError> {
         let mut values: BTreeMap<&str, Vec<Vec<f64>>> = BTreeMap::new();
         for e in rows {
-            let path = self.root.join(data_path(e.index));
-            for batch in read_parquet(&path)? {
-                for name in ["observation.state", "action"] {
-                    let list = column::<FixedSizeListArray>(&batch, name, &path)?;
-                    let flat = list.values().as_any().downcast_ref::<Float32Array>().ok_or_else(|| invalid(&path, "bad vector column"))?;
-                    let entry = values.entry(name).or_insert_with(|| vec![Vec::new(); 3]);
-                    for (i, v) in flat.values().iter().enumerate() {
-                        entry[i % 3].push(*v as f64);
+            let known = self.numbers.lock().unwrap().get(&e.index).cloned();
+            let numbers = match known {
+                Some(n) => n,
+                None => {
+                    let n = Arc::new(frame_numbers(&self.read_episode_unlocked(e)?.frames));
+                    self.numbers.lock().unwrap().insert(e.index, n.clone());
+                    n
+                }
+            };
+            for (name, range) in [("observation.state", 0..3), ("action", 3..6), ("next.reward", 6..7)] {
+                let entry = values.entry(name).or_insert_with(|| vec![Vec::new(); range.len()]);
+                for row in numbers.iter() {
+                    for (k, i) in range.clone().enumerate() {
+                        entry[k].push(row[i]);
                     }
                 }
-                let reward = column::<Float64Array>(&batch, "next.reward", &path)?;
-                values.entry("next.reward").or_insert_with(|| vec![Vec::new()])[0].extend(reward.values().iter());
             }
         }
         let stats: serde_json::Map<String, serde_json::Value> = values
@@ -408,7 +429,10 @@ impl Dataset {
             .map(|(name, dims)| {
                 let per = |f: &dyn Fn(&[f64]) -> f64| dims.iter().map(|d| f(d)).collect::<Vec<_>>();
                 let mean = |d: &[f64]| d.iter().sum::<f64>() / d.len().max(1) as f64;
-                let std = |d: &[f64]| (d.iter().map(|x| (x - mean(d)).powi(2)).sum::<f64>() / d.len().max(1) as f64).sqrt();
+                let std = |d: &[f64]| {
+                    let m = mean(d);
+                    (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len().max(1) as f64).sqrt()
+                };
                 let v = serde_json::json!({
                     "min": per(&|d| d.iter().copied().fold(f64::INFINITY, f64::min)),
                     "max": per(&|d| d.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
@@ -429,6 +453,12 @@ impl Dataset {
     /// Reads a whole episode back.
     pub fn read_episode(&self, index: usize) -> Result<Episode, DatasetError> {
         let summary = self.episodes.lock().unwrap().get(&index).cloned().ok_or_else(|| invalid(&self.root.join(EPISODES_FILE), format!("no episode {index}")))?;
+        self.read_episode_unlocked(&summary)
+    }
+
+    /// Reads the episode `summary` describes (no lock on the episode table taken).
+    fn read_episode_unlocked(&self, summary: &EpisodeSummary) -> Result<Episode, DatasetError> {
+        let index = summary.index;
         let path = self.root.join(data_path(index));
         let mut frames = Vec::new();
         for batch in read_parquet(&path)? {
@@ -458,7 +488,7 @@ impl Dataset {
         if frames.len() != summary.length {
             return Err(invalid(&path, format!("{} frames, the episode table says {}", frames.len(), summary.length)));
         }
-        Ok(Episode { index, seed: summary.seed, tissue: summary.tissue, score: summary.score, coverage: summary.coverage, penalty: summary.penalty, frames })
+        Ok(Episode { index, seed: summary.seed, tissue: summary.tissue.clone(), score: summary.score, coverage: summary.coverage, penalty: summary.penalty, frames })
     }
 
     /// A decoded frame (RGB bytes, depth in metres), cached in memory after the first use.

@@ -78,6 +78,12 @@ fn recorded_episodes_round_trip_exactly() {
         }
         assert!((summary.score - episode.frames.iter().map(|f| f.reward).sum::<f64>()).abs() < 1e-9);
     }
+    // stats.json covers every frame.
+    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap()).unwrap();
+    let rewards: Vec<f64> = dataset.episodes().iter().flat_map(|e| dataset.read_episode(e.index).unwrap().frames.into_iter().map(|f| f.reward)).collect();
+    assert_eq!(stats["next.reward"]["count"], 36);
+    let mean = rewards.iter().sum::<f64>() / rewards.len() as f64;
+    assert!((stats["next.reward"]["mean"][0].as_f64().unwrap() - mean).abs() < 1e-9);
     // Decoded frames come from the cache the second time.
     let first = dataset.decoded_frame(1, 5).unwrap();
     assert!(Arc::ptr_eq(&first, &dataset.decoded_frame(1, 5).unwrap()));
@@ -134,6 +140,8 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
     assert!(args(&out).status().unwrap().success());
     let resumed = Dataset::open(&out).unwrap();
     assert_eq!(resumed.episodes().iter().map(|e| e.index).collect::<Vec<_>>(), (0..20).collect::<Vec<_>>());
+    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap()).unwrap();
+    assert_eq!(stats["action"]["count"], 20 * 40, "stats cover the episodes recorded before and after the interrupt");
     let data_files = std::fs::read_dir(out.join("data/chunk-000")).unwrap().count();
     assert_eq!(data_files, 20, "no stray or duplicate episode files");
     // Episodes recorded before the interrupt are unchanged (same seeds, same content).

@@ -7,7 +7,6 @@ use crate::service::ServiceOptions;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tissue_scan::{EnvConfig, ResetOptions, TissueLibrary, TissueScanEnv};
-use tissuescan_proto::v1 as pb;
 
 /// How the benchmark reaches the environment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -87,8 +86,7 @@ pub fn run(wire: Wire, sessions: usize, size: u32, steps: usize, backend: Option
             let result = timed(sessions, |session| {
                 let options = ClientOptions { streaming: wire == Wire::Stream, ..ClientOptions::default() };
                 let mut client = EnvClient::connect(&address, options)?;
-                let wire_config = pb::EnvConfig { task: "raster".into(), tissue: "all".into(), image_size: size, ..Default::default() };
-                let env_id = client.create_env(wire_config)?.env_id;
+                let env_id = client.create_env(crate::convert::pb_config(&config(size)))?.env_id;
                 let start_all = Instant::now();
                 let (mut start, mut t, mut seed) = (client.reset(&env_id, Some(session as u64), None)?.0.position, 0, session as u64);
                 for _ in 0..steps {

@@ -314,11 +314,6 @@ impl TissueScanEnv {
         self
     }
 
-    /// Whether observations carry images.
-    pub fn has_renderer(&self) -> bool {
-        self.renderer.is_some()
-    }
-
     /// The configuration.
     pub fn config(&self) -> &EnvConfig {
         &self.config

@@ -445,11 +445,6 @@ impl EnvRenderer {
         }
     }
 
-    /// Wrist image side.
-    pub fn image_size(&self) -> u32 {
-        self.wrist.width
-    }
-
     /// New episode: the tissue, its pose and the target patch (its mask uploaded once here).
     pub fn begin_episode(&mut self, tissue_index: usize, pose: Pose3, region: &TargetRegion) {
         let gpu = &self.gpu;
