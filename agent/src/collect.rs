@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use tissue_scan::plot::{encode_gray16_png, encode_rgb_png};
+use tissue_scan_core::plot::{encode_gray16_png, encode_rgb_png};
 use tissue_scan_server::client::{ClientOptions, EnvClient};
 use tissuescan_proto::v1 as pb;
 

@@ -500,8 +500,8 @@ impl Dataset {
         let path = self.root.join(data_path(episode));
         let mut cache = self.cache.lock().unwrap();
         for (i, f) in e.frames.iter().enumerate() {
-            let (rgb, ..) = tissue_scan::plot::decode_png(&f.rgb_png).map_err(|e| invalid(&path, e))?;
-            let (depth, ..) = tissue_scan::plot::decode_png(&f.depth_png).map_err(|e| invalid(&path, e))?;
+            let (rgb, ..) = tissue_scan_core::plot::decode_png(&f.rgb_png).map_err(|e| invalid(&path, e))?;
+            let (depth, ..) = tissue_scan_core::plot::decode_png(&f.depth_png).map_err(|e| invalid(&path, e))?;
             let depth = depth.chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]]) as f32 / 1000.0).collect();
             cache.insert((episode, i), Arc::new((rgb, depth)));
         }

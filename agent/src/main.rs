@@ -77,8 +77,8 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Collect { task, tissue, dynamic, episodes, out, server, workers, seed, size, max_steps } => {
-            let task_kind: tissue_scan::Task = task.parse()?;
-            tissue.parse::<tissue_scan::TissueChoice>()?;
+            let task_kind: tissue_scan_core::Task = task.parse()?;
+            tissue.parse::<tissue_scan_core::TissueChoice>()?;
             let episode_steps = if max_steps > 0 { max_steps } else { task_kind.default_max_episode_steps() };
             let recording = Recording { task, tissue, dynamic, image_size: size, episode_steps, seed };
             let local = if server.is_none() { Some(LocalServer::start()?) } else { None };

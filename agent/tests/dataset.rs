@@ -6,8 +6,8 @@ use mact::dataset::{Dataset, Recording, data_path};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
-use tissue_scan::plot::decode_png;
-use tissue_scan::{EnvConfig, GpuContext, ResetOptions, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::plot::decode_png;
+use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, TissueLibrary, TissueScanEnv};
 use tissue_scan_server::server::{LogLevel, ServerConfig, serve};
 use tissue_scan_server::service::ServiceOptions;
 

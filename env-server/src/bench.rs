@@ -6,7 +6,7 @@ use crate::server::{LogLevel, ServerConfig, serve};
 use crate::service::ServiceOptions;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use tissue_scan::{EnvConfig, ResetOptions, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::{EnvConfig, ResetOptions, TissueLibrary, TissueScanEnv};
 
 /// How the benchmark reaches the environment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -42,7 +42,7 @@ fn motion(start: [f32; 3], t: usize) -> [f32; 3] {
 }
 
 fn config(size: u32) -> EnvConfig {
-    EnvConfig { task: tissue_scan::Task::Raster, tissue: tissue_scan::TissueChoice::All, image_size: size, ..EnvConfig::default() }
+    EnvConfig { task: tissue_scan_core::Task::Raster, tissue: tissue_scan_core::TissueChoice::All, image_size: size, ..EnvConfig::default() }
 }
 
 /// Runs `steps` steps in each of `sessions` concurrent sessions.

@@ -5,7 +5,7 @@
 use crate::convert;
 use std::path::PathBuf;
 use std::time::Duration;
-use tissue_scan::{Observation, StepInfo, StepResult};
+use tissue_scan_core::{Observation, StepInfo, StepResult};
 use tissuescan_proto::v1 as pb;
 use tissuescan_proto::v1::session_request::Request;
 use tissuescan_proto::v1::session_response::Response;

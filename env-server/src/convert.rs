@@ -2,8 +2,8 @@
 //! the simulation core, both directions, and the one table from domain errors to status codes.
 
 use std::collections::HashMap;
-use tissue_scan::env::Workspace;
-use tissue_scan::{EnvConfig, EnvError, Observation, StepInfo, StepResult, TISSUE_NAMES, TissueChoice, WristImages};
+use tissue_scan_core::env::Workspace;
+use tissue_scan_core::{EnvConfig, EnvError, Observation, StepInfo, StepResult, TISSUE_NAMES, TissueChoice, WristImages};
 use tissuescan_proto::v1 as pb;
 use tonic::{Code, Status};
 
@@ -73,7 +73,7 @@ pub fn spec(env_id: &str, config: &EnvConfig, workspace: &Workspace) -> pb::EnvS
         observations.push(field(DEPTH, pb::Dtype::Float32, &[n, n, 1], vec![0.0], vec![f64::INFINITY], about));
     }
     observations.push(field(POSITION, pb::Dtype::Float32, &[3], lo.clone(), hi.clone(), "probe tip (m, world frame)"));
-    let (w, h) = tissue_scan::render::OVERVIEW_SIZE;
+    let (w, h) = tissue_scan_core::render::OVERVIEW_SIZE;
     pb::EnvSpec {
         env_id: env_id.into(),
         config: Some(pb_config(config)),

@@ -5,12 +5,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Duration;
-use tissue_scan::expert::run_expert;
+use tissue_scan_core::expert::run_expert;
 use tissue_scan_server::bench::{self, Wire};
 use tissue_scan_server::server::{LogLevel, ServerConfig, serve, termination_signal};
 use tissue_scan_server::service::ServiceOptions;
-use tissue_scan::plot::{write_gray16_png, write_rgb_png};
-use tissue_scan::{EnvConfig, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::plot::{write_gray16_png, write_rgb_png};
+use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
 
 #[derive(Parser)]
 #[command(name = "tissue-scan", version, about = "TissueScan: tissue-scanning simulator, renderer, scripted expert and gRPC server")]
@@ -168,8 +168,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     match cli.command {
         Command::Assets { out } => {
             for name in TISSUE_NAMES {
-                let mesh = tissue_scan::tissue::generate(name).expect("known tissue");
-                tissue_scan::tissue::write_tissue(&out, &mesh)?;
+                let mesh = tissue_scan_core::tissue::generate(name).expect("known tissue");
+                tissue_scan_core::tissue::write_tissue(&out, &mesh)?;
                 let (lo, hi) = mesh.bounds();
                 println!(
                     "{name:8} {:6} triangles  {:.0} x {:.0} x {:.0} mm  -> {}",
@@ -218,7 +218,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
             let depth_mm: Vec<u16> = depth.iter().map(|d| (d * 1000.0).round() as u16).collect();
             write_gray16_png(&out.join("wrist_depth.png"), n, n, &depth_mm)?;
             // For people: near is bright, far is dark, invalid (0) is black.
-            let (near, far) = tissue_scan::camera::DEPTH_RANGE;
+            let (near, far) = tissue_scan_core::camera::DEPTH_RANGE;
             let shade = |d: f32| if d > 0.0 { (255.0 * (far - d) / (far - near)).clamp(16.0, 255.0) as u8 } else { 0 };
             let view: Vec<u8> = depth.iter().flat_map(|&d| [shade(d); 3]).collect();
             write_rgb_png(&out.join("wrist_depth_view.png"), n, n, &view)?;
@@ -262,10 +262,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
                 for tissue in TISSUE_NAMES {
                     let config = EnvConfig { task: task.parse()?, tissue: tissue.parse()?, ..EnvConfig::default() };
                     let mut env = TissueScanEnv::new(config, library.clone())?;
-                    let info = tissue_scan::expert::run_episode(&mut env, seed)?;
-                    let (rgb, w, h) = tissue_scan::plot::episode_figure(&env, 480)?;
+                    let info = tissue_scan_core::expert::run_episode(&mut env, seed)?;
+                    let (rgb, w, h) = tissue_scan_core::plot::episode_figure(&env, 480)?;
                     let path = out.join(format!("{tissue}_{task}.png"));
-                    tissue_scan::plot::write_rgb_png(&path, w, h, &rgb)?;
+                    tissue_scan_core::plot::write_rgb_png(&path, w, h, &rgb)?;
                     println!("{} score {:.1} (coverage {:.1}, penalty {:.2})", path.display(), info.score, info.coverage, info.penalty);
                 }
             }

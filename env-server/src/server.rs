@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
-use tissue_scan::TissueLibrary;
+use tissue_scan_core::TissueLibrary;
 use tissuescan_proto::v1::tissue_scan_server::TissueScanServer;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};

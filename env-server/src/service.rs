@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tissue_scan::{EnvError, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::{EnvError, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
 use tissuescan_proto::v1 as pb;
 use tissuescan_proto::v1::session_request::Request;
 use tissuescan_proto::v1::session_response::Response;
@@ -127,7 +127,7 @@ impl Sessions {
             .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
             .map_err(convert::status)?;
         // Unguessable ids: a counter mixed with the clock through SplitMix64.
-        let salt = tissue_scan::rng::Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
+        let salt = tissue_scan_core::rng::Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
         let env_id = format!("env-{n}-{salt:016x}");
         let spec = convert::spec(&env_id, env.config(), &env.workspace());
         let slot = Slot { env: Mutex::new(env), spec: spec.clone(), last_used: AtomicU64::new(self.now_ms()) };

@@ -98,7 +98,7 @@ fn code<T: std::fmt::Debug>(r: Result<T, tonic::Status>) -> (Code, String) {
 fn every_rpc_answers_with_a_spec_driven_shape() {
     let mut c = shared().client();
     let tissues = c.list_tissues().unwrap();
-    assert_eq!(tissues.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(), tissue_scan::TISSUE_NAMES);
+    assert_eq!(tissues.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(), tissue_scan_core::TISSUE_NAMES);
     assert!(tissues.iter().all(|t| (10_000..=30_000).contains(&t.triangles) && t.size.len() == 3));
 
     let spec = c.create_env(config("raster", "all", 96)).unwrap();

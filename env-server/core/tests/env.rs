@@ -1,7 +1,7 @@
 //! Behaviour of `TissueScanEnv` a caller relies on, on the real tissue meshes.
 
 use std::sync::{Arc, OnceLock};
-use tissue_scan::{EnvConfig, EnvError, ResetOptions, StepResult, TissueChoice, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::{EnvConfig, EnvError, ResetOptions, StepResult, TissueChoice, TissueLibrary, TissueScanEnv};
 
 fn library() -> Arc<TissueLibrary> {
     static LIBRARY: OnceLock<Arc<TissueLibrary>> = OnceLock::new();
@@ -65,7 +65,7 @@ fn step_is_limited_to_max_step_and_to_the_workspace_box() {
 
 #[test]
 fn bad_input_gives_typed_errors_naming_the_field_and_the_env_survives() {
-    assert_eq!(field_of("spiral".parse::<tissue_scan::Task>().unwrap_err()), "task");
+    assert_eq!(field_of("spiral".parse::<tissue_scan_core::Task>().unwrap_err()), "task");
     assert_eq!(field_of("heart".parse::<TissueChoice>().unwrap_err()), "tissue");
     let bad = |c: EnvConfig| field_of(TissueScanEnv::new(c, library()).err().unwrap());
     assert_eq!(bad(EnvConfig { image_size: 0, ..EnvConfig::default() }), "image_size");

@@ -1,8 +1,8 @@
 //! Acceptance: the scripted expert's mean score over 50 seeded episodes per task.
 
 use std::sync::Arc;
-use tissue_scan::expert::run_expert;
-use tissue_scan::{EnvConfig, TissueLibrary};
+use tissue_scan_core::expert::run_expert;
+use tissue_scan_core::{EnvConfig, TissueLibrary};
 
 #[test]
 fn expert_scores_meet_the_acceptance_bounds() {

@@ -6,9 +6,9 @@
 
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
-use tissue_scan::camera::DEPTH_RANGE;
-use tissue_scan::plot::{read_rgb_png, write_rgb_png};
-use tissue_scan::{EnvConfig, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv, WristImages};
+use tissue_scan_core::camera::DEPTH_RANGE;
+use tissue_scan_core::plot::{read_rgb_png, write_rgb_png};
+use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv, WristImages};
 
 fn library() -> Arc<TissueLibrary> {
     static LIBRARY: OnceLock<Arc<TissueLibrary>> = OnceLock::new();
@@ -25,7 +25,7 @@ fn env(task: &str, tissue: &str, size: u32) -> TissueScanEnv {
     TissueScanEnv::new(config, library()).unwrap().with_renderer(gpu())
 }
 
-fn images(obs: tissue_scan::Observation) -> WristImages {
+fn images(obs: tissue_scan_core::Observation) -> WristImages {
     obs.images.expect("rendered observation")
 }
 
