@@ -2,13 +2,15 @@
 //! parallel (one session each), into a [`Dataset`], resuming where an earlier run stopped.
 
 use crate::dataset::{Dataset, DatasetError, Episode, Frame, Recording};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use tissue_scan_core::plot::{encode_gray16_png, encode_rgb_png};
-use tissue_scan_server::client::{ClientOptions, EnvClient};
-use tissuescan_proto::v1 as pb;
+use tissue_scan_client::{ClientError, ClientOptions, EnvClient};
+use tissue_scan_core::EnvConfig;
+use tissue_scan_core::image_io::{depth_to_mm, encode_gray16_png, encode_rgb_png};
+
+/// The local-server launcher `mact collect` uses when no `--server` is given.
+pub use tissue_scan_client::LocalServer;
 
 /// What to record.
 #[derive(Clone, Debug)]
@@ -29,47 +31,15 @@ pub enum CollectError {
     /// The dataset could not be written.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
-    /// The server refused or failed.
+    /// The server refused, failed or could not be started.
     #[error("server: {0}")]
-    Server(#[from] tonic::Status),
-    /// The local server could not be started.
+    Server(#[from] ClientError),
+    /// The recording settings do not make a valid environment configuration.
     #[error("{0}")]
-    Launch(String),
-}
-
-/// A `tissue-scan serve` on a free loopback port, killed when dropped.
-pub struct LocalServer {
-    child: Child,
-    /// Its address.
-    pub address: String,
-}
-
-impl LocalServer {
-    /// Starts one: `$TISSUE_SCAN_BIN`, else `tissue-scan` next to this program, else on PATH.
-    pub fn start() -> Result<Self, CollectError> {
-        let binary = std::env::var_os("TISSUE_SCAN_BIN").map(PathBuf::from).unwrap_or_else(|| {
-            let sibling = std::env::current_exe().ok().and_then(|p| p.parent().map(|d| d.join("tissue-scan")));
-            sibling.filter(|p| p.exists()).unwrap_or_else(|| PathBuf::from("tissue-scan"))
-        });
-        let mut child = Command::new(&binary)
-            .args(["serve", "--addr", "127.0.0.1:0", "--log-level", "warn"])
-            .stdout(Stdio::piped())
-            .stdin(Stdio::null())
-            .spawn()
-            .map_err(|e| CollectError::Launch(format!("cannot start {}: {e}", binary.display())))?;
-        let mut line = String::new();
-        std::io::BufRead::read_line(&mut std::io::BufReader::new(child.stdout.take().unwrap()), &mut line)
-            .map_err(|e| CollectError::Launch(e.to_string()))?;
-        let address = line.trim().strip_prefix("listening on ").ok_or_else(|| CollectError::Launch(format!("{} serve said {line:?}", binary.display())))?.to_string();
-        Ok(LocalServer { child, address })
-    }
-}
-
-impl Drop for LocalServer {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+    Config(#[from] tissue_scan_core::EnvError),
+    /// The server sends observations without images.
+    #[error("the server sends no images")]
+    NoImages,
 }
 
 /// Records one episode with the expert.
@@ -79,12 +49,11 @@ pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: 
     let info = loop {
         let action = client.expert_action(env_id)?;
         let result = client.step(env_id, action)?;
-        let images = obs.images.as_ref().ok_or_else(|| CollectError::Launch("the server sends no images".into()))?;
-        let n = images.size as usize;
-        let depth_mm: Vec<u16> = images.depth.as_deref().unwrap_or_default().iter().map(|d| (d * 1000.0).round() as u16).collect();
+        let images = obs.images.as_ref().ok_or(CollectError::NoImages)?;
+        let n = images.size;
         frames.push(Frame {
             rgb_png: encode_rgb_png(n, n, &images.rgb),
-            depth_png: encode_gray16_png(n, n, &depth_mm),
+            depth_png: encode_gray16_png(n, n, &depth_to_mm(images.depth.as_deref().unwrap_or_default())),
             state: obs.position,
             action,
             reward: result.reward,
@@ -114,20 +83,20 @@ pub fn collect(address: &str, out: &Path, options: &CollectOptions) -> Result<Da
     let next = AtomicUsize::new(0);
     let scores = Mutex::new(dataset.episodes().iter().map(|e| e.score).collect::<Vec<_>>());
     let r = &options.recording;
-    let config = pb::EnvConfig {
-        task: r.task.clone(),
-        tissue: r.tissue.clone(),
+    let config = EnvConfig {
+        task: r.task.parse()?,
+        tissue: r.tissue.parse()?,
         image_size: r.image_size,
         dynamic: r.dynamic,
-        max_episode_steps: r.episode_steps,
-        ..Default::default()
+        max_episode_steps: (r.episode_steps > 0).then_some(r.episode_steps),
+        ..EnvConfig::default()
     };
     std::thread::scope(|s| -> Result<(), CollectError> {
         let workers: Vec<_> = (0..options.workers.max(1).min(todo.len().max(1)))
             .map(|_| {
                 s.spawn(|| -> Result<(), CollectError> {
                     let mut client = EnvClient::connect(address, ClientOptions { streaming: true, ..ClientOptions::default() })?;
-                    let env_id = client.create_env(config.clone())?.env_id;
+                    let env_id = client.create_env(&config)?.env_id;
                     while let Some(&index) = todo.get(next.fetch_add(1, Ordering::Relaxed)) {
                         let episode = record_episode(&mut client, &env_id, index, r.seed + index as u64)?;
                         dataset.add(&episode)?;

@@ -18,6 +18,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
+use tissue_scan_core::image_io::decode_png;
 
 /// Recording rate (the paper's 4 Hz).
 pub const FPS: f64 = 4.0;
@@ -500,8 +501,8 @@ impl Dataset {
         let path = self.root.join(data_path(episode));
         let mut cache = self.cache.lock().unwrap();
         for (i, f) in e.frames.iter().enumerate() {
-            let (rgb, ..) = tissue_scan_core::plot::decode_png(&f.rgb_png).map_err(|e| invalid(&path, e))?;
-            let (depth, ..) = tissue_scan_core::plot::decode_png(&f.depth_png).map_err(|e| invalid(&path, e))?;
+            let rgb = decode_png(&f.rgb_png).map_err(|e| invalid(&path, e))?.data;
+            let depth = decode_png(&f.depth_png).map_err(|e| invalid(&path, e))?.data;
             let depth = depth.chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]]) as f32 / 1000.0).collect();
             cache.insert((episode, i), Arc::new((rgb, depth)));
         }

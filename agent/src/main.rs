@@ -82,7 +82,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let episode_steps = if max_steps > 0 { max_steps } else { task_kind.default_max_episode_steps() };
             let recording = Recording { task, tissue, dynamic, image_size: size, episode_steps, seed };
             let local = if server.is_none() { Some(LocalServer::start()?) } else { None };
-            let address = server.unwrap_or_else(|| local.as_ref().unwrap().address.clone());
+            let address = server.unwrap_or_else(|| local.as_ref().unwrap().address().to_string());
             let start = std::time::Instant::now();
             let before = Dataset::create_or_resume(&out, recording.clone())?.episodes().len();
             let dataset = collect(&address, &out, &CollectOptions { recording, episodes, workers, progress: true })?;

@@ -6,10 +6,9 @@ use mact::dataset::{Dataset, Recording, data_path};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
-use tissue_scan_core::plot::decode_png;
+use tissue_scan_core::image_io::{decode_png, depth_to_mm};
 use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, TissueLibrary, TissueScanEnv};
-use tissue_scan_server::server::{LogLevel, ServerConfig, serve};
-use tissue_scan_server::service::ServiceOptions;
+use tissue_scan_server::server::{ServerConfig, serve};
 
 /// One server for the whole test binary, on a thread of its own.
 fn server() -> &'static str {
@@ -17,14 +16,7 @@ fn server() -> &'static str {
     ADDRESS.get_or_init(|| {
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
-            let config = ServerConfig {
-                address: "127.0.0.1:0".parse().unwrap(),
-                service: ServiceOptions { max_sessions: 16, idle_timeout: Duration::from_secs(600), panic_on_seed: None },
-                backend: None,
-                tls: None,
-                token: None,
-                log_level: LogLevel::Warn,
-            };
+            let config = ServerConfig::loopback(16);
             tokio::runtime::Runtime::new().unwrap().block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap())).unwrap();
         });
         rx.recv().unwrap()
@@ -61,12 +53,12 @@ fn recorded_episodes_round_trip_exactly() {
         let (mut obs, _) = env.reset(Some(episode.seed), &ResetOptions::default()).unwrap();
         for (t, frame) in episode.frames.iter().enumerate() {
             let images = obs.images.clone().unwrap();
-            let (rgb, w, h, ..) = decode_png(&frame.rgb_png).unwrap();
-            assert_eq!((w, h), (48, 48));
-            assert_eq!(rgb, images.rgb, "episode {} frame {t}: RGB differs", summary.index);
-            let (depth, ..) = decode_png(&frame.depth_png).unwrap();
+            let rgb = decode_png(&frame.rgb_png).unwrap();
+            assert_eq!((rgb.width, rgb.height), (48, 48));
+            assert_eq!(rgb.data, images.rgb, "episode {} frame {t}: RGB differs", summary.index);
+            let depth = decode_png(&frame.depth_png).unwrap().data;
             let mm: Vec<u16> = depth.chunks_exact(2).map(|b| u16::from_be_bytes([b[0], b[1]])).collect();
-            let expected: Vec<u16> = images.depth.unwrap().iter().map(|d| (d * 1000.0).round() as u16).collect();
+            let expected = depth_to_mm(&images.depth.unwrap());
             assert_eq!(mm, expected, "depth differs");
             assert_eq!(frame.state, obs.position);
             let action = env.expert_action().unwrap();

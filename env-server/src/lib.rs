@@ -1,12 +1,12 @@
 //! TissueScan over gRPC: the `tissuescan.v1` service on top of the simulation core
-//! ([`tissue_scan_core`]), its server ([`server::serve`]) and a Rust client ([`client::EnvClient`]).
+//! ([`tissue_scan_core`]), and running it ([`server::serve`]).
 //!
-//! The generated protobuf types stop at [`convert`]; [`service`] holds the sessions (one
-//! `TissueScanEnv` each) and maps every domain error to one status code.
+//! The generated protobuf types stop at `tissuescan_proto::convert`; [`service`] holds the
+//! sessions (one `TissueScanEnv` each), one typed method per RPC, and maps every domain error to
+//! one status code; [`logging`] sets up `tracing` for the binary. The Rust client is the
+//! `tissue-scan-client` crate, which never depends on this one.
 #![warn(missing_docs)]
 
-pub mod bench;
-pub mod client;
-pub mod convert;
+pub mod logging;
 pub mod server;
 pub mod service;

@@ -6,23 +6,16 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
-use tissue_scan_core::TissueLibrary;
+use tissue_scan_core::{GpuContext, TissueLibrary};
+use tissuescan_proto::limits::{HTTP2_MAX_FRAME, HTTP2_WINDOW, MAX_REQUEST_BYTES, MAX_RESPONSE_BYTES};
 use tissuescan_proto::v1::tissue_scan_server::TissueScanServer;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic::{Request, Status};
+use tracing::{info, warn};
 
-/// Largest request the server accepts (requests are small; images only flow back).
-pub const MAX_REQUEST_BYTES: usize = 1 << 20;
-/// Largest response it sends: a 1024 x 1024 RGB-D observation fits.
-pub const MAX_RESPONSE_BYTES: usize = 16 << 20;
 /// How long a shutdown waits for open connections to finish.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
-/// HTTP/2 flow-control window (stream and connection), both sides.
-pub const HTTP2_WINDOW: u32 = 16 << 20;
-/// Largest HTTP/2 frame either side accepts: an observation travels in a few frames, not dozens
-/// of the default 16 KiB ones.
-pub const HTTP2_MAX_FRAME: u32 = (1 << 24) - 1;
 
 /// Everything `tissue-scan serve` configures.
 #[derive(Clone, Debug)]
@@ -37,21 +30,20 @@ pub struct ServerConfig {
     pub tls: Option<(PathBuf, PathBuf)>,
     /// Required bearer token (`authorization: Bearer TOKEN`) for the TissueScan service.
     pub token: Option<String>,
-    /// Print one line per event at or above this level: error, warn, info, debug.
-    pub log_level: LogLevel,
 }
 
-/// Log verbosity.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum)]
-pub enum LogLevel {
-    /// Errors only.
-    Error,
-    /// Also warnings.
-    Warn,
-    /// Also start-up, shutdown and session reaping.
-    Info,
-    /// Everything.
-    Debug,
+impl ServerConfig {
+    /// A plaintext server on a free loopback port with room for `max_sessions` sessions, never
+    /// reaping them: what tests and tools run in-process.
+    pub fn loopback(max_sessions: usize) -> Self {
+        ServerConfig {
+            address: SocketAddr::from(([127, 0, 0, 1], 0)),
+            service: ServiceOptions { max_sessions, idle_timeout: Duration::from_secs(24 * 3600), panic_on_seed: None },
+            backend: None,
+            tls: None,
+            token: None,
+        }
+    }
 }
 
 /// Serves until `shutdown` resolves, then drains in-flight requests for at most
@@ -62,15 +54,10 @@ pub async fn serve(
     shutdown: impl std::future::Future<Output = ()> + Send,
     on_bound: impl FnOnce(SocketAddr),
 ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    let log = |level: LogLevel, message: &str| {
-        if level <= config.log_level {
-            eprintln!("tissue-scan serve [{level:?}] {message}");
-        }
-    };
     let library = Arc::new(TissueLibrary::load_default()?);
-    let gpus = crate::service::gpu_pool(&library, config.backend.as_deref())?;
+    let gpus = GpuContext::per_core(&library, config.backend.as_deref())?;
     let adapter = gpus[0].adapter();
-    log(LogLevel::Info, &format!("renderer: {} ({:?}), {} device(s)", adapter.name, adapter.backend, gpus.len()));
+    info!(adapter = %adapter.name, backend = ?adapter.backend, devices = gpus.len(), "renderer ready");
     let sessions = Sessions::new(library, gpus, config.service.clone());
 
     let token = config.token.clone().map(|t| format!("Bearer {t}"));
@@ -99,21 +86,19 @@ pub async fn serve(
     let reaper = {
         let sessions = sessions.clone();
         let period = (config.service.idle_timeout / 4).clamp(Duration::from_millis(100), Duration::from_secs(10));
-        let verbose = LogLevel::Info <= config.log_level;
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(period);
             loop {
                 tick.tick().await;
                 let closed = sessions.reap_idle();
-                if closed > 0 && verbose {
-                    eprintln!("tissue-scan serve [Info] closed {closed} idle session(s)");
+                if closed > 0 {
+                    info!(closed, "closed idle sessions");
                 }
             }
         })
     };
 
-    // Wide HTTP/2 windows: an observation is ~0.4 MB at 240 px, and the default 64 KiB window
-    // would cost several round trips per step.
+    // Wide HTTP/2 windows and frames (see `limits`): an observation is ~0.4 MB at 240 px.
     let mut builder = Server::builder()
         .initial_stream_window_size(HTTP2_WINDOW)
         .initial_connection_window_size(HTTP2_WINDOW)
@@ -125,9 +110,9 @@ pub async fn serve(
     }
     let listener = tokio::net::TcpListener::bind(config.address).await?;
     let bound = listener.local_addr()?;
-    log(LogLevel::Info, &format!("listening on {bound}{}", if config.tls.is_some() { " (TLS)" } else { "" }));
+    info!(address = %bound, tls = config.tls.is_some(), "listening");
     on_bound(bound);
-    let stopping = std::sync::Arc::new(tokio::sync::Notify::new());
+    let stopping = Arc::new(tokio::sync::Notify::new());
     let signal = {
         let stopping = stopping.clone();
         async move {
@@ -147,12 +132,12 @@ pub async fn serve(
     let result = tokio::select! {
         r = serving => r,
         _ = grace => {
-            log(LogLevel::Info, "connections still open after the grace period; stopping anyway");
+            warn!("connections still open after the grace period; stopping anyway");
             Ok(())
         }
     };
     reaper.abort();
-    log(LogLevel::Info, "shut down");
+    info!("shut down");
     Ok(result?)
 }
 

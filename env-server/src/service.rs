@@ -1,17 +1,22 @@
-//! The `tissuescan.v1.TissueScan` service: sessions of `TissueScanEnv`, each request run on the
-//! blocking pool (stepping renders), a crash in one session closing only that session.
+//! The `tissuescan.v1.TissueScan` service: sessions of `TissueScanEnv`, each request run in place
+//! on its worker (stepping renders), a crash in one session closing only that session.
+//!
+//! [`Sessions`] has one typed method per RPC; the unary RPCs call them directly and the `Session`
+//! stream maps each request onto them ([`Sessions::dispatch`]).
 
-use crate::convert;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tissue_scan_core::{EnvError, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::rng::Rng;
+use tissue_scan_core::{EnvError, EnvSpec, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
+use tissuescan_proto::convert;
 use tissuescan_proto::v1 as pb;
 use tissuescan_proto::v1::session_request::Request;
 use tissuescan_proto::v1::session_response::Response;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Status};
+use tracing::{debug, warn};
 
 /// Limits and switches of the service.
 #[derive(Clone, Debug)]
@@ -29,14 +34,6 @@ struct Slot {
     spec: pb::EnvSpec,
     /// Milliseconds since the service started, at the last request.
     last_used: AtomicU64,
-}
-
-/// One GPU device per core, sessions spread over them round-robin: a device has one queue, and
-/// on lavapipe (Vulkan on the CPU) a second device lets two sessions render at once (measured:
-/// 2 sessions 1.0x one session's throughput with one device, 1.24x with two).
-pub fn gpu_pool(library: &TissueLibrary, backend: Option<&str>) -> Result<Vec<Arc<GpuContext>>, EnvError> {
-    let n = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, 4);
-    (0..n).map(|_| GpuContext::new(library, backend)).collect()
 }
 
 /// Shared state behind the gRPC service.
@@ -110,15 +107,17 @@ impl Sessions {
             Err(panic) => {
                 self.remove(env_id);
                 let what = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned()).unwrap_or_default();
+                warn!(env_id, panic = what, "session failed and was closed");
                 Err(Status::internal(format!("session {env_id} failed and was closed: {what}")))
             }
         }
     }
 
-    async fn create(self: &Arc<Self>, req: pb::CreateEnvRequest) -> Result<pb::CreateEnvResponse, Status> {
+    /// `CreateEnv`: a new session, if the table has room.
+    pub async fn create_env(self: &Arc<Self>, req: pb::CreateEnvRequest) -> Result<pb::CreateEnvResponse, Status> {
         let config = convert::env_config(&req.config.unwrap_or_default())?;
         if self.len() >= self.options.max_sessions {
-            return Err(Status::resource_exhausted(format!("{} sessions are open, the server's maximum", self.options.max_sessions)));
+            return Err(too_many(self.options.max_sessions));
         }
         let n = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (library, gpu) = (self.library.clone(), self.gpus[n as usize % self.gpus.len()].clone());
@@ -127,73 +126,96 @@ impl Sessions {
             .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
             .map_err(convert::status)?;
         // Unguessable ids: a counter mixed with the clock through SplitMix64.
-        let salt = tissue_scan_core::rng::Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
+        let salt = Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
         let env_id = format!("env-{n}-{salt:016x}");
-        let spec = convert::spec(&env_id, env.config(), &env.workspace());
+        let spec = convert::pb_spec(&env_id, &EnvSpec::new(env.config(), &env.workspace()));
         let slot = Slot { env: Mutex::new(env), spec: spec.clone(), last_used: AtomicU64::new(self.now_ms()) };
         let mut table = self.table();
         if table.len() >= self.options.max_sessions {
-            return Err(Status::resource_exhausted(format!("{} sessions are open, the server's maximum", self.options.max_sessions)));
+            return Err(too_many(self.options.max_sessions));
         }
         table.insert(env_id.clone(), Arc::new(slot));
+        debug!(env_id, "session created");
         Ok(pb::CreateEnvResponse { env_id, spec: Some(spec) })
     }
 
-    /// Answers one request; the unary RPCs and the streaming session share this.
-    pub async fn handle(self: &Arc<Self>, request: Request) -> Result<Response, Status> {
-        Ok(match request {
-            Request::CreateEnv(r) => Response::CreateEnv(self.create(r).await?),
-            Request::Reset(r) => {
-                let tissue = convert::reset_tissue(r.options.as_ref())?;
-                let panic_seed = self.options.panic_on_seed;
-                let (observation, info, seed) = self
-                    .with_env(&r.env_id, move |env| {
-                        if r.seed.is_some() && r.seed == panic_seed {
-                            panic!("injected failure (--panic-on-seed)");
-                        }
-                        let (o, i) = env.reset(r.seed, &ResetOptions { tissue })?;
-                        Ok((o, i, env.episode_seed()?))
-                    })
-                    .await?;
-                Response::Reset(pb::ResetResponse { observation: convert::pb_observation(observation), info: Some(convert::pb_info(&info, seed)) })
-            }
-            Request::Step(r) => {
-                let action = convert::action(r.action.as_ref())?;
-                let (result, seed) = self.with_env(&r.env_id, move |env| Ok((env.step(&action)?, env.episode_seed()?))).await?;
-                Response::Step(pb::StepResponse {
-                    info: Some(convert::pb_info(&result.info, seed)),
-                    observation: convert::pb_observation(result.observation),
-                    reward: result.reward,
-                    terminated: result.terminated,
-                    truncated: result.truncated,
-                })
-            }
-            Request::ExpertAction(r) => {
-                let action = self.with_env(&r.env_id, |env| env.expert_action()).await?;
-                Response::ExpertAction(pb::ExpertActionResponse { action: Some(convert::f32_tensor(&[3], &action)) })
-            }
-            Request::Render(r) => {
-                let (rgb, w, h) = self.with_env(&r.env_id, |env| env.render_overview()).await?;
-                Response::Render(pb::RenderResponse { image: Some(convert::u8_tensor(&[h as i64, w as i64, 3], rgb)) })
-            }
-            Request::GetSpec(r) => Response::GetSpec(self.slot(&r.env_id)?.spec.clone()),
-            Request::CloseEnv(r) => {
-                if !self.remove(&r.env_id) {
-                    return Err(Status::not_found(format!("unknown env_id {:?}", r.env_id)));
+    /// `Reset`: starts an episode.
+    pub async fn reset(self: &Arc<Self>, r: pb::ResetRequest) -> Result<pb::ResetResponse, Status> {
+        let tissue = convert::reset_tissue(r.options.as_ref())?;
+        let panic_seed = self.options.panic_on_seed;
+        let (observation, info, seed) = self
+            .with_env(&r.env_id, move |env| {
+                if r.seed.is_some() && r.seed == panic_seed {
+                    panic!("injected failure (--panic-on-seed)");
                 }
-                Response::CloseEnv(pb::CloseEnvResponse {})
-            }
-            Request::ListTissues(_) => Response::ListTissues(pb::ListTissuesResponse {
-                tissues: (0..TISSUE_NAMES.len())
-                    .map(|i| {
-                        let m = &self.library.by_index(i).mesh;
-                        let (lo, hi) = m.bounds();
-                        pb::Tissue { name: m.name.clone(), triangles: m.triangles.len() as u32, size: (0..3).map(|k| hi[k] - lo[k]).collect() }
-                    })
-                    .collect(),
-            }),
+                let (o, i) = env.reset(r.seed, &ResetOptions { tissue })?;
+                Ok((o, i, env.episode_seed()?))
+            })
+            .await?;
+        Ok(pb::ResetResponse { observation: convert::pb_observation(observation), info: Some(convert::pb_info(&info, seed)) })
+    }
+
+    /// `Step`: one step towards the action.
+    pub async fn step(self: &Arc<Self>, r: pb::StepRequest) -> Result<pb::StepResponse, Status> {
+        let action = convert::action(r.action.as_ref())?;
+        let (result, seed) = self.with_env(&r.env_id, move |env| Ok((env.step(&action)?, env.episode_seed()?))).await?;
+        Ok(convert::pb_step(result, seed))
+    }
+
+    /// `ExpertAction`: the scripted expert's next action.
+    pub async fn expert_action(self: &Arc<Self>, r: pb::ExpertActionRequest) -> Result<pb::ExpertActionResponse, Status> {
+        let action = self.with_env(&r.env_id, |env| env.expert_action()).await?;
+        Ok(pb::ExpertActionResponse { action: Some(convert::f32_tensor(&[3], &action)) })
+    }
+
+    /// `Render`: the overview image.
+    pub async fn render(self: &Arc<Self>, r: pb::RenderRequest) -> Result<pb::RenderResponse, Status> {
+        let image = self.with_env(&r.env_id, |env| env.render_overview()).await?;
+        Ok(pb::RenderResponse { image: Some(convert::pb_image(image)) })
+    }
+
+    /// `GetSpec`: the spec the environment was created with.
+    pub fn get_spec(&self, r: pb::GetSpecRequest) -> Result<pb::EnvSpec, Status> {
+        Ok(self.slot(&r.env_id)?.spec.clone())
+    }
+
+    /// `CloseEnv`: ends the session.
+    pub fn close_env(&self, r: pb::CloseEnvRequest) -> Result<pb::CloseEnvResponse, Status> {
+        if !self.remove(&r.env_id) {
+            return Err(Status::not_found(format!("unknown env_id {:?}", r.env_id)));
+        }
+        Ok(pb::CloseEnvResponse {})
+    }
+
+    /// `ListTissues`: the loaded tissue models.
+    pub fn list_tissues(&self, _: pb::ListTissuesRequest) -> pb::ListTissuesResponse {
+        let tissues = (0..TISSUE_NAMES.len())
+            .map(|i| {
+                let m = &self.library.by_index(i).mesh;
+                let (lo, hi) = m.bounds();
+                pb::Tissue { name: m.name.clone(), triangles: m.triangles.len() as u32, size: (0..3).map(|k| hi[k] - lo[k]).collect() }
+            })
+            .collect();
+        pb::ListTissuesResponse { tissues }
+    }
+
+    /// The stream's dispatcher: each request of a `Session` onto its typed method above.
+    pub async fn dispatch(self: &Arc<Self>, request: Request) -> Result<Response, Status> {
+        Ok(match request {
+            Request::CreateEnv(r) => Response::CreateEnv(self.create_env(r).await?),
+            Request::Reset(r) => Response::Reset(self.reset(r).await?),
+            Request::Step(r) => Response::Step(self.step(r).await?),
+            Request::ExpertAction(r) => Response::ExpertAction(self.expert_action(r).await?),
+            Request::Render(r) => Response::Render(self.render(r).await?),
+            Request::GetSpec(r) => Response::GetSpec(self.get_spec(r)?),
+            Request::CloseEnv(r) => Response::CloseEnv(self.close_env(r)?),
+            Request::ListTissues(r) => Response::ListTissues(self.list_tissues(r)),
         })
     }
+}
+
+fn too_many(max: usize) -> Status {
+    Status::resource_exhausted(format!("{max} sessions are open, the server's maximum"))
 }
 
 /// The tonic service over [`Sessions`].
@@ -207,52 +229,49 @@ impl TissueScanService {
     pub fn new(sessions: Arc<Sessions>) -> Self {
         TissueScanService { sessions }
     }
-
-    async fn unary<T>(&self, request: Request, unwrap: impl FnOnce(Response) -> Option<T>) -> Result<tonic::Response<T>, Status> {
-        let response = self.sessions.handle(request).await?;
-        unwrap(response).map(tonic::Response::new).ok_or_else(|| Status::internal("mismatched response"))
-    }
 }
 
-// Each unary RPC is the matching request of the shared `Sessions::handle`.
+type Answer<T> = Result<tonic::Response<T>, Status>;
+
+// Each unary RPC is its typed method of `Sessions`.
 #[tonic::async_trait]
 impl pb::tissue_scan_server::TissueScan for TissueScanService {
-    async fn create_env(&self, request: tonic::Request<pb::CreateEnvRequest>) -> Result<tonic::Response<pb::CreateEnvResponse>, Status> {
-        self.unary(Request::CreateEnv(request.into_inner()), |r| if let Response::CreateEnv(x) = r { Some(x) } else { None }).await
+    async fn create_env(&self, request: tonic::Request<pb::CreateEnvRequest>) -> Answer<pb::CreateEnvResponse> {
+        self.sessions.create_env(request.into_inner()).await.map(tonic::Response::new)
     }
 
-    async fn reset(&self, request: tonic::Request<pb::ResetRequest>) -> Result<tonic::Response<pb::ResetResponse>, Status> {
-        self.unary(Request::Reset(request.into_inner()), |r| if let Response::Reset(x) = r { Some(x) } else { None }).await
+    async fn reset(&self, request: tonic::Request<pb::ResetRequest>) -> Answer<pb::ResetResponse> {
+        self.sessions.reset(request.into_inner()).await.map(tonic::Response::new)
     }
 
-    async fn step(&self, request: tonic::Request<pb::StepRequest>) -> Result<tonic::Response<pb::StepResponse>, Status> {
-        self.unary(Request::Step(request.into_inner()), |r| if let Response::Step(x) = r { Some(x) } else { None }).await
+    async fn step(&self, request: tonic::Request<pb::StepRequest>) -> Answer<pb::StepResponse> {
+        self.sessions.step(request.into_inner()).await.map(tonic::Response::new)
     }
 
-    async fn expert_action(&self, request: tonic::Request<pb::ExpertActionRequest>) -> Result<tonic::Response<pb::ExpertActionResponse>, Status> {
-        self.unary(Request::ExpertAction(request.into_inner()), |r| if let Response::ExpertAction(x) = r { Some(x) } else { None }).await
+    async fn expert_action(&self, request: tonic::Request<pb::ExpertActionRequest>) -> Answer<pb::ExpertActionResponse> {
+        self.sessions.expert_action(request.into_inner()).await.map(tonic::Response::new)
     }
 
-    async fn render(&self, request: tonic::Request<pb::RenderRequest>) -> Result<tonic::Response<pb::RenderResponse>, Status> {
-        self.unary(Request::Render(request.into_inner()), |r| if let Response::Render(x) = r { Some(x) } else { None }).await
+    async fn render(&self, request: tonic::Request<pb::RenderRequest>) -> Answer<pb::RenderResponse> {
+        self.sessions.render(request.into_inner()).await.map(tonic::Response::new)
     }
 
-    async fn get_spec(&self, request: tonic::Request<pb::GetSpecRequest>) -> Result<tonic::Response<pb::EnvSpec>, Status> {
-        self.unary(Request::GetSpec(request.into_inner()), |r| if let Response::GetSpec(x) = r { Some(x) } else { None }).await
+    async fn get_spec(&self, request: tonic::Request<pb::GetSpecRequest>) -> Answer<pb::EnvSpec> {
+        self.sessions.get_spec(request.into_inner()).map(tonic::Response::new)
     }
 
-    async fn close_env(&self, request: tonic::Request<pb::CloseEnvRequest>) -> Result<tonic::Response<pb::CloseEnvResponse>, Status> {
-        self.unary(Request::CloseEnv(request.into_inner()), |r| if let Response::CloseEnv(x) = r { Some(x) } else { None }).await
+    async fn close_env(&self, request: tonic::Request<pb::CloseEnvRequest>) -> Answer<pb::CloseEnvResponse> {
+        self.sessions.close_env(request.into_inner()).map(tonic::Response::new)
     }
 
-    async fn list_tissues(&self, request: tonic::Request<pb::ListTissuesRequest>) -> Result<tonic::Response<pb::ListTissuesResponse>, Status> {
-        self.unary(Request::ListTissues(request.into_inner()), |r| if let Response::ListTissues(x) = r { Some(x) } else { None }).await
+    async fn list_tissues(&self, request: tonic::Request<pb::ListTissuesRequest>) -> Answer<pb::ListTissuesResponse> {
+        Ok(tonic::Response::new(self.sessions.list_tissues(request.into_inner())))
     }
 
     type SessionStream = ReceiverStream<Result<pb::SessionResponse, Status>>;
 
     /// Requests answered in order; environments created on the stream close with it.
-    async fn session(&self, request: tonic::Request<tonic::Streaming<pb::SessionRequest>>) -> Result<tonic::Response<Self::SessionStream>, Status> {
+    async fn session(&self, request: tonic::Request<tonic::Streaming<pb::SessionRequest>>) -> Answer<Self::SessionStream> {
         let mut inbound = request.into_inner();
         let sessions = self.sessions.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -260,7 +279,7 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
             let mut created = Vec::new();
             while let Ok(Some(message)) = inbound.message().await {
                 let response = match message.request {
-                    Some(request) => match sessions.handle(request).await {
+                    Some(request) => match sessions.dispatch(request).await {
                         Ok(response) => response,
                         Err(s) => Response::Error(pb::Error { code: s.code() as i32, message: s.message().into() }),
                     },

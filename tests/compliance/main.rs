@@ -3,154 +3,141 @@
 //! wire, the streaming session, health and reflection, TLS with a token, idle reclaim, session
 //! limits, crash isolation, many concurrent clients with flat memory, and graceful shutdown.
 
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
-use tissue_scan_server::client::{ClientOptions, EnvClient};
+use tissue_scan_client::{ClientError, ClientOptions, Code, EnvClient, LocalServer, LocalServerOptions};
+use tissue_scan_core::{Dtype, EnvConfig};
 use tissuescan_proto::v1 as pb;
-use tonic::Code;
 
-/// A server process, killed when dropped (`child` is `None` for the shared server, whose
-/// process belongs to a thread that never ends).
-struct Server {
-    child: Option<Child>,
-    address: String,
+/// Starts the binary under test with extra `serve` flags. The kernel stops it if the thread
+/// that started it ends (the shared server below lives on a thread that never does).
+fn start(extra: &[&str]) -> LocalServer {
+    LocalServer::start_with(LocalServerOptions {
+        binary: Some(env!("CARGO_BIN_EXE_tissue-scan").into()),
+        args: extra.iter().map(|a| a.to_string()).collect(),
+        log_level: None,
+        die_with_parent: true,
+    })
+    .expect("start tissue-scan serve")
 }
 
-impl Server {
-    fn start(extra: &[&str]) -> Server {
-        let mut command = Command::new(env!("CARGO_BIN_EXE_tissue-scan"));
-        command.args(["serve", "--addr", "127.0.0.1:0", "--log-level", "warn"]).args(extra).stdout(Stdio::piped());
-        // The shared server lives in a static that is never dropped: have the kernel stop the
-        // server when the test process exits.
-        // SAFETY: prctl is async-signal-safe and touches only the child.
-        unsafe {
-            use std::os::unix::process::CommandExt;
-            command.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
-        let mut child = command.spawn().expect("start tissue-scan serve");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let address = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected first line {line:?}")).to_string();
-        Server { child: Some(child), address }
-    }
-
-    fn pid(&self) -> u32 {
-        self.child.as_ref().expect("an owned server").id()
-    }
-
-    fn client(&self) -> EnvClient {
-        EnvClient::connect(&self.address, ClientOptions::default()).unwrap()
-    }
-
-    fn streaming_client(&self) -> EnvClient {
-        EnvClient::connect(&self.address, ClientOptions { streaming: true, ..ClientOptions::default() }).unwrap()
-    }
-
-    /// Resident memory of the server process, KiB.
-    fn rss_kib(&self) -> u64 {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).unwrap();
-        status.lines().find_map(|l| l.strip_prefix("VmRSS:")).unwrap().trim().trim_end_matches(" kB").parse().unwrap()
-    }
+fn client(address: &str) -> EnvClient {
+    EnvClient::connect(address, ClientOptions::default()).unwrap()
 }
 
-impl Drop for Server {
-    fn drop(&mut self) {
-        if let Some(child) = &mut self.child {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
+fn streaming_client(address: &str) -> EnvClient {
+    EnvClient::connect(address, ClientOptions { streaming: true, ..ClientOptions::default() }).unwrap()
 }
 
-/// One server for the tests that need no special flags. It is started from a thread that never
-/// ends, because the kernel's parent-death signal follows the thread that spawned the child.
-fn shared() -> &'static Server {
-    static SERVER: OnceLock<Server> = OnceLock::new();
-    SERVER.get_or_init(|| {
+/// Resident memory of a process, KiB.
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status.lines().find_map(|l| l.strip_prefix("VmRSS:")).unwrap().trim().trim_end_matches(" kB").parse().unwrap()
+}
+
+/// The address of one server for the tests that need no special flags. It is started from a
+/// thread that never ends, because the kernel's parent-death signal follows the thread that
+/// spawned the child.
+fn shared() -> &'static str {
+    static ADDRESS: OnceLock<String> = OnceLock::new();
+    ADDRESS.get_or_init(|| {
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
-            let server = Server::start(&[]);
-            tx.send(server.address.clone()).unwrap();
+            let server = start(&[]);
+            tx.send(server.address().to_string()).unwrap();
             loop {
                 std::thread::park();
             }
         });
-        Server { child: None, address: rx.recv().unwrap() }
+        rx.recv().unwrap()
     })
 }
 
-fn config(task: &str, tissue: &str, size: u32) -> pb::EnvConfig {
-    pb::EnvConfig { task: task.into(), tissue: tissue.into(), image_size: size, ..Default::default() }
+fn config(task: &str, tissue: &str, size: u32) -> EnvConfig {
+    EnvConfig { task: task.parse().unwrap(), tissue: tissue.parse().unwrap(), image_size: size, ..EnvConfig::default() }
 }
 
-fn code<T: std::fmt::Debug>(r: Result<T, tonic::Status>) -> (Code, String) {
+fn code<T: std::fmt::Debug>(r: Result<T, ClientError>) -> (Code, String) {
     let e = r.expect_err("expected an error");
-    (e.code(), e.message().to_string())
+    (e.code(), e.message())
+}
+
+/// A raw tonic client, for requests the typed client cannot express (unknown names, malformed
+/// tensors, oversized messages).
+fn raw<T>(f: impl AsyncFnOnce(&mut pb::tissue_scan_client::TissueScanClient<tonic::transport::Channel>) -> T) -> T {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let mut raw = pb::tissue_scan_client::TissueScanClient::connect(format!("http://{}", shared())).await.unwrap();
+        f(&mut raw).await
+    })
 }
 
 #[test]
 fn every_rpc_answers_with_a_spec_driven_shape() {
-    let mut c = shared().client();
+    let mut c = client(shared());
     let tissues = c.list_tissues().unwrap();
     assert_eq!(tissues.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(), tissue_scan_core::TISSUE_NAMES);
     assert!(tissues.iter().all(|t| (10_000..=30_000).contains(&t.triangles) && t.size.len() == 3));
 
-    let spec = c.create_env(config("raster", "all", 96)).unwrap();
+    let env = c.create_env(&config("raster", "all", 96)).unwrap();
+    let spec = &env.spec;
     assert_eq!(spec.max_episode_steps, 150);
-    assert_eq!(c.spec(&spec.env_id).unwrap(), spec);
+    assert_eq!(&c.spec(&env.env_id).unwrap(), spec);
     let field = |name: &str| spec.observations.iter().find(|f| f.name == name).unwrap_or_else(|| panic!("no {name}")).clone();
-    assert_eq!((field("rgb").shape, field("rgb").dtype), (vec![96, 96, 3], pb::Dtype::Uint8 as i32));
-    assert_eq!((field("depth").shape, field("depth").dtype), (vec![96, 96, 1], pb::Dtype::Float32 as i32));
+    assert_eq!((field("rgb").shape, field("rgb").dtype), (vec![96, 96, 3], Dtype::Uint8));
+    assert_eq!((field("depth").shape, field("depth").dtype), (vec![96, 96, 1], Dtype::Float32));
     assert_eq!(field("position").shape, vec![3]);
-    let action = spec.action.clone().unwrap();
+    let action = spec.action.clone();
     assert_eq!((action.shape, action.low.len(), action.high.len()), (vec![3], 3, 3));
     assert!(action.low.iter().zip(&action.high).all(|(l, h)| l < h));
 
-    let (obs, info, seed) = c.reset(&spec.env_id, Some(3), None).unwrap();
+    let (obs, info, seed) = c.reset(&env.env_id, Some(3), None).unwrap();
     assert_eq!(seed, 3);
     let images = obs.images.unwrap();
     assert_eq!((images.rgb.len(), images.depth.unwrap().len()), (96 * 96 * 3, 96 * 96));
     assert!((0..3).all(|i| (action.low[i]..=action.high[i]).contains(&(obs.position[i] as f64))));
     assert_eq!((info.step, info.score), (0, 0.0));
-    let a = c.expert_action(&spec.env_id).unwrap();
-    let r = c.step(&spec.env_id, a).unwrap();
+    let a = c.expert_action(&env.env_id).unwrap();
+    let r = c.step(&env.env_id, a).unwrap();
     assert_eq!(r.info.step, 1);
     assert!(!r.terminated && !r.truncated);
-    let (rgb, w, h) = c.render(&spec.env_id).unwrap();
-    assert_eq!((w, h, rgb.len()), (spec.render_width, spec.render_height, (w * h * 3) as usize));
-    c.close_env(&spec.env_id).unwrap();
-    assert_eq!(code(c.step(&spec.env_id, a)).0, Code::NotFound);
+    let image = c.render(&env.env_id).unwrap();
+    let (w, h) = (image.width, image.height);
+    assert_eq!((w, h, image.data.len()), (spec.render_width, spec.render_height, (w * h * 3) as usize));
+    c.close_env(&env.env_id).unwrap();
+    assert_eq!(code(c.step(&env.env_id, a)).0, Code::NotFound);
 }
 
 #[test]
 fn every_error_has_its_code_and_names_the_field() {
-    let mut c = shared().client();
+    let mut c = client(shared());
     assert_eq!(code(c.reset("env-0-nope", None, None)).0, Code::NotFound);
+    // Names the domain types cannot hold go as raw requests.
+    for (task, tissue, field) in [("spiral", "liver", "task"), ("contour", "heart", "tissue")] {
+        let bad = pb::EnvConfig { task: task.into(), tissue: tissue.into(), image_size: 96, ..Default::default() };
+        let e = raw(async |raw| raw.create_env(pb::CreateEnvRequest { config: Some(bad) }).await.unwrap_err());
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
+        assert!(e.message().contains(field), "{} should name {field}", e.message());
+    }
     for (bad, field) in [
-        (config("spiral", "liver", 96), "task"),
-        (config("contour", "heart", 96), "tissue"),
         (config("contour", "liver", 5000), "image_size"),
-        (pb::EnvConfig { max_step: -1.0, ..config("contour", "liver", 96) }, "max_step"),
-        (pb::EnvConfig { augmentation: Some(pb::Augmentation { strength: 3.0 }), ..config("contour", "liver", 96) }, "augmentation"),
+        (EnvConfig { max_step: -1.0, ..config("contour", "liver", 96) }, "max_step"),
+        (EnvConfig { augmentation: 3.0, ..config("contour", "liver", 96) }, "augmentation"),
     ] {
-        let (code, message) = code(c.create_env(bad));
+        let (code, message) = code(c.create_env(&bad));
         assert_eq!(code, Code::InvalidArgument, "{message}");
         assert!(message.contains(field), "{message} should name {field}");
     }
-    let env = c.create_env(pb::EnvConfig { max_episode_steps: 2, ..config("contour", "liver", 96) }).unwrap().env_id;
+    let env = c.create_env(&EnvConfig { max_episode_steps: Some(2), ..config("contour", "liver", 96) }).unwrap().env_id;
     assert_eq!(code(c.step(&env, [0.0, 0.0, 0.1])).0, Code::FailedPrecondition);
     let (obs, _, _) = c.reset(&env, Some(1), None).unwrap();
     let p = obs.position;
     let (nan_code, message) = code(c.step(&env, [f32::NAN, p[1], p[2]]));
     assert_eq!(nan_code, Code::InvalidArgument);
     assert!(message.contains("action"), "{message}");
-    assert_eq!(code(c.reset(&env, None, Some("heart"))).0, Code::InvalidArgument);
+    let heart = pb::ResetRequest { env_id: env.clone(), seed: None, options: Some(pb::ResetOptions { tissue: "heart".into() }) };
+    assert_eq!(raw(async |raw| raw.reset(heart).await.unwrap_err().code()), tonic::Code::InvalidArgument);
     c.reset(&env, Some(1), None).unwrap();
     c.step(&env, p).unwrap();
     assert!(c.step(&env, p).unwrap().truncated);
@@ -158,16 +145,14 @@ fn every_error_has_its_code_and_names_the_field() {
 
     // Raw requests: a wrong-length action, and a request over the size limit.
     c.reset(&env, Some(1), None).unwrap();
-    let runtime = tokio::runtime::Runtime::new().unwrap();
-    runtime.block_on(async {
-        let mut raw = pb::tissue_scan_client::TissueScanClient::connect(format!("http://{}", shared().address)).await.unwrap();
-        let short = pb::StepRequest { env_id: env.clone(), action: Some(tissue_scan_server::convert::f32_tensor(&[2], &[0.0, 0.1])) };
+    raw(async |raw| {
+        let short = pb::StepRequest { env_id: env.clone(), action: Some(tissuescan_proto::convert::f32_tensor(&[2], &[0.0, 0.1])) };
         let e = raw.step(short).await.unwrap_err();
-        assert_eq!(e.code(), Code::InvalidArgument);
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
         assert!(e.message().contains("action"), "{}", e.message());
         let huge = pb::StepRequest { env_id: env.clone(), action: Some(pb::Tensor { dtype: 2, shape: vec![3], data: vec![0; 4 << 20] }) };
         let e = raw.step(huge).await.unwrap_err();
-        assert!(matches!(e.code(), Code::OutOfRange | Code::ResourceExhausted), "{e:?}");
+        assert!(matches!(e.code(), tonic::Code::OutOfRange | tonic::Code::ResourceExhausted), "{e:?}");
     });
     // The session survived all of it.
     c.reset(&env, Some(1), None).unwrap();
@@ -176,9 +161,9 @@ fn every_error_has_its_code_and_names_the_field() {
 
 #[test]
 fn same_seed_gives_identical_episodes_over_the_wire() {
-    let (mut a, mut b) = (shared().client(), shared().streaming_client());
-    let ea = a.create_env(config("raster", "all", 96)).unwrap().env_id;
-    let eb = b.create_env(config("raster", "all", 96)).unwrap().env_id;
+    let (mut a, mut b) = (client(shared()), streaming_client(shared()));
+    let ea = a.create_env(&config("raster", "all", 96)).unwrap().env_id;
+    let eb = b.create_env(&config("raster", "all", 96)).unwrap().env_id;
     let (oa, ia, _) = a.reset(&ea, Some(42), None).unwrap();
     let (ob, ib, _) = b.reset(&eb, Some(42), None).unwrap();
     assert_eq!((oa, ia), (ob, ib));
@@ -194,8 +179,8 @@ fn same_seed_gives_identical_episodes_over_the_wire() {
 
 #[test]
 fn streaming_session_answers_in_order_survives_errors_and_cleans_up() {
-    let mut s = shared().streaming_client();
-    let env = s.create_env(config("contour", "kidney", 96)).unwrap().env_id;
+    let mut s = streaming_client(shared());
+    let env = s.create_env(&config("contour", "kidney", 96)).unwrap().env_id;
     s.reset(&env, Some(5), None).unwrap();
     assert_eq!(code(s.step("env-0-missing", [0.0; 3])).0, Code::NotFound);
     for _ in 0..5 {
@@ -204,7 +189,7 @@ fn streaming_session_answers_in_order_survives_errors_and_cleans_up() {
     }
     drop(s);
     // Environments created on a stream close with it.
-    let mut c = shared().client();
+    let mut c = client(shared());
     let deadline = Instant::now() + Duration::from_secs(5);
     while c.spec(&env).is_ok() {
         assert!(Instant::now() < deadline, "stream's environment still open");
@@ -217,7 +202,7 @@ fn streaming_session_answers_in_order_survives_errors_and_cleans_up() {
 fn health_and_reflection_answer_stock_clients() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
-        let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", shared().address)).unwrap().connect().await.unwrap();
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", shared())).unwrap().connect().await.unwrap();
         let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
         for service in ["", "tissuescan.v1.TissueScan"] {
             let r = health.check(tonic_health::pb::HealthCheckRequest { service: service.into() }).await.unwrap().into_inner();
@@ -240,25 +225,25 @@ fn certs() -> PathBuf {
 #[test]
 fn tls_with_a_bearer_token() {
     let (cert, key) = (certs().join("server.crt"), certs().join("server.key"));
-    let server = Server::start(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--token", "s3cret"]);
+    let server = start(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--token", "s3cret"]);
     let tls = |token: Option<&str>| ClientOptions { tls_ca: Some(certs().join("ca.crt")), token: token.map(String::from), ..ClientOptions::default() };
-    let mut good = EnvClient::connect(&server.address, tls(Some("s3cret"))).unwrap();
-    let env = good.create_env(config("contour", "liver", 96)).unwrap().env_id;
+    let mut good = EnvClient::connect(&server.address(), tls(Some("s3cret"))).unwrap();
+    let env = good.create_env(&config("contour", "liver", 96)).unwrap().env_id;
     good.reset(&env, Some(1), None).unwrap();
     for token in [None, Some("wrong")] {
-        let mut c = EnvClient::connect(&server.address, tls(token)).unwrap();
+        let mut c = EnvClient::connect(&server.address(), tls(token)).unwrap();
         assert_eq!(code(c.list_tissues()).0, Code::Unauthenticated, "token {token:?}");
     }
     // Plain text cannot talk to the TLS port.
-    let plain = EnvClient::connect(&server.address, ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() });
+    let plain = EnvClient::connect(&server.address(), ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() });
     assert!(plain.and_then(|mut c| c.list_tissues()).is_err());
 }
 
 #[test]
 fn idle_sessions_are_reclaimed() {
-    let server = Server::start(&["--idle-timeout", "1"]);
-    let mut c = server.client();
-    let env = c.create_env(config("contour", "liver", 96)).unwrap().env_id;
+    let server = start(&["--idle-timeout", "1"]);
+    let mut c = client(server.address());
+    let env = c.create_env(&config("contour", "liver", 96)).unwrap().env_id;
     c.reset(&env, Some(1), None).unwrap();
     std::thread::sleep(Duration::from_millis(2500));
     assert_eq!(code(c.reset(&env, Some(1), None)).0, Code::NotFound);
@@ -266,11 +251,11 @@ fn idle_sessions_are_reclaimed() {
 
 #[test]
 fn session_limit_and_crash_isolation() {
-    let server = Server::start(&["--max-sessions", "2", "--panic-on-seed", "13"]);
-    let mut c = server.client();
-    let a = c.create_env(config("contour", "liver", 96)).unwrap().env_id;
-    let b = c.create_env(config("contour", "liver", 96)).unwrap().env_id;
-    assert_eq!(code(c.create_env(config("contour", "liver", 96))).0, Code::ResourceExhausted);
+    let server = start(&["--max-sessions", "2", "--panic-on-seed", "13"]);
+    let mut c = client(server.address());
+    let a = c.create_env(&config("contour", "liver", 96)).unwrap().env_id;
+    let b = c.create_env(&config("contour", "liver", 96)).unwrap().env_id;
+    assert_eq!(code(c.create_env(&config("contour", "liver", 96))).0, Code::ResourceExhausted);
     // A panic inside session a's reset: a is closed, the server and b carry on.
     let (crash, message) = code(c.reset(&a, Some(13), None));
     assert_eq!(crash, Code::Internal, "{message}");
@@ -278,21 +263,21 @@ fn session_limit_and_crash_isolation() {
     c.reset(&b, Some(1), None).unwrap();
     let x = c.expert_action(&b).unwrap();
     c.step(&b, x).unwrap();
-    c.create_env(config("contour", "liver", 96)).unwrap();
+    c.create_env(&config("contour", "liver", 96)).unwrap();
 }
 
 #[test]
 fn many_concurrent_clients_succeed_with_flat_memory() {
-    let server = Server::start(&[]);
+    let server = start(&[]);
     let clients = 32;
     let run = |steps: usize| {
         std::thread::scope(|s| {
             let handles: Vec<_> = (0..clients)
                 .map(|i| {
-                    let address = server.address.clone();
+                    let address = server.address().to_string();
                     s.spawn(move || {
                         let mut c = EnvClient::connect(&address, ClientOptions { streaming: i % 2 == 0, ..ClientOptions::default() }).unwrap();
-                        let env = c.create_env(config("raster", "all", 96)).unwrap().env_id;
+                        let env = c.create_env(&config("raster", "all", 96)).unwrap().env_id;
                         c.reset(&env, Some(i as u64), None).unwrap();
                         for _ in 0..steps {
                             let a = c.expert_action(&env).unwrap();
@@ -310,28 +295,23 @@ fn many_concurrent_clients_succeed_with_flat_memory() {
         })
     };
     run(10); // warm up allocators and the renderer
-    let before = server.rss_kib();
+    let before = rss_kib(server.pid());
     let start = Instant::now();
     run(100);
-    let after = server.rss_kib();
+    let after = rss_kib(server.pid());
     println!("{} steps by {clients} clients in {:.1} s; server RSS {before} -> {after} KiB", clients * 100, start.elapsed().as_secs_f64());
     assert!(after < before + 40 * 1024, "server memory grew from {before} to {after} KiB");
 }
 
 #[test]
 fn sigterm_shuts_down_gracefully() {
-    let mut server = Server::start(&[]);
-    let mut c = server.client();
-    c.create_env(config("contour", "liver", 96)).unwrap();
+    let mut server = start(&[]);
+    let mut c = client(server.address());
+    c.create_env(&config("contour", "liver", 96)).unwrap();
     // SAFETY: sending a signal to our own child process.
     unsafe { libc::kill(server.pid() as i32, libc::SIGTERM) };
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        if let Some(status) = server.child.as_mut().unwrap().try_wait().unwrap() {
-            assert!(status.success(), "exit status {status}");
-            break;
-        }
-        assert!(Instant::now() < deadline, "server did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(50));
+    match server.wait_exit(Duration::from_secs(10)).unwrap() {
+        Some(success) => assert!(success, "unsuccessful exit status"),
+        None => panic!("server did not stop on SIGTERM"),
     }
 }

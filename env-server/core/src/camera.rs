@@ -10,6 +10,9 @@
 
 use rapier3d::math::Vec3;
 
+/// Overview (third-person) image size (width, height).
+pub const OVERVIEW_SIZE: (u32, u32) = (320, 240);
+
 /// Depth the D405 reports, in metres; outside it the sensor returns 0.
 pub const DEPTH_RANGE: (f32, f32) = (0.07, 0.30);
 

@@ -1,16 +1,21 @@
 //! [`TissueScanEnv`]: the scanning task with the gymnasium contract, as a library.
 
+use crate::augment::augment;
 use crate::camera::PinholeCamera;
 use crate::error::EnvError;
 use crate::expert::ScriptedExpert;
+use crate::image_io::RgbImage;
 use crate::metric::EpisodeMetric;
+use crate::observation::{Observation, StepInfo, StepResult};
 use crate::region::{RegionSize, TargetRegion};
-use crate::render::{EnvRenderer, GpuContext, OVERVIEW_SIZE, WristImages};
+#[cfg(feature = "render")]
+use crate::render::GpuContext;
+use crate::render::EnvRenderer;
 use crate::rng::Rng;
 use crate::scene::Scene;
+use crate::task::{Task, TissueChoice};
 use crate::tissue::{TISSUE_NAMES, Tissue, TissueLibrary};
 use rapier3d::math::{Pose3, Rot3, Vec3};
-use std::str::FromStr;
 use std::sync::Arc;
 
 /// Default per-step motion limit (metres).
@@ -29,92 +34,6 @@ const SHIFT_MAX: (f64, f64) = (0.03, 20.0);
 const CONTACT_MM: f64 = 1.0;
 /// Attempts at a start pose from which a region can be drawn.
 const START_ATTEMPTS: usize = 20;
-
-/// Which scan the episode asks for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Task {
-    /// Trace the boundary of the target region.
-    Contour,
-    /// Sweep parallel lines across the whole region.
-    Raster,
-}
-
-impl Task {
-    /// Wire / CLI name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Task::Contour => "contour",
-            Task::Raster => "raster",
-        }
-    }
-
-    /// The paper's episode lengths: 100 steps (contour), 150 (raster).
-    pub fn default_max_episode_steps(self) -> u32 {
-        match self {
-            Task::Contour => 100,
-            Task::Raster => 150,
-        }
-    }
-
-    /// Steps the expert's plan may take, so it finishes inside the default episode with a margin
-    /// (a dynamic episode also reserves steps for the return after the shift).
-    fn expert_budget(self, dynamic: bool) -> usize {
-        let steps = self.default_max_episode_steps() as usize * 9 / 10;
-        if dynamic { steps - 15 } else { steps }
-    }
-
-    /// Region size bounds in plan view.
-    fn region_size(self, dynamic: bool) -> RegionSize {
-        match (self, dynamic) {
-            (Task::Contour, false) => RegionSize::Perimeter(0.15, 0.28),
-            (Task::Contour, true) => RegionSize::Perimeter(0.15, 0.25),
-            (Task::Raster, false) => RegionSize::Area(0.0012, 0.0028),
-            (Task::Raster, true) => RegionSize::Area(0.0012, 0.0024),
-        }
-    }
-}
-
-impl FromStr for Task {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, EnvError> {
-        match s {
-            "contour" => Ok(Task::Contour),
-            "raster" => Ok(Task::Raster),
-            _ => Err(EnvError::option("task", format!("unknown task {s:?} (expected \"contour\" or \"raster\")"))),
-        }
-    }
-}
-
-/// Which tissue an episode uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum TissueChoice {
-    /// One model, by index into [`TISSUE_NAMES`].
-    Named(usize),
-    /// One of the five drawn per episode.
-    All,
-}
-
-impl TissueChoice {
-    /// Wire / CLI name.
-    pub fn name(self) -> &'static str {
-        match self {
-            TissueChoice::Named(i) => TISSUE_NAMES[i],
-            TissueChoice::All => "all",
-        }
-    }
-}
-
-impl FromStr for TissueChoice {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, EnvError> {
-        if s == "all" {
-            return Ok(TissueChoice::All);
-        }
-        TISSUE_NAMES.iter().position(|n| *n == s).map(TissueChoice::Named).ok_or_else(|| {
-            EnvError::option("tissue", format!("unknown tissue {s:?} (expected one of {} or \"all\")", TISSUE_NAMES.join(", ")))
-        })
-    }
-}
 
 /// Everything fixed when an environment is created.
 #[derive(Clone, Debug, PartialEq)]
@@ -187,67 +106,6 @@ pub struct ResetOptions {
     pub tissue: Option<TissueChoice>,
 }
 
-/// What the agent observes.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Observation {
-    /// Probe tip position (metres, world frame).
-    pub position: [f32; 3],
-    /// Wrist camera RGB (and depth unless switched off); `None` for an environment made
-    /// without a renderer.
-    pub images: Option<WristImages>,
-}
-
-/// Metric and diagnostics after a reset or step.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
-pub struct StepInfo {
-    /// Steps taken in this episode.
-    pub step: u32,
-    /// Tissue model of this episode.
-    pub tissue: &'static str,
-    /// Coverage in percent.
-    pub coverage: f64,
-    /// Penalty `0.5 * mean e`.
-    pub penalty: f64,
-    /// Score `coverage - penalty`.
-    pub score: f64,
-    /// Tip-to-surface distance after this step (mm).
-    pub e_mm: f64,
-    /// Mean of `e_mm` over the episode so far.
-    pub mean_e_mm: f64,
-    /// Covered coverage points.
-    pub covered_points: usize,
-    /// All coverage points.
-    pub total_points: usize,
-    /// Coverage >= 90 and mean e < 5 mm.
-    pub is_success: bool,
-    /// The action was limited by the step size or the workspace box.
-    pub clamped: bool,
-    /// The tip touches or penetrates the surface (within 1 mm).
-    pub in_contact: bool,
-    /// The tissue was shifted at the end of this step (dynamic episodes).
-    pub tissue_shifted: bool,
-    /// Reward term: change of coverage this step.
-    pub reward_coverage: f64,
-    /// Reward term: minus the change of penalty this step.
-    pub reward_penalty: f64,
-}
-
-/// Result of one step, as gymnasium returns it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct StepResult {
-    /// Observation after the step.
-    pub observation: Observation,
-    /// Increment of the score; an episode's rewards sum to its final score.
-    pub reward: f64,
-    /// Always false: episodes have the paper's fixed length (100 / 150 steps) and end by
-    /// truncation; the field is kept for the gymnasium contract.
-    pub terminated: bool,
-    /// The step limit was reached.
-    pub truncated: bool,
-    /// Metric and diagnostics.
-    pub info: StepInfo,
-}
-
 /// Axis-aligned box the tip is kept in (world frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Workspace {
@@ -307,6 +165,7 @@ impl TissueScanEnv {
         Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, workspace, episode: None, renderer: None })
     }
 
+    #[cfg(feature = "render")]
     /// Adds wrist images to every observation and enables [`TissueScanEnv::render_overview`],
     /// drawing on the shared `gpu`.
     pub fn with_renderer(mut self, gpu: Arc<GpuContext>) -> Self {
@@ -443,11 +302,11 @@ impl TissueScanEnv {
     }
 
     /// The overview (third-person) camera's RGB image of the current state, with the probe's path
-    /// drawn over the surface: `(rgb, width, height)`.
-    pub fn render_overview(&mut self) -> Result<(Vec<u8>, u32, u32), EnvError> {
+    /// drawn over the surface (`OVERVIEW_SIZE`).
+    pub fn render_overview(&mut self) -> Result<RgbImage, EnvError> {
         let episode = self.episode.as_ref().ok_or(EnvError::NotReset)?;
         let renderer = self.renderer.as_mut().ok_or_else(|| EnvError::Render("this environment has no renderer".into()))?;
-        Ok((renderer.overview(episode.tip, &episode.path)?, OVERVIEW_SIZE.0, OVERVIEW_SIZE.1))
+        renderer.overview(episode.tip, &episode.path)
     }
 
     /// The scripted expert's next action for the current state.
@@ -528,7 +387,7 @@ fn observe(episode: &Episode, renderer: Option<&mut EnvRenderer>, config: &EnvCo
     if let Some(img) = images.as_mut().filter(|_| config.augmentation > 0.0) {
         // Seeded by episode and step: the same episode is augmented the same way.
         let mut rng = Rng::new(episode.seed ^ (episode.steps as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        crate::augment::augment(&mut img.rgb, img.size as usize, config.augmentation, &mut rng);
+        augment(&mut img.rgb, img.size as usize, config.augmentation, &mut rng);
     }
     Ok(Observation { position: episode.tip.to_array(), images })
 }

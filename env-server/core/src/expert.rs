@@ -12,7 +12,7 @@
 //! replans implicitly: it heads for its next waypoint where the waypoint now is, sliding along
 //! the surface, and carries on.
 
-use crate::env::Task;
+use crate::task::Task;
 use crate::geom2d::{self, P2};
 use crate::region::{TargetRegion, lift};
 use crate::scene::Scene;
@@ -141,82 +141,4 @@ fn raster_waypoints(outline: &[P2], start: P2) -> (Vec<P2>, Vec<usize>) {
     }
     let corners = (0..waypoints.len()).collect();
     (waypoints, corners)
-}
-
-/// Mean results of the expert over a set of episodes.
-#[derive(Clone, Debug, serde::Serialize)]
-pub struct ExpertSummary {
-    /// Task name.
-    pub task: &'static str,
-    /// Tissue name or "all".
-    pub tissue: &'static str,
-    /// Dynamic episodes.
-    pub dynamic: bool,
-    /// Number of episodes.
-    pub episodes: usize,
-    /// Mean final score.
-    pub mean_score: f64,
-    /// Mean final coverage (percent).
-    pub mean_coverage: f64,
-    /// Mean final penalty.
-    pub mean_penalty: f64,
-    /// Lowest final score.
-    pub min_score: f64,
-    /// Share of episodes with `is_success`.
-    pub success_rate: f64,
-    /// Mean episode length (steps).
-    pub mean_steps: f64,
-}
-
-/// Runs the expert in-process for `episodes` episodes seeded `seed, seed + 1, ...`, on all
-/// cores; the result does not depend on the number of threads.
-pub fn run_expert(
-    config: &crate::EnvConfig,
-    library: &std::sync::Arc<crate::TissueLibrary>,
-    episodes: usize,
-    seed: u64,
-) -> Result<ExpertSummary, crate::EnvError> {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.max(1));
-    let finals: Vec<crate::StepInfo> = std::thread::scope(|s| {
-        let workers: Vec<_> = (0..threads)
-            .map(|t| {
-                s.spawn(move || {
-                    let mut env = crate::TissueScanEnv::new(config.clone(), library.clone())?;
-                    (t..episodes).step_by(threads).map(|i| run_episode(&mut env, seed + i as u64).map(|info| (i, info))).collect::<Result<Vec<_>, _>>()
-                })
-            })
-            .collect();
-        let mut all: Vec<(usize, crate::StepInfo)> = Vec::new();
-        for w in workers {
-            all.extend(w.join().expect("expert worker panicked")?);
-        }
-        all.sort_by_key(|(i, _)| *i);
-        Ok::<_, crate::EnvError>(all.into_iter().map(|(_, info)| info).collect())
-    })?;
-    let n = finals.len().max(1) as f64;
-    let mean = |f: fn(&crate::StepInfo) -> f64| finals.iter().map(f).sum::<f64>() / n;
-    Ok(ExpertSummary {
-        task: config.task.name(),
-        tissue: config.tissue.name(),
-        dynamic: config.dynamic,
-        episodes: finals.len(),
-        mean_score: mean(|i| i.score),
-        mean_coverage: mean(|i| i.coverage),
-        mean_penalty: mean(|i| i.penalty),
-        min_score: finals.iter().map(|i| i.score).fold(f64::INFINITY, f64::min),
-        success_rate: mean(|i| i.is_success as u8 as f64),
-        mean_steps: mean(|i| i.step as f64),
-    })
-}
-
-/// One expert episode to its end; returns the final info.
-pub fn run_episode(env: &mut crate::TissueScanEnv, seed: u64) -> Result<crate::StepInfo, crate::EnvError> {
-    env.reset(Some(seed), &crate::ResetOptions::default())?;
-    loop {
-        let action = env.expert_action()?;
-        let result = env.step(&action)?;
-        if result.terminated || result.truncated {
-            return Ok(result.info);
-        }
-    }
 }

@@ -1,70 +1,17 @@
-//! PNG input/output and the plan-view figure of an episode (tissue, target region, probe path)
-//! used in the docs. The figure is a plot, not a rendering: each pixel ray-casts straight down.
+//! The plan-view figure of an episode (tissue, target region, probe path) used in the docs. The
+//! figure is a plot, not a rendering: each pixel ray-casts straight down.
 
 use crate::env::TissueScanEnv;
 use crate::error::EnvError;
 use crate::geom2d;
+use crate::image_io::RgbImage;
 use crate::tissue::Tissue;
 use rapier3d::math::Vec3;
 use rapier3d::prelude::{FeatureId, Ray};
-use std::path::Path;
-
-/// Encodes an 8-bit RGB or 16-bit greyscale image as PNG bytes.
-fn encode_png(width: usize, height: usize, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    {
-        let mut encoder = png::Encoder::new(&mut out, width as u32, height as u32);
-        encoder.set_color(color);
-        encoder.set_depth(depth);
-        // Fast: recording a dataset encodes two images per step.
-        encoder.set_compression(png::Compression::Fast);
-        let mut writer = encoder.write_header().expect("in-memory PNG header");
-        writer.write_image_data(data).expect("image data matches its size");
-    }
-    out
-}
-
-/// PNG bytes of an RGB8 image.
-pub fn encode_rgb_png(width: usize, height: usize, rgb: &[u8]) -> Vec<u8> {
-    encode_png(width, height, png::ColorType::Rgb, png::BitDepth::Eight, rgb)
-}
-
-/// PNG bytes of a 16-bit greyscale image (e.g. depth in millimetres).
-pub fn encode_gray16_png(width: usize, height: usize, values: &[u16]) -> Vec<u8> {
-    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_be_bytes()).collect();
-    encode_png(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &bytes)
-}
-
-/// A decoded PNG: raw samples (16-bit ones big-endian), width, height, colour type, bit depth.
-pub type DecodedPng = (Vec<u8>, usize, usize, png::ColorType, png::BitDepth);
-
-/// Decodes PNG bytes without any conversion.
-pub fn decode_png(bytes: &[u8]) -> Result<DecodedPng, String> {
-    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes)).read_info().map_err(|e| e.to_string())?;
-    let mut buf = vec![0; reader.output_buffer_size().ok_or("image too large")?];
-    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
-    buf.truncate(info.buffer_size());
-    Ok((buf, info.width as usize, info.height as usize, info.color_type, info.bit_depth))
-}
-
-/// Writes an RGB8 image.
-pub fn write_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> std::io::Result<()> {
-    std::fs::write(path, encode_rgb_png(width, height, rgb))
-}
-
-/// Reads an 8-bit RGB image: `(pixels, width, height)`.
-pub fn read_rgb_png(path: &Path) -> Result<(Vec<u8>, usize, usize), String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-    let (buf, w, h, color, depth) = decode_png(&bytes)?;
-    if color != png::ColorType::Rgb || depth != png::BitDepth::Eight {
-        return Err(format!("expected 8-bit RGB, found {color:?} {depth:?}"));
-    }
-    Ok((buf, w, h))
-}
 
 /// A plan-view picture of the current episode: the textured, shaded tissue, the target region
 /// in green, the probe path so far in yellow (start marked blue). `width` pixels wide.
-pub fn episode_figure(env: &TissueScanEnv, width: usize) -> Result<(Vec<u8>, usize, usize), EnvError> {
+pub fn episode_figure(env: &TissueScanEnv, width: usize) -> Result<RgbImage, EnvError> {
     let scene = env.scene()?;
     let tissue = env.tissue()?;
     let mesh = &tissue.mesh;
@@ -113,7 +60,7 @@ pub fn episode_figure(env: &TissueScanEnv, width: usize) -> Result<(Vec<u8>, usi
     if let Some(first) = path.first() {
         draw_disc(&mut image, width, height, to_pixel(*first), 4.0, [40, 120, 255]);
     }
-    Ok((image, width, height))
+    Ok(RgbImage { width: width as u32, height: height as u32, data: image })
 }
 
 /// Texture colour and normal of the surface below local `(x, y)`.
@@ -153,9 +100,4 @@ fn draw_line(image: &mut [u8], w: usize, h: usize, a: (f32, f32), b: (f32, f32),
         let t = k as f32 / steps as f32;
         draw_disc(image, w, h, (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1)), 0.9, rgb);
     }
-}
-
-/// Writes a 16-bit greyscale image (e.g. depth in millimetres).
-pub fn write_gray16_png(path: &Path, width: usize, height: usize, values: &[u16]) -> std::io::Result<()> {
-    std::fs::write(path, encode_gray16_png(width, height, values))
 }

@@ -159,7 +159,7 @@ impl Scene {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::TissueLibrary;
+    use crate::tissue::TissueLibrary;
 
     #[test]
     fn probe_collider_is_an_upright_cylinder_above_the_tip() {

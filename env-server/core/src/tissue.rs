@@ -10,6 +10,7 @@
 //! around the organ's base colour with darker vessels.
 
 use crate::error::EnvError;
+use crate::image_io::{RgbImage, encode_rgb_png};
 use crate::rng::Rng;
 use rapier3d::prelude::SharedShape;
 use rapier3d::math::Vec3;
@@ -511,7 +512,8 @@ pub fn write_tissue(dir: &Path, mesh: &TissueMesh) -> std::io::Result<()> {
     let lod = &mesh.render_lod;
     write_ply(&ply_path(dir, &mesh.name), &mesh.name, &mesh.positions, &mesh.uvs, &mesh.triangles)?;
     write_ply(&lod_path(dir, &mesh.name), &format!("{} (render LOD)", mesh.name), &lod.positions, &lod.uvs, &lod.triangles)?;
-    crate::plot::write_rgb_png(&png_path(dir, &mesh.name), mesh.texture_size, mesh.texture_size, &mesh.texture)
+    let side = mesh.texture_size as u32;
+    std::fs::write(png_path(dir, &mesh.name), encode_rgb_png(side, side, &mesh.texture))
 }
 
 fn write_ply(path: &Path, what: &str, positions: &[[f32; 3]], uvs: &[[f32; 2]], triangles: &[[u32; 3]]) -> std::io::Result<()> {
@@ -540,8 +542,8 @@ pub fn read_tissue(dir: &Path, name: &str) -> Result<TissueMesh, EnvError> {
     let (positions, uvs, triangles) = read_ply(&ply_path(dir, name))?;
     let (lod_positions, lod_uvs, lod_triangles) = read_ply(&lod_path(dir, name))?;
     let png = png_path(dir, name);
-    let (texture, w, h) = crate::plot::read_rgb_png(&png)
-        .map_err(|reason| EnvError::Asset { path: png.display().to_string(), reason })?;
+    let RgbImage { data: texture, width: w, height: h } =
+        RgbImage::read_png(&png).map_err(|reason| EnvError::Asset { path: png.display().to_string(), reason })?;
     if w != h {
         return Err(EnvError::Asset { path: png.display().to_string(), reason: "texture must be square".into() });
     }
@@ -552,7 +554,7 @@ pub fn read_tissue(dir: &Path, name: &str) -> Result<TissueMesh, EnvError> {
         triangles,
         render_lod: RenderLod { positions: lod_positions, uvs: lod_uvs, triangles: lod_triangles },
         texture,
-        texture_size: w,
+        texture_size: w as usize,
     })
 }
 

@@ -1,10 +1,12 @@
-//! Acceptance: the scripted expert's mean score over 50 seeded episodes per task.
+//! Acceptance: the scripted expert's mean score over 50 seeded episodes per task. Slow, so it is
+//! ignored by default; the test command runs it explicitly with `-- --ignored`.
 
 use std::sync::Arc;
-use tissue_scan_core::expert::run_expert;
+use tissue_scan_core::rollout::run_expert;
 use tissue_scan_core::{EnvConfig, TissueLibrary};
 
 #[test]
+#[ignore = "slow acceptance run: cargo test -p tissue-scan-core --test expert -- --ignored --nocapture"]
 fn expert_scores_meet_the_acceptance_bounds() {
     let library = Arc::new(TissueLibrary::load_default().unwrap());
     let cases = [

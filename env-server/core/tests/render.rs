@@ -2,13 +2,12 @@
 //! on a machine without a GPU).
 //!
 //! Regenerate the references with
-//! `TISSUE_SCAN_UPDATE_REFERENCES=1 cargo test -p env-server --test render reference`.
+//! `TISSUE_SCAN_UPDATE_REFERENCES=1 cargo test -p tissue-scan-core --test render reference`.
 
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use tissue_scan_core::camera::DEPTH_RANGE;
-use tissue_scan_core::plot::{read_rgb_png, write_rgb_png};
-use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv, WristImages};
+use tissue_scan_core::{EnvConfig, GpuContext, RgbImage, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv, WristImages};
 
 fn library() -> Arc<TissueLibrary> {
     static LIBRARY: OnceLock<Arc<TissueLibrary>> = OnceLock::new();
@@ -161,13 +160,13 @@ fn every_supported_size_renders_and_depth_can_be_switched_off() {
 fn overview_shows_the_scene_and_the_path() {
     let mut env = env("raster", "liver", 96);
     env.reset(Some(2), &ResetOptions::default()).unwrap();
-    let (before, w, h) = env.render_overview().unwrap();
+    let RgbImage { data: before, width: w, height: h } = env.render_overview().unwrap();
     assert_eq!(before.len(), (w * h * 3) as usize);
     for _ in 0..60 {
         let a = env.expert_action().unwrap();
         env.step(&a).unwrap();
     }
-    let (after, _, _) = env.render_overview().unwrap();
+    let after = env.render_overview().unwrap().data;
     let yellow = |img: &[u8]| img.chunks_exact(3).filter(|p| p[0] > 200 && p[1] > 180 && p[2] < 60).count();
     assert!(yellow(&after) > yellow(&before) + 50, "path not drawn: {} -> {}", yellow(&before), yellow(&after));
     assert!(after.chunks_exact(3).any(is_green));
@@ -186,9 +185,10 @@ fn renders_are_deterministic_and_match_the_reference_images() {
         assert_eq!(first, again, "{tissue}: same seed rendered differently");
         let path = dir.join(format!("{tissue}_{task}_{seed}.png"));
         if update {
-            write_rgb_png(&path, 96, 96, &first).unwrap();
+            RgbImage { width: 96, height: 96, data: first.clone() }.write_png(&path).unwrap();
         }
-        let (reference, w, h) = read_rgb_png(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let RgbImage { data: reference, width: w, height: h } =
+            RgbImage::read_png(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         assert_eq!((w, h), (96, 96));
         let mad = mean_abs_diff(&first, &reference);
         println!("{}: mean absolute difference {mad:.3}", path.display());

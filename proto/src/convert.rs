@@ -1,20 +1,15 @@
 //! The one boundary between the wire (`tissuescan.v1` protobuf types) and the domain types of
 //! the simulation core, both directions, and the one table from domain errors to status codes.
+//! The server converts requests to domain values and answers back; the client does the reverse.
 
+use crate::v1 as pb;
 use std::collections::HashMap;
-use tissue_scan_core::env::Workspace;
-use tissue_scan_core::{EnvConfig, EnvError, Observation, StepInfo, StepResult, TISSUE_NAMES, TissueChoice, WristImages};
-use tissuescan_proto::v1 as pb;
+use tissue_scan_core::spec::{DEPTH, POSITION, RGB};
+use tissue_scan_core::{
+    Dtype, EnvConfig, EnvError, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TISSUE_NAMES, TensorSpec,
+    TissueChoice, WristImages,
+};
 use tonic::{Code, Status};
-
-/// Observation field names, as in the spec.
-pub const RGB: &str = "rgb";
-/// Depth field name.
-pub const DEPTH: &str = "depth";
-/// Tip position field name.
-pub const POSITION: &str = "position";
-/// The overview camera's frame rate for `render_fps` (the paper recorded at 4 Hz).
-pub const RENDER_FPS: f64 = 4.0;
 
 /// Every domain error has exactly one status code.
 pub fn status(e: EnvError) -> Status {
@@ -25,6 +20,9 @@ pub fn status(e: EnvError) -> Status {
     };
     Status::new(code, e.to_string())
 }
+
+// ---------------------------------------------------------------------------------------------
+// Domain to wire.
 
 /// The domain configuration of a wire config; proto3 zero values mean "default".
 pub fn env_config(c: &pb::EnvConfig) -> Result<EnvConfig, Status> {
@@ -44,7 +42,7 @@ pub fn env_config(c: &pb::EnvConfig) -> Result<EnvConfig, Status> {
     Ok(config)
 }
 
-/// The wire form of an effective configuration (every default filled in).
+/// The wire form of a configuration, every default filled in.
 pub fn pb_config(c: &EnvConfig) -> pb::EnvConfig {
     pb::EnvConfig {
         task: c.task.name().into(),
@@ -59,41 +57,56 @@ pub fn pb_config(c: &EnvConfig) -> pb::EnvConfig {
     }
 }
 
-fn field(name: &str, dtype: pb::Dtype, shape: &[i64], low: Vec<f64>, high: Vec<f64>, description: &str) -> pb::TensorSpec {
-    pb::TensorSpec { name: name.into(), dtype: dtype as i32, shape: shape.to_vec(), low, high, description: description.into() }
+fn pb_dtype(d: Dtype) -> pb::Dtype {
+    match d {
+        Dtype::Uint8 => pb::Dtype::Uint8,
+        Dtype::Float32 => pb::Dtype::Float32,
+        Dtype::Float64 => pb::Dtype::Float64,
+    }
 }
 
-/// The spec of an environment: every observation field and the action, with bounds.
-pub fn spec(env_id: &str, config: &EnvConfig, workspace: &Workspace) -> pb::EnvSpec {
-    let n = config.image_size as i64;
-    let (lo, hi) = (workspace.min.to_array().map(f64::from).to_vec(), workspace.max.to_array().map(f64::from).to_vec());
-    let mut observations = vec![field(RGB, pb::Dtype::Uint8, &[n, n, 3], vec![0.0], vec![255.0], "wrist camera RGB")];
-    if config.depth {
-        let about = "wrist depth along the optical axis (m); 0 = no surface or outside 7-30 cm";
-        observations.push(field(DEPTH, pb::Dtype::Float32, &[n, n, 1], vec![0.0], vec![f64::INFINITY], about));
+fn pb_tensor_spec(t: &TensorSpec) -> pb::TensorSpec {
+    pb::TensorSpec {
+        name: t.name.clone(),
+        dtype: pb_dtype(t.dtype) as i32,
+        shape: t.shape.clone(),
+        low: t.low.clone(),
+        high: t.high.clone(),
+        description: t.description.clone(),
     }
-    observations.push(field(POSITION, pb::Dtype::Float32, &[3], lo.clone(), hi.clone(), "probe tip (m, world frame)"));
-    let (w, h) = tissue_scan_core::render::OVERVIEW_SIZE;
+}
+
+/// The wire form of an environment's spec.
+pub fn pb_spec(env_id: &str, s: &EnvSpec) -> pb::EnvSpec {
     pb::EnvSpec {
         env_id: env_id.into(),
-        config: Some(pb_config(config)),
-        observations,
-        action: Some(field("action", pb::Dtype::Float32, &[3], lo, hi, "next tip position (m, world frame)")),
-        max_episode_steps: config.episode_steps(),
-        render_fps: RENDER_FPS,
-        render_width: w,
-        render_height: h,
+        config: Some(pb_config(&s.config)),
+        observations: s.observations.iter().map(pb_tensor_spec).collect(),
+        action: Some(pb_tensor_spec(&s.action)),
+        max_episode_steps: s.max_episode_steps,
+        render_fps: s.render_fps,
+        render_width: s.render_width,
+        render_height: s.render_height,
     }
 }
 
 /// A float32 tensor.
 pub fn f32_tensor(shape: &[i64], values: &[f32]) -> pb::Tensor {
-    pb::Tensor { dtype: pb::Dtype::Float32 as i32, shape: shape.to_vec(), data: values.iter().flat_map(|v| v.to_le_bytes()).collect() }
+    pb::Tensor {
+        dtype: pb::Dtype::Float32 as i32,
+        shape: shape.to_vec(),
+        data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    }
 }
 
 /// A uint8 tensor.
 pub fn u8_tensor(shape: &[i64], values: Vec<u8>) -> pb::Tensor {
     pb::Tensor { dtype: pb::Dtype::Uint8 as i32, shape: shape.to_vec(), data: values }
+}
+
+/// An RGB image as a `[height, width, 3]` uint8 tensor.
+pub fn pb_image(image: RgbImage) -> pb::Tensor {
+    u8_tensor(&[image.height as i64, image.width as i64, 3], image.data)
 }
 
 /// The observation as named tensors.
@@ -131,6 +144,20 @@ pub fn pb_info(i: &StepInfo, episode_seed: u64) -> pb::Info {
     }
 }
 
+/// The wire form of a step result (and the episode's seed).
+pub fn pb_step(r: StepResult, episode_seed: u64) -> pb::StepResponse {
+    pb::StepResponse {
+        info: Some(pb_info(&r.info, episode_seed)),
+        observation: pb_observation(r.observation),
+        reward: r.reward,
+        terminated: r.terminated,
+        truncated: r.truncated,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Wire to domain.
+
 /// The values of a float tensor (float32 or float64), checked against its shape.
 pub fn floats(t: &pb::Tensor, name: &'static str) -> Result<Vec<f32>, Status> {
     let invalid = |why: String| Status::invalid_argument(format!("invalid `{name}`: {why}"));
@@ -156,6 +183,12 @@ pub fn action(t: Option<&pb::Tensor>) -> Result<Vec<f32>, Status> {
     Ok(values)
 }
 
+/// An expert action from the wire: exactly three values.
+pub fn action3(t: Option<pb::Tensor>) -> Result<[f32; 3], Status> {
+    let values = floats(&t.unwrap_or_default(), "action")?;
+    values.try_into().map_err(|_| Status::internal("expert action is not 3 values"))
+}
+
 /// The tissue override of reset options ("" = none).
 pub fn reset_tissue(o: Option<&pb::ResetOptions>) -> Result<Option<TissueChoice>, Status> {
     match o.map(|o| o.tissue.as_str()) {
@@ -164,13 +197,16 @@ pub fn reset_tissue(o: Option<&pb::ResetOptions>) -> Result<Option<TissueChoice>
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Wire to domain, for the client.
+/// The wire form of a tissue override.
+pub fn pb_reset_options(tissue: Option<TissueChoice>) -> pb::ResetOptions {
+    pb::ResetOptions { tissue: tissue.map(|t| t.name()).unwrap_or_default().into() }
+}
 
 /// A domain observation from named tensors.
 pub fn observation(mut m: HashMap<String, pb::Tensor>) -> Result<Observation, Status> {
     let position = m.get(POSITION).map(|t| floats(t, "position")).transpose()?.unwrap_or_default();
-    let position: [f32; 3] = position.try_into().map_err(|_| Status::internal("observation without a 3-D position"))?;
+    let position: [f32; 3] =
+        position.try_into().map_err(|_| Status::internal("observation without a 3-D position"))?;
     let images = match m.remove(RGB) {
         Some(rgb) => {
             let size = rgb.shape.first().copied().unwrap_or(0) as u32;
@@ -212,4 +248,46 @@ pub fn step_result(r: pb::StepResponse) -> Result<StepResult, Status> {
         terminated: r.terminated,
         truncated: r.truncated,
     })
+}
+
+/// An RGB image from a `[height, width, 3]` uint8 tensor.
+pub fn image(t: Option<pb::Tensor>) -> RgbImage {
+    let t = t.unwrap_or_default();
+    let (height, width) = (*t.shape.first().unwrap_or(&0) as u32, *t.shape.get(1).unwrap_or(&0) as u32);
+    RgbImage { width, height, data: t.data }
+}
+
+fn dtype(d: i32) -> Result<Dtype, Status> {
+    match pb::Dtype::try_from(d) {
+        Ok(pb::Dtype::Uint8) => Ok(Dtype::Uint8),
+        Ok(pb::Dtype::Float32) => Ok(Dtype::Float32),
+        Ok(pb::Dtype::Float64) => Ok(Dtype::Float64),
+        _ => Err(Status::internal(format!("unknown dtype {d} in the spec"))),
+    }
+}
+
+fn tensor_spec(t: pb::TensorSpec) -> Result<TensorSpec, Status> {
+    Ok(TensorSpec {
+        name: t.name,
+        dtype: dtype(t.dtype)?,
+        shape: t.shape,
+        low: t.low,
+        high: t.high,
+        description: t.description,
+    })
+}
+
+/// A domain spec from the wire, with the environment's id.
+pub fn spec(s: pb::EnvSpec) -> Result<(String, EnvSpec), Status> {
+    let config = env_config(&s.config.unwrap_or_default())?;
+    let spec = EnvSpec {
+        config,
+        observations: s.observations.into_iter().map(tensor_spec).collect::<Result<_, _>>()?,
+        action: tensor_spec(s.action.ok_or_else(|| Status::internal("spec without an action"))?)?,
+        max_episode_steps: s.max_episode_steps,
+        render_fps: s.render_fps,
+        render_width: s.render_width,
+        render_height: s.render_height,
+    };
+    Ok((s.env_id, spec))
 }

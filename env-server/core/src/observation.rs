@@ -1,0 +1,77 @@
+//! What `reset` and `step` hand back: the [`Observation`] (tip position and wrist images), the
+//! [`StepInfo`] with the paper's metric, and the gymnasium-style [`StepResult`]. Plain data; a
+//! leaf module.
+
+/// Wrist camera images of one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WristImages {
+    /// Image side (pixels).
+    pub size: u32,
+    /// RGB, row-major, `size * size * 3` bytes, top row first.
+    pub rgb: Vec<u8>,
+    /// Depth along the optical axis in metres, `size * size`; 0 where there is no surface or
+    /// outside the sensor's 7-30 cm. `None` when depth is off.
+    pub depth: Option<Vec<f32>>,
+}
+
+/// What the agent observes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Probe tip position (metres, world frame).
+    pub position: [f32; 3],
+    /// Wrist camera RGB (and depth unless switched off); `None` for an environment made
+    /// without a renderer.
+    pub images: Option<WristImages>,
+}
+
+/// Metric and diagnostics after a reset or step.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StepInfo {
+    /// Steps taken in this episode.
+    pub step: u32,
+    /// Tissue model of this episode.
+    pub tissue: &'static str,
+    /// Coverage in percent.
+    pub coverage: f64,
+    /// Penalty `0.5 * mean e`.
+    pub penalty: f64,
+    /// Score `coverage - penalty`.
+    pub score: f64,
+    /// Tip-to-surface distance after this step (mm).
+    pub e_mm: f64,
+    /// Mean of `e_mm` over the episode so far.
+    pub mean_e_mm: f64,
+    /// Covered coverage points.
+    pub covered_points: usize,
+    /// All coverage points.
+    pub total_points: usize,
+    /// Coverage >= 90 and mean e < 5 mm.
+    pub is_success: bool,
+    /// The action was limited by the step size or the workspace box.
+    pub clamped: bool,
+    /// The tip touches or penetrates the surface (within 1 mm).
+    pub in_contact: bool,
+    /// The tissue was shifted at the end of this step (dynamic episodes).
+    pub tissue_shifted: bool,
+    /// Reward term: change of coverage this step.
+    pub reward_coverage: f64,
+    /// Reward term: minus the change of penalty this step.
+    pub reward_penalty: f64,
+}
+
+/// Result of one step, as gymnasium returns it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    /// Observation after the step.
+    pub observation: Observation,
+    /// Increment of the score; an episode's rewards sum to its final score.
+    pub reward: f64,
+    /// Always false: episodes have the paper's fixed length (100 / 150 steps) and end by
+    /// truncation; the field is kept for the gymnasium contract.
+    pub terminated: bool,
+    /// The step limit was reached.
+    pub truncated: bool,
+    /// Metric and diagnostics.
+    pub info: StepInfo,
+}
+
