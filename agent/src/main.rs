@@ -1,13 +1,19 @@
-//! `mact`: demonstration datasets for the MACT agent (training and evaluation come next).
+//! `mact`: record demonstrations, train MACT / ACT on them, evaluate policies, benchmark.
 
 use clap::{Parser, Subcommand};
 use mact::collect::{CollectOptions, LocalServer, collect};
+use burn::prelude::Device;
 use mact::dataset::{Dataset, Recording};
+use mact::eval::{Agent, Summary};
+use mact::model::resnet::NormKind;
+use mact::policy::{Execution, Policy};
+use mact::training::{Preset, TrainConfig, TrainOptions};
+use tissue_scan_client::ClientOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "mact", version, about = "MACT agent: record demonstrations (train and evaluate: to come)")]
+#[command(name = "mact", version, about = "MACT agent: record demonstrations, train, evaluate, benchmark")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -48,6 +54,22 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         max_steps: u32,
     },
+    /// Train MACT (ACT with --history 1) on recorded demonstrations (resumable).
+    Train(Box<TrainArgs>),
+    /// Roll a policy out on held-out seeds through a TissueScan server.
+    Eval(Box<EvalArgs>),
+    /// Training samples/s (naive vs shared-frame batches) and policy latency, cpu preset.
+    Bench {
+        /// Optimizer steps measured per training configuration.
+        #[arg(long, default_value_t = 8)]
+        steps: usize,
+        /// Policy steps measured per T.
+        #[arg(long, default_value_t = 50)]
+        policy_steps: usize,
+        /// One JSON object per measurement.
+        #[arg(long)]
+        json: bool,
+    },
     /// Inspect datasets.
     Dataset {
         #[command(subcommand)]
@@ -62,6 +84,110 @@ enum DatasetCommand {
         /// Dataset directory.
         path: PathBuf,
     },
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Dataset folder(s), comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    data: Vec<PathBuf>,
+    /// Run folder (config.json, checkpoint/, metrics.csv, loss.png).
+    #[arg(long)]
+    out: PathBuf,
+    /// Starting point for every size.
+    #[arg(long, value_enum, default_value = "cpu")]
+    preset: Preset,
+    /// T: frames of image history (1 = ACT).
+    #[arg(long = "T", alias = "history", default_value_t = 5)]
+    history: usize,
+    /// K: predicted future positions.
+    #[arg(long = "K", alias = "chunk", default_value_t = 5)]
+    chunk: usize,
+    /// Add a depth backbone.
+    #[arg(long)]
+    depth: bool,
+    /// Leave out the temporal positional embedding (the PosEmb ablation).
+    #[arg(long)]
+    no_temporal_embedding: bool,
+    /// Image side the network sees (default: the preset's).
+    #[arg(long)]
+    image_size: Option<usize>,
+    /// Token width d (default: the preset's).
+    #[arg(long)]
+    d_model: Option<usize>,
+    /// Backbone width (default: the preset's).
+    #[arg(long)]
+    backbone_width: Option<usize>,
+    /// Windows per batch (default: the preset's).
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Epochs (one epoch = as many windows as training frames).
+    #[arg(long, default_value_t = 100)]
+    epochs: usize,
+    /// Stop after this many minutes (0: no limit); --resume continues.
+    #[arg(long, default_value_t = 0.0)]
+    max_minutes: f64,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// KL weight.
+    #[arg(long, default_value_t = 10.0)]
+    kl_weight: f64,
+    /// Augmentation strength 0-1.
+    #[arg(long, default_value_t = 0.5)]
+    augment: f32,
+    /// Consecutive windows per batch group (1: independent random windows).
+    #[arg(long, default_value_t = 1)]
+    window_group: usize,
+    /// Run every window's frames through the backbone, even when windows share them.
+    #[arg(long)]
+    no_shared_frames: bool,
+    /// GroupNorm instead of BatchNorm in the backbone.
+    #[arg(long)]
+    group_norm: bool,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue the run in --out from its newest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// A training run folder, or "expert", or "still" (a policy that stays where it is).
+    #[arg(long)]
+    checkpoint: String,
+    /// contour or raster.
+    #[arg(long, default_value = "raster")]
+    task: String,
+    /// Tissue name or "all".
+    #[arg(long, default_value = "liver")]
+    tissue: String,
+    /// Shift the tissue once per episode.
+    #[arg(long)]
+    dynamic: bool,
+    /// Episodes (seeds seed .. seed + N - 1).
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Seed of the first episode (the recorded datasets use 0 ..; 1000 keeps clear of them).
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// Server address host:port; default: start a local one.
+    #[arg(long)]
+    server: Option<String>,
+    /// Temporal ensemble with this alpha (default: the newest chunk's first action).
+    #[arg(long)]
+    temporal_ensemble: Option<f64>,
+    /// Image side to ask the environment for (default: what the checkpoint was trained on).
+    #[arg(long)]
+    image_size: Option<u32>,
+    /// Print one JSON object (the fields of `tissue-scan expert --json`, plus per-episode results).
+    #[arg(long)]
+    json: bool,
 }
 
 fn main() -> ExitCode {
@@ -96,6 +222,22 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 (recorded * episode_steps as usize) as f64 / secs
             );
         }
+        Command::Train(args) => train(*args)?,
+        Command::Eval(args) => eval(*args)?,
+        Command::Bench { steps, policy_steps, json } => {
+            let device = Device::default();
+            let mut results = Vec::new();
+            for history in [1, 5, 15] {
+                for batching in ["naive", "shared", "adjacent-pairs"] {
+                    results.push(mact::bench::train_rate(history, batching, steps, &device));
+                    report_bench(results.last().unwrap(), json);
+                }
+            }
+            for history in [1, 5, 15] {
+                results.push(mact::bench::policy_latency(history, policy_steps, &device));
+                report_bench(results.last().unwrap(), json);
+            }
+        }
         Command::Dataset { command: DatasetCommand::Info { path } } => {
             let dataset = Dataset::open(&path)?;
             let episodes = dataset.episodes();
@@ -112,4 +254,123 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     Ok(())
+}
+
+fn report_bench(r: &mact::bench::BenchResult, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string(r).unwrap());
+    } else if let Some(rate) = r.samples_per_s {
+        println!(
+            "train  T={:<2} {:<15} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone)",
+            r.history,
+            r.batching,
+            r.frames_per_batch.unwrap_or(0.0)
+        );
+    } else {
+        println!("policy T={:<2} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
+    }
+}
+
+fn train(a: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let mut model = a.preset.model(a.history, a.chunk, a.depth).with_temporal_embedding(!a.no_temporal_embedding);
+    if let Some(s) = a.image_size {
+        model.image_size = s;
+    }
+    if let Some(d) = a.d_model {
+        model.d_model = d;
+        model.d_ff = 4 * d;
+    }
+    if let Some(w) = a.backbone_width {
+        model.backbone.width = w;
+    }
+    if a.group_norm {
+        model.backbone.norm = NormKind::Group;
+    }
+    let config = TrainConfig::new(model, a.batch_size.unwrap_or(a.preset.batch_size()), a.data, 0)
+        .with_epochs(a.epochs)
+        .with_max_minutes(a.max_minutes)
+        .with_lr(a.lr)
+        .with_kl_weight(a.kl_weight)
+        .with_augment(a.augment)
+        .with_window_group(a.window_group)
+        .with_share_frames(!a.no_shared_frames)
+        .with_seed(a.seed);
+    let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
+    let summary = mact::training::train(&a.out, config, &options)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{}: {} steps, {} epochs, train L1 {:.4} -> {:.4}, validation L1 {}, {:.1} samples/s",
+            a.out.display(),
+            summary.steps,
+            summary.epochs,
+            summary.first_l1,
+            summary.last_l1,
+            summary.val_l1.map_or("-".into(), |v| format!("{v:.4}")),
+            summary.samples_per_s
+        );
+    }
+    Ok(())
+}
+
+fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let device = Device::default();
+    let execution = match a.temporal_ensemble {
+        Some(alpha) => Execution::TemporalEnsemble { alpha },
+        None => Execution::FirstAction,
+    };
+    let (mut agent, trained_size) = match a.checkpoint.as_str() {
+        "expert" => (Agent::Expert, None),
+        "still" => (Agent::StayStill, None),
+        dir => {
+            let policy = Policy::load(std::path::Path::new(dir), execution, &device)?;
+            let size = policy.config().source_image_size as u32;
+            (Agent::Policy(Box::new(policy)), Some(size))
+        }
+    };
+    if let (Some(asked), Some(trained)) = (a.image_size, trained_size)
+        && asked != trained
+    {
+        return Err(format!("invalid `--image-size` {asked}: the checkpoint was trained on {trained} px recordings").into());
+    }
+    let config = tissue_scan_core::EnvConfig {
+        task: a.task.parse()?,
+        tissue: a.tissue.parse()?,
+        dynamic: a.dynamic,
+        image_size: a.image_size.or(trained_size).unwrap_or(240),
+        ..tissue_scan_core::EnvConfig::default()
+    };
+    let local = if a.server.is_none() { Some(LocalServer::start()?) } else { None };
+    let address = a.server.clone().unwrap_or_else(|| local.as_ref().unwrap().address().to_string());
+    let name = match &agent {
+        Agent::Policy(_) => a.checkpoint.clone(),
+        Agent::Expert => "expert".into(),
+        Agent::StayStill => "still".into(),
+    };
+    let options = ClientOptions { streaming: true, ..ClientOptions::default() };
+    let (results, failure) = match mact::eval::evaluate(&address, options, &config, &mut agent, a.episodes, a.seed, !a.json, &mut |_| ()) {
+        Ok(r) => (r, None),
+        Err((r, e)) => (r, Some(e)),
+    };
+    let summary = Summary::new(&config, &name, results);
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{name}: {} {} {} episodes: mean score {:.2} (min {:.2}), coverage {:.2}, penalty {:.2}, success {:.0}%",
+            summary.task,
+            summary.tissue,
+            summary.episodes,
+            summary.mean_score,
+            summary.min_score,
+            summary.mean_coverage,
+            summary.mean_penalty,
+            summary.success_rate * 100.0
+        );
+    }
+    match failure {
+        Some(e) => Err(format!("{e} (after {} finished episodes, reported above)", summary.episodes).into()),
+        None => Ok(()),
+    }
 }

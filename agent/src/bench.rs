@@ -1,0 +1,114 @@
+//! `mact bench`: training samples/s of the `cpu` preset at T = 1, 5, 15 with naive and
+//! shared-frame batches, and the policy's per-step latency at T = 1, 5, 15. Synthetic frames,
+//! so it needs no dataset; the model and the batch shapes are the real ones.
+
+use crate::data::{EpisodeFrames, FrameStore, Normalisation, WindowSampler};
+use crate::policy::{Execution, Policy, PolicyInput};
+use crate::training::{Preset, TrainConfig, loss};
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::prelude::*;
+use std::time::Instant;
+use tissue_scan_core::rng::Rng;
+
+/// One measurement.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchResult {
+    /// "train" or "policy".
+    pub what: String,
+    /// T.
+    pub history: usize,
+    /// Batching ("naive", "shared" or "adjacent-pairs"), empty for the policy.
+    pub batching: String,
+    /// Windows per second (training).
+    pub samples_per_s: Option<f64>,
+    /// Distinct frames per batch through the backbone (training).
+    pub frames_per_batch: Option<f64>,
+    /// Milliseconds per step (policy).
+    pub ms_per_step: Option<f64>,
+}
+
+fn synthetic_store(size: usize, episodes: usize, len: usize) -> FrameStore {
+    let mut rng = Rng::new(1);
+    let episodes = (0..episodes)
+        .map(|_| EpisodeFrames {
+            rgb: (0..len * size * size * 3).map(|_| rng.below(256) as u8).collect(),
+            depth: (0..len * size * size).map(|_| 70 + rng.below(200) as u16).collect(),
+            state: (0..len).map(|t| [t as f32 * 0.005, 0.0, 0.05]).collect(),
+            action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.0, 0.05]).collect(),
+        })
+        .collect();
+    FrameStore { size, source_size: size, episodes }
+}
+
+fn unit_norm() -> Normalisation {
+    Normalisation { state_mean: [0.0; 3], state_std: [0.05; 3], offset_mean: [0.0; 3], offset_std: [0.01; 3] }
+}
+
+/// Training throughput: `steps` optimizer steps after one warm-up step.
+pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device) -> BenchResult {
+    let preset = Preset::Cpu;
+    let model_config = preset.model(history, 5, false);
+    let store = synthetic_store(model_config.image_size, 20, 150);
+    let norm = unit_norm();
+    let (share, group) = match batching {
+        "naive" => (false, 1),
+        "shared" => (true, 1),
+        _ => (true, 2),
+    };
+    let sampler = WindowSampler { store: &store, norm: &norm, history, chunk: 5, depth: false, share_frames: share, augment: 0.5 };
+    let device = device.clone().autodiff();
+    let mut model = model_config.init(&device);
+    let mut optim = AdamWConfig::new().init();
+    let episodes: Vec<usize> = (0..store.episodes.len()).collect();
+    let mut rng = Rng::new(2);
+    let batch_size = preset.batch_size();
+    let (mut windows, mut frames) = (0usize, 0usize);
+    let mut start = Instant::now();
+    for i in 0..=steps {
+        if i == 1 {
+            (start, windows, frames) = (Instant::now(), 0, 0);
+        }
+        let w = sampler.sample(&episodes, batch_size, group, &mut rng);
+        let batch = sampler.batch(&w, Some(&mut rng), &device);
+        let (total, ..) = loss(&model, &batch, 10.0);
+        let grads = GradientsParams::from_grads(total.backward(), &model);
+        model = optim.step(1e-4, model, grads);
+        windows += batch.windows;
+        frames += batch.frames;
+    }
+    let secs = start.elapsed().as_secs_f64();
+    BenchResult {
+        what: "train".into(),
+        history,
+        batching: batching.into(),
+        samples_per_s: Some(windows as f64 / secs),
+        frames_per_batch: Some(frames as f64 / steps as f64),
+        ms_per_step: None,
+    }
+}
+
+/// Policy latency: mean over `steps` steps of one episode (after its first, which compiles
+/// nothing here but fills caches).
+pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchResult {
+    let model_config = Preset::Cpu.model(history, 5, false);
+    let size = 240;
+    let config = TrainConfig::new(model_config.clone(), 16, vec![], size);
+    let model = model_config.init(device);
+    let mut policy = Policy::new(model, config, unit_norm(), Execution::TemporalEnsemble { alpha: 0.1 }, device);
+    let mut rng = Rng::new(3);
+    let rgb: Vec<u8> = (0..size * size * 3).map(|_| rng.below(256) as u8).collect();
+    let input = PolicyInput { position: [0.0, 0.0, 0.05], rgb: &rgb, depth: None, side: size };
+    policy.act(&input).expect("policy step");
+    let start = Instant::now();
+    for _ in 0..steps {
+        policy.act(&input).expect("policy step");
+    }
+    BenchResult {
+        what: "policy".into(),
+        history,
+        batching: String::new(),
+        samples_per_s: None,
+        frames_per_batch: None,
+        ms_per_step: Some(start.elapsed().as_secs_f64() * 1000.0 / steps as f64),
+    }
+}

@@ -1,0 +1,123 @@
+//! DETR/ACT-style transformer layers: post-norm, ReLU, and positional embeddings added to the
+//! queries and keys of every attention (not only to the input), as ACT does. burn's own
+//! transformer adds nothing per layer, so the layers are written here over its attention.
+
+use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
+use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+
+/// Sizes shared by encoder and decoder layers.
+#[derive(Config, Debug)]
+pub struct LayerConfig {
+    /// Token width.
+    pub d_model: usize,
+    /// Attention heads.
+    pub n_heads: usize,
+    /// Feed-forward hidden width.
+    pub d_ff: usize,
+    /// Dropout.
+    #[config(default = 0.1)]
+    pub dropout: f64,
+}
+
+fn attention(c: &LayerConfig, device: &Device) -> MultiHeadAttention {
+    MultiHeadAttentionConfig::new(c.d_model, c.n_heads).with_dropout(c.dropout).init(device)
+}
+
+/// Position-wise feed-forward: linear, relu, dropout, linear.
+#[derive(Module, Debug)]
+pub struct FeedForward {
+    linear1: Linear,
+    linear2: Linear,
+    dropout: Dropout,
+}
+
+impl FeedForward {
+    fn new(c: &LayerConfig, device: &Device) -> Self {
+        FeedForward {
+            linear1: LinearConfig::new(c.d_model, c.d_ff).init(device),
+            linear2: LinearConfig::new(c.d_ff, c.d_model).init(device),
+            dropout: DropoutConfig::new(c.dropout).init(),
+        }
+    }
+
+    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.linear2.forward(self.dropout.forward(relu(self.linear1.forward(x))))
+    }
+}
+
+/// Self-attention and feed-forward, each followed by residual and LayerNorm.
+#[derive(Module, Debug)]
+pub struct EncoderLayer {
+    attn: MultiHeadAttention,
+    ff: FeedForward,
+    norm1: LayerNorm,
+    norm2: LayerNorm,
+    dropout: Dropout,
+}
+
+impl LayerConfig {
+    /// An encoder layer.
+    pub fn init_encoder(&self, device: &Device) -> EncoderLayer {
+        EncoderLayer {
+            attn: attention(self, device),
+            ff: FeedForward::new(self, device),
+            norm1: LayerNormConfig::new(self.d_model).init(device),
+            norm2: LayerNormConfig::new(self.d_model).init(device),
+            dropout: DropoutConfig::new(self.dropout).init(),
+        }
+    }
+
+    /// A decoder layer.
+    pub fn init_decoder(&self, device: &Device) -> DecoderLayer {
+        DecoderLayer {
+            self_attn: attention(self, device),
+            cross_attn: attention(self, device),
+            ff: FeedForward::new(self, device),
+            norm1: LayerNormConfig::new(self.d_model).init(device),
+            norm2: LayerNormConfig::new(self.d_model).init(device),
+            norm3: LayerNormConfig::new(self.d_model).init(device),
+            dropout: DropoutConfig::new(self.dropout).init(),
+        }
+    }
+}
+
+impl EncoderLayer {
+    /// `x`, `pos`: `[B, L, d]` (pos broadcast over the batch when its first dim is 1);
+    /// `pad`: `[B, L]`, true for tokens to ignore as keys.
+    pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
+        let qk = x.clone() + pos;
+        let mut input = MhaInput::new(qk.clone(), qk, x.clone());
+        if let Some(pad) = pad {
+            input = input.mask_pad(pad);
+        }
+        let x = self.norm1.forward(x + self.dropout.forward(self.attn.forward(input).context));
+        self.norm2.forward(x.clone() + self.dropout.forward(self.ff.forward(x)))
+    }
+}
+
+/// Self-attention over the queries, cross-attention into the encoder's memory, feed-forward.
+#[derive(Module, Debug)]
+pub struct DecoderLayer {
+    self_attn: MultiHeadAttention,
+    cross_attn: MultiHeadAttention,
+    ff: FeedForward,
+    norm1: LayerNorm,
+    norm2: LayerNorm,
+    norm3: LayerNorm,
+    dropout: Dropout,
+}
+
+impl DecoderLayer {
+    /// `tgt`: `[B, K, d]`, `query_pos`: `[1, K, d]`, `memory`/`memory_pos`: `[B, L, d]`.
+    pub fn forward(&self, tgt: Tensor<3>, query_pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
+        let qk = tgt.clone() + query_pos.clone();
+        let a = self.self_attn.forward(MhaInput::new(qk.clone(), qk, tgt.clone())).context;
+        let tgt = self.norm1.forward(tgt + self.dropout.forward(a));
+        let cross = MhaInput::new(tgt.clone() + query_pos, memory.clone() + memory_pos, memory);
+        let a = self.cross_attn.forward(cross).context;
+        let tgt = self.norm2.forward(tgt + self.dropout.forward(a));
+        self.norm3.forward(tgt.clone() + self.dropout.forward(self.ff.forward(tgt)))
+    }
+}

@@ -1,0 +1,62 @@
+//! The loss curve of a run (`loss.png`): training L1 and KL, validation L1, per epoch.
+
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Fonts tried for labels (Debian's fonts-dejavu-core); without one the curve has no text.
+const FONTS: &[&str] = &["/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "/usr/share/fonts/TTF/DejaVuSans.ttf"];
+
+fn register_font() -> bool {
+    static ONCE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ONCE.get_or_init(|| {
+        FONTS.iter().filter_map(|p| std::fs::read(p).ok()).any(|bytes| {
+            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+            plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
+        })
+    })
+}
+
+/// Draws `metrics.csv` (columns epoch, step, seconds, train_l1, train_kl, val_l1) to `out`.
+pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
+    let text = std::fs::read_to_string(metrics).map_err(|e| e.to_string())?;
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect())
+        .filter(|r: &Vec<f64>| r.len() >= 6)
+        .collect();
+    let (w, h) = (720u32, 420u32);
+    let mut buffer = vec![255u8; (w * h * 3) as usize];
+    let labels = register_font();
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let series = [(3, "train L1", BLUE), (5, "validation L1 (z = 0)", RED), (4, "train KL", GREEN)];
+        let x_max = rows.iter().map(|r| r[0]).fold(1.0, f64::max);
+        let positive = rows.iter().flat_map(|r| [r[3], r[4], r[5]]).filter(|v| v.is_finite() && *v > 0.0);
+        let (lo, hi) = positive.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        let (lo, hi) = if hi > 0.0 { (lo * 0.8, hi * 1.25) } else { (1e-3, 1.0) };
+        let mut builder = ChartBuilder::on(&root);
+        builder.margin(12).x_label_area_size(if labels { 36 } else { 4 }).y_label_area_size(if labels { 60 } else { 4 });
+        if labels {
+            builder.caption("MACT training loss", ("sans-serif", 20));
+        }
+        let mut chart = builder.build_cartesian_2d(0f64..x_max, (lo..hi).log_scale()).map_err(|e| e.to_string())?;
+        if labels {
+            chart.configure_mesh().x_desc("epoch").y_desc("loss (log)").draw().map_err(|e| e.to_string())?;
+        }
+        for (col, name, color) in series {
+            let points: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], r[col])).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
+            let drawn = chart.draw_series(LineSeries::new(points, color.stroke_width(2))).map_err(|e| e.to_string())?;
+            if labels {
+                drawn.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
+            }
+        }
+        if labels {
+            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+        }
+        root.present().map_err(|e| e.to_string())?;
+    }
+    let png = tissue_scan_core::image_io::encode_rgb_png(w, h, &buffer);
+    crate::atomic_write(out, &png).map_err(|e| e.to_string())
+}

@@ -1,0 +1,134 @@
+//! The network and its batches on the real burn backend: shared-frame batching is exact,
+//! history is padded with the earliest frame, a saved model loads to the same outputs.
+
+use burn::module::{ModuleVisitor, Param};
+use burn::optim::{GradientsParams, SgdConfig};
+use burn::prelude::*;
+use mact::data::{EpisodeFrames, FrameStore, Normalisation, WindowSampler};
+use mact::model::resnet::{NormKind, ResNetConfig};
+use mact::model::{Mact, MactConfig};
+use mact::training::{inference_l1, loss_with_noise, scalar};
+use tissue_scan_core::rng::Rng;
+
+fn small(history: usize, depth: bool) -> MactConfig {
+    MactConfig::new(32, history, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
+        .with_n_heads(4)
+        .with_encoder_layers(1)
+        .with_cvae_layers(1)
+        .with_dropout(0.0)
+        .with_depth(depth)
+}
+
+fn store(size: usize) -> FrameStore {
+    let mut rng = Rng::new(9);
+    let episodes = (0..2)
+        .map(|_| {
+            let len = 12;
+            EpisodeFrames {
+                rgb: (0..len * size * size * 3).map(|_| rng.below(256) as u8).collect(),
+                depth: (0..len * size * size).map(|_| 70 + rng.below(230) as u16).collect(),
+                state: (0..len).map(|t| [t as f32 * 0.005, 0.01, 0.05]).collect(),
+                action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.012, 0.049]).collect(),
+            }
+        })
+        .collect();
+    FrameStore { size, source_size: size, episodes }
+}
+
+fn norm() -> Normalisation {
+    Normalisation { state_mean: [0.02, 0.0, 0.05], state_std: [0.02, 0.01, 0.01], offset_mean: [0.005, 0.0, 0.0], offset_std: [0.005; 3] }
+}
+
+struct Flatten(Vec<f32>);
+
+impl ModuleVisitor for Flatten {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+    }
+}
+
+fn flatten(model: &Mact) -> Vec<f32> {
+    let mut f = Flatten(Vec::new());
+    model.visit(&mut f);
+    f.0
+}
+
+#[test]
+fn shared_frame_batches_give_the_naive_loss_and_gradients() {
+    let device = Device::flex().autodiff();
+    let config = small(4, true);
+    let model = config.init(&device);
+    let store = store(32);
+    let norm = norm();
+    // Overlapping windows, one at an episode's start (padded history), one near its end.
+    let windows = [(0, 5), (0, 6), (0, 7), (1, 0), (1, 1), (1, 11)];
+    let sampler = |share| WindowSampler { store: &store, norm: &norm, history: 4, chunk: 3, depth: true, share_frames: share, augment: 0.0 };
+    let naive = sampler(false).batch(&windows, None, &device);
+    let shared = sampler(true).batch(&windows, None, &device);
+    assert_eq!(naive.frames, 24);
+    assert_eq!(shared.frames, 6 + 2 + 4, "frames 2..=7 of episode 0, 0..=1 and 8..=11 of episode 1");
+    assert!(shared.frames < naive.frames);
+    let noise = Tensor::<2>::random([windows.len(), 32], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+    let (loss_naive, ..) = loss_with_noise(&model, &naive, 10.0, noise.clone());
+    let (loss_shared, ..) = loss_with_noise(&model, &shared, 10.0, noise);
+    let (a, b) = (scalar(loss_naive.clone()), scalar(loss_shared.clone()));
+    assert!((a - b).abs() < 1e-5, "loss naive {a} shared {b}");
+    // Gradients through one SGD step of rate 1: new = old - grad.
+    let before = flatten(&model);
+    let mut sgd = SgdConfig::new().init();
+    let step = |loss: Tensor<1>, sgd: &mut burn::optim::ModuleOptimizer| {
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        flatten(&sgd.step(1.0, model.clone(), grads))
+    };
+    let after_naive = step(loss_naive, &mut sgd);
+    let after_shared = step(loss_shared, &mut SgdConfig::new().init());
+    let mut worst = 0.0f32;
+    let mut nonzero = 0;
+    for ((b, n), s) in before.iter().zip(&after_naive).zip(&after_shared) {
+        let (gn, gs) = (b - n, b - s);
+        worst = worst.max((gn - gs).abs() / gn.abs().max(1.0));
+        nonzero += (gn != 0.0) as usize;
+    }
+    assert!(nonzero > before.len() / 2, "most parameters get a gradient ({nonzero} of {})", before.len());
+    assert!(worst < 1e-5, "gradients differ by {worst}");
+}
+
+#[test]
+fn history_before_the_episode_start_repeats_its_first_frame() {
+    let device = Device::flex();
+    let store = store(32);
+    let norm = norm();
+    let sampler = WindowSampler { store: &store, norm: &norm, history: 4, chunk: 3, depth: false, share_frames: false, augment: 0.0 };
+    let batch = sampler.batch(&[(1, 1)], None, &device);
+    let rows: Vec<Vec<f32>> = (0..4).map(|i| batch.rgb.clone().narrow(0, i, 1).into_data().try_to_vec::<f32>().unwrap()).collect();
+    assert_eq!(rows[0], rows[1]);
+    assert_eq!(rows[1], rows[2]);
+    assert_ne!(rows[2], rows[3], "the newest frame is frame 1");
+    let first = sampler.batch(&[(1, 0)], None, &device);
+    assert_eq!(first.rgb.narrow(0, 3, 1).into_data().try_to_vec::<f32>().unwrap(), rows[0], "earliest = frame 0");
+    // The chunk past the end is padded and masked.
+    let end = sampler.batch(&[(0, 11)], None, &device);
+    assert_eq!(end.mask.into_data().try_to_vec::<f32>().unwrap(), vec![1.0, 0.0, 0.0]);
+}
+
+#[test]
+fn a_saved_model_loads_to_identical_outputs() {
+    let device = Device::flex();
+    let config = small(3, false);
+    let model = config.init(&device);
+    let dir = std::env::temp_dir().join(format!("mact-save-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.bpk");
+    model.clone().save_file(&path).unwrap();
+    let loaded = config.init(&device).try_load_file(&path).unwrap();
+    let store = store(32);
+    let norm = norm();
+    let sampler = WindowSampler { store: &store, norm: &norm, history: 3, chunk: 3, depth: false, share_frames: true, augment: 0.0 };
+    let batch = sampler.batch(&[(0, 2), (1, 9)], None, &device);
+    let fresh = config.init(&device);
+    assert_ne!(inference_l1(&fresh, &batch), inference_l1(&model, &batch), "two inits differ");
+    assert_eq!(inference_l1(&loaded, &batch), inference_l1(&model, &batch));
+    // A checkpoint of another shape is refused, not silently loaded.
+    assert!(small(5, true).init(&device).try_load_file(&path).is_err());
+    std::fs::remove_dir_all(dir).unwrap();
+}
