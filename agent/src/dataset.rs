@@ -25,6 +25,8 @@ pub const FPS: f64 = 4.0;
 /// Episodes per data chunk directory.
 pub const CHUNK_SIZE: usize = 1000;
 const EPISODES_FILE: &str = "meta/episodes/chunk-000/file-000.parquet";
+/// LeRobot v3 keeps the task strings here: a pandas frame indexed by task, column `task_index`.
+const TASKS_FILE: &str = "meta/tasks.parquet";
 
 /// Everything that can go wrong with a dataset; each names the file.
 #[derive(Debug, thiserror::Error)]
@@ -363,6 +365,7 @@ impl Dataset {
         ];
         let path = self.root.join(EPISODES_FILE);
         write_parquet(&path, RecordBatch::try_new(episode_schema(), columns).map_err(|e| invalid(&path, e))?)?;
+        self.write_tasks()?;
         let n = self.recording.image_size;
         let total_frames: usize = rows.iter().map(|e| e.length).sum();
         let vec3 = |what: &str| serde_json::json!({"dtype": "float32", "shape": [3], "names": ["x", "y", "z"], "unit": "m", "description": what});
@@ -399,6 +402,26 @@ impl Dataset {
             file.write_all(serde_json::to_string_pretty(&info).unwrap().as_bytes()).map_err(io(&info_path))
         })?;
         self.write_stats(&rows)
+    }
+
+    /// `meta/tasks.parquet` as pandas writes a frame with a string index (LeRobot's loader reads
+    /// it with `pd.read_parquet` and looks tasks up by that index).
+    fn write_tasks(&self) -> Result<(), DatasetError> {
+        let pandas = serde_json::json!({
+            "index_columns": ["__index_level_0__"],
+            "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+            "columns": [
+                {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": null},
+                {"name": null, "field_name": "__index_level_0__", "pandas_type": "unicode", "numpy_type": "object", "metadata": null}
+            ],
+            "creator": {"library": "tissuescan-mact", "version": env!("CARGO_PKG_VERSION")},
+            "pandas_version": "2.2.0"
+        });
+        let schema = Schema::new(vec![Field::new("task_index", DataType::Int64, false), Field::new("__index_level_0__", DataType::Utf8, false)])
+            .with_metadata(std::collections::HashMap::from([("pandas".to_string(), pandas.to_string())]));
+        let columns: Vec<ArrayRef> = vec![Arc::new(Int64Array::from(vec![0i64])), Arc::new(StringArray::from(vec![self.recording.task.as_str()]))];
+        let path = self.root.join(TASKS_FILE);
+        write_parquet(&path, RecordBatch::try_new(Arc::new(schema), columns).map_err(|e| invalid(&path, e))?)
     }
 
     /// `meta/stats.json`: min, max, mean, std of state, action and reward over all frames.
@@ -533,7 +556,7 @@ fn check_files(root: &Path, clean: bool) -> Result<(), DatasetError> {
         let is_data = rel.strip_prefix("data/chunk-").and_then(|r| r.split_once("/file-")).is_some_and(|(c, f)| {
             c.len() == 3 && c.chars().all(|x| x.is_ascii_digit()) && f.strip_suffix(".parquet").is_some_and(|n| n.len() == 3 && n.chars().all(|x| x.is_ascii_digit()))
         });
-        if !(is_data || rel == "meta/info.json" || rel == "meta/stats.json" || rel == EPISODES_FILE) {
+        if !(is_data || rel == "meta/info.json" || rel == "meta/stats.json" || rel == EPISODES_FILE || rel == TASKS_FILE) {
             return Err(invalid(&path, "not part of a TissueScan dataset (foreign file)"));
         }
     }

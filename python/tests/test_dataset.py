@@ -36,3 +36,25 @@ def test_pyarrow_and_pillow_read_a_recorded_dataset(tmp_path: pathlib.Path):
     assert depth.shape == tuple(info["features"]["observation.images.wrist_depth"]["shape"][:2])
     assert 70 <= depth[depth > 0].min() and depth.max() <= 300, "depth in millimetres within the sensor's range"
     assert len(row["observation.state"]) == 3 and len(row["action"]) == 3
+
+
+def test_tasks_table_has_the_layout_lerobots_v3_loader_reads(tmp_path: pathlib.Path):
+    """LeRobot v3 (lerobot 0.4.x) loads meta/tasks.parquet with pandas, names the index "task" and
+    finds a frame's task as `tasks.iloc[task_index].name`; its frames carry `task_index`."""
+    import pandas as pd
+
+    mact = pathlib.Path(_find_server_binary()).with_name("mact")
+    out = tmp_path / "demo"
+    subprocess.run(
+        [str(mact), "collect", "--task", "raster", "--tissue", "liver", "--episodes", "2", "--size", "32", "--max-steps", "4", "--out", str(out)],
+        check=True, capture_output=True,
+    )
+    tasks = pd.read_parquet(out / "meta" / "tasks.parquet")
+    tasks.index.name = "task"
+    assert list(tasks.index) == ["raster"] and list(tasks["task_index"]) == [0]
+    frames = pd.read_parquet(out / "data")
+    assert set(frames["task_index"]) == {0}
+    assert tasks.iloc[int(frames["task_index"].iloc[0])].name == "raster"
+    assert tasks.loc["raster", "task_index"] == 0
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["total_tasks"] == len(tasks)
