@@ -227,15 +227,15 @@ fn tls_with_a_bearer_token() {
     let (cert, key) = (certs().join("server.crt"), certs().join("server.key"));
     let server = start(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--token", "s3cret"]);
     let tls = |token: Option<&str>| ClientOptions { tls_ca: Some(certs().join("ca.crt")), token: token.map(String::from), ..ClientOptions::default() };
-    let mut good = EnvClient::connect(&server.address(), tls(Some("s3cret"))).unwrap();
+    let mut good = EnvClient::connect(server.address(), tls(Some("s3cret"))).unwrap();
     let env = good.create_env(&config("contour", "liver", 96)).unwrap().env_id;
     good.reset(&env, Some(1), None).unwrap();
     for token in [None, Some("wrong")] {
-        let mut c = EnvClient::connect(&server.address(), tls(token)).unwrap();
+        let mut c = EnvClient::connect(server.address(), tls(token)).unwrap();
         assert_eq!(code(c.list_tissues()).0, Code::Unauthenticated, "token {token:?}");
     }
     // Plain text cannot talk to the TLS port.
-    let plain = EnvClient::connect(&server.address(), ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() });
+    let plain = EnvClient::connect(server.address(), ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() });
     assert!(plain.and_then(|mut c| c.list_tissues()).is_err());
 }
 

@@ -11,9 +11,9 @@
 //! agent.
 //!
 //! Modules import each other in one direction only (`scripts/check-module-cycles.py` checks it):
-//! leaves (`error`, `rng`, `geom2d`, `camera`, `image_io`, `observation`) <- `tissue` <- `scene` <-
-//! `region`, `metric` <- `task`, `expert` <- `render` <- `env` <- `rollout`, `plot`, `spec`. This
-//! root module only re-exports; no module imports through it.
+//! leaves (`error`, `rng`, `geom2d`, `camera`, `metric`, `image_io`, `observation`, `augment`) <-
+//! `tissue` <- `scene` <- `region` <- `task`, `expert`, `render` <- `env` <- `rollout`, `plot`,
+//! `spec`. This root module only re-exports; no module imports through it.
 //!
 //! Cargo feature `render` (default): the wgpu renderer ([`GpuContext`],
 //! `TissueScanEnv::with_renderer`). Without it the crate has no GPU dependency and environments
