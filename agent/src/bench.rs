@@ -55,7 +55,15 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device)
         "shared" => (true, 1),
         _ => (true, 2),
     };
-    let sampler = WindowSampler { store: &store, norm: &norm, history, chunk: 5, depth: false, share_frames: share, augment: 0.5 };
+    let sampler = WindowSampler {
+        store: &store,
+        norm: &norm,
+        history,
+        chunk: 5,
+        depth: false,
+        share_frames: share,
+        augment: 0.5,
+    };
     let device = device.clone().autodiff();
     let mut model = model_config.init(&device);
     let mut optim = AdamWConfig::new().init();

@@ -65,17 +65,27 @@ pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: 
         }
         obs = result.observation;
     };
-    Ok(Episode { index, seed, tissue: info.tissue.to_string(), score: info.score, coverage: info.coverage, penalty: info.penalty, frames })
+    Ok(Episode {
+        index,
+        seed,
+        tissue: info.tissue.to_string(),
+        score: info.score,
+        coverage: info.coverage,
+        penalty: info.penalty,
+        frames,
+    })
 }
 
 /// Records the episodes `out` is missing, against the server at `address`.
 pub fn collect(address: &str, out: &Path, options: &CollectOptions) -> Result<Dataset, CollectError> {
     let dataset = Dataset::create_or_resume(out, options.recording.clone())?;
     let todo = dataset.missing(options.episodes);
-    let bar = indicatif::ProgressBar::new(options.episodes as u64).with_position((options.episodes - todo.len()) as u64);
+    let bar =
+        indicatif::ProgressBar::new(options.episodes as u64).with_position((options.episodes - todo.len()) as u64);
     if options.progress {
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {per_sec}  {msg}  eta {eta}").expect("template"),
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {per_sec}  {msg}  eta {eta}")
+                .expect("template"),
         );
     } else {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -95,7 +105,8 @@ pub fn collect(address: &str, out: &Path, options: &CollectOptions) -> Result<Da
         let workers: Vec<_> = (0..options.workers.max(1).min(todo.len().max(1)))
             .map(|_| {
                 s.spawn(|| -> Result<(), CollectError> {
-                    let mut client = EnvClient::connect(address, ClientOptions { streaming: true, ..ClientOptions::default() })?;
+                    let mut client =
+                        EnvClient::connect(address, ClientOptions { streaming: true, ..ClientOptions::default() })?;
                     let env_id = client.create_env(&config)?.env_id;
                     while let Some(&index) = todo.get(next.fetch_add(1, Ordering::Relaxed)) {
                         let episode = record_episode(&mut client, &env_id, index, r.seed + index as u64)?;

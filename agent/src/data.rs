@@ -228,7 +228,10 @@ impl FrameStore {
             let dataset = Dataset::open(root)?;
             let from = dataset.recording().image_size as usize;
             if *source_size.get_or_insert(from) != from {
-                return Err(file_error(root, format!("recorded at {from} px, the other datasets at {} px", source_size.unwrap())));
+                return Err(file_error(
+                    root,
+                    format!("recorded at {from} px, the other datasets at {} px", source_size.unwrap()),
+                ));
             }
             if dataset.episodes().is_empty() {
                 return Err(file_error(root, "holds no finished episode"));
@@ -301,7 +304,8 @@ impl Normalisation {
             let stats: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(&path, e))?;
             let s = &stats["observation.state"];
             let vec3 = |k: &str| -> Result<[f64; 3], DataError> {
-                serde_json::from_value::<[f64; 3]>(s[k].clone()).map_err(|_| file_error(&path, format!("no `observation.state.{k}` of 3 numbers")))
+                serde_json::from_value::<[f64; 3]>(s[k].clone())
+                    .map_err(|_| file_error(&path, format!("no `observation.state.{k}` of 3 numbers")))
             };
             let (mean, std) = (vec3("mean")?, vec3("std")?);
             let count = s["count"].as_f64().ok_or_else(|| file_error(&path, "no `observation.state.count`"))?;
@@ -328,9 +332,15 @@ impl Normalisation {
             }
         }
         let offset_mean = m.map(|v| v / count.max(1.0));
-        let offset_std: [f64; 3] = std::array::from_fn(|i| (s2[i] / count.max(1.0) - offset_mean[i].powi(2)).max(1e-12).sqrt());
+        let offset_std: [f64; 3] =
+            std::array::from_fn(|i| (s2[i] / count.max(1.0) - offset_mean[i].powi(2)).max(1e-12).sqrt());
         let f = |a: [f64; 3]| a.map(|v| v as f32);
-        Ok(Normalisation { state_mean: f(state_mean), state_std: f(state_std), offset_mean: f(offset_mean), offset_std: f(offset_std) })
+        Ok(Normalisation {
+            state_mean: f(state_mean),
+            state_std: f(state_std),
+            offset_mean: f(offset_mean),
+            offset_std: f(offset_std),
+        })
     }
 
     /// Normalised tip position.
@@ -424,7 +434,12 @@ impl WindowSampler<'_> {
                 .iter()
                 .find(|&&e| {
                     let n = self.store.episodes[e].len();
-                    if at < n { true } else { at -= n; false }
+                    if at < n {
+                        true
+                    } else {
+                        at -= n;
+                        false
+                    }
                 })
                 .expect("index within the total");
             let n = self.store.episodes[e].len();
@@ -440,7 +455,10 @@ impl WindowSampler<'_> {
 
     /// Every window of `episodes` whose step is a multiple of `stride` (validation).
     pub fn all(&self, episodes: &[usize], stride: usize) -> Vec<Window> {
-        episodes.iter().flat_map(|&e| (0..self.store.episodes[e].len()).step_by(stride.max(1)).map(move |t| (e, t))).collect()
+        episodes
+            .iter()
+            .flat_map(|&e| (0..self.store.episodes[e].len()).step_by(stride.max(1)).map(move |t| (e, t)))
+            .collect()
     }
 
     /// The tensors of `windows`; augmentations drawn from `rng` (None: no augmentation).
@@ -480,7 +498,8 @@ impl WindowSampler<'_> {
             }
         }
         let (b, k) = (windows.len(), self.chunk);
-        let (mut state, mut actions, mut pad) = (Vec::with_capacity(b * 3), Vec::with_capacity(b * k * 3), Vec::with_capacity(b * k));
+        let (mut state, mut actions, mut pad) =
+            (Vec::with_capacity(b * 3), Vec::with_capacity(b * k * 3), Vec::with_capacity(b * k));
         for &(e, t) in windows {
             let ep = &self.store.episodes[e];
             let tip = ep.state[t];

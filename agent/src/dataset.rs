@@ -11,7 +11,10 @@
 //! episode table and `info.json` are rewritten the same way after it: whatever stops a
 //! collection, the episode table lists exactly the complete episodes.
 
-use arrow_array::{Array, ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow_array::{
+    Array, ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array,
+    RecordBatch, StringArray,
+};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -162,7 +165,10 @@ pub fn data_path(episode: usize) -> String {
 }
 
 /// Writes `path` through `write` on a temporary file, then renames it into place.
-fn atomic_write(path: &Path, write: impl FnOnce(std::fs::File) -> Result<(), DatasetError>) -> Result<(), DatasetError> {
+fn atomic_write(
+    path: &Path,
+    write: impl FnOnce(std::fs::File) -> Result<(), DatasetError>,
+) -> Result<(), DatasetError> {
     let dir = path.parent().expect("a file in a directory");
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
@@ -181,12 +187,17 @@ fn write_parquet(path: &Path, batch: RecordBatch) -> Result<(), DatasetError> {
 
 fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>, DatasetError> {
     let file = std::fs::File::open(path).map_err(io(path))?;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(file).and_then(|b| b.build()).map_err(|e| invalid(path, format!("not a readable Parquet file: {e}")))?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+        .and_then(|b| b.build())
+        .map_err(|e| invalid(path, format!("not a readable Parquet file: {e}")))?;
     reader.collect::<Result<Vec<_>, _>>().map_err(|e| invalid(path, e))
 }
 
 fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T, DatasetError> {
-    batch.column_by_name(name).and_then(|c| c.as_any().downcast_ref::<T>()).ok_or_else(|| invalid(path, format!("no column `{name}` of the expected type")))
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| invalid(path, format!("no column `{name}` of the expected type")))
 }
 
 /// Summary row of a finished episode.
@@ -241,13 +252,22 @@ impl Dataset {
             check_files(root, true)?;
             let dataset = Self::open(root)?;
             if dataset.recording != recording {
-                return Err(invalid(&root.join("meta/info.json"), format!("records {:?}, not the requested {:?}", dataset.recording, recording)));
+                return Err(invalid(
+                    &root.join("meta/info.json"),
+                    format!("records {:?}, not the requested {:?}", dataset.recording, recording),
+                ));
             }
             return Ok(dataset);
         }
         std::fs::create_dir_all(root).map_err(io(root))?;
         check_files(root, true)?;
-        let dataset = Dataset { root: root.to_path_buf(), recording, episodes: Mutex::new(BTreeMap::new()), cache: Mutex::new(HashMap::new()), numbers: Mutex::new(HashMap::new()) };
+        let dataset = Dataset {
+            root: root.to_path_buf(),
+            recording,
+            episodes: Mutex::new(BTreeMap::new()),
+            cache: Mutex::new(HashMap::new()),
+            numbers: Mutex::new(HashMap::new()),
+        };
         dataset.write_meta(&BTreeMap::new())?;
         Ok(dataset)
     }
@@ -259,8 +279,8 @@ impl Dataset {
         let info_path = root.join("meta/info.json");
         let text = std::fs::read_to_string(&info_path).map_err(io(&info_path))?;
         let info: serde_json::Value = serde_json::from_str(&text).map_err(|e| invalid(&info_path, e))?;
-        let recording: Recording =
-            serde_json::from_value(info["tissuescan"].clone()).map_err(|e| invalid(&info_path, format!("no valid `tissuescan` recording: {e}")))?;
+        let recording: Recording = serde_json::from_value(info["tissuescan"].clone())
+            .map_err(|e| invalid(&info_path, format!("no valid `tissuescan` recording: {e}")))?;
         let mut episodes = BTreeMap::new();
         let path = root.join(EPISODES_FILE);
         if path.exists() {
@@ -286,7 +306,13 @@ impl Dataset {
                 }
             }
         }
-        Ok(Dataset { root: root.to_path_buf(), recording, episodes: Mutex::new(episodes), cache: Mutex::new(HashMap::new()), numbers: Mutex::new(HashMap::new()) })
+        Ok(Dataset {
+            root: root.to_path_buf(),
+            recording,
+            episodes: Mutex::new(episodes),
+            cache: Mutex::new(HashMap::new()),
+            numbers: Mutex::new(HashMap::new()),
+        })
     }
 
     /// The recording settings.
@@ -348,8 +374,12 @@ impl Dataset {
     fn write_meta(&self, episodes: &BTreeMap<usize, EpisodeSummary>) -> Result<(), DatasetError> {
         let length = self.recording.episode_steps as i64;
         let rows: Vec<&EpisodeSummary> = episodes.values().collect();
-        let i64s = |f: &dyn Fn(&EpisodeSummary) -> i64| Arc::new(Int64Array::from_iter_values(rows.iter().map(|e| f(e)))) as ArrayRef;
-        let f64s = |f: &dyn Fn(&EpisodeSummary) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(|e| f(e)))) as ArrayRef;
+        let i64s = |f: &dyn Fn(&EpisodeSummary) -> i64| {
+            Arc::new(Int64Array::from_iter_values(rows.iter().map(|e| f(e)))) as ArrayRef
+        };
+        let f64s = |f: &dyn Fn(&EpisodeSummary) -> f64| {
+            Arc::new(Float64Array::from_iter_values(rows.iter().map(|e| f(e)))) as ArrayRef
+        };
         let columns = vec![
             i64s(&|e| e.index as i64),
             i64s(&|e| e.length as i64),
@@ -417,9 +447,15 @@ impl Dataset {
             "creator": {"library": "tissuescan-mact", "version": env!("CARGO_PKG_VERSION")},
             "pandas_version": "2.2.0"
         });
-        let schema = Schema::new(vec![Field::new("task_index", DataType::Int64, false), Field::new("__index_level_0__", DataType::Utf8, false)])
-            .with_metadata(std::collections::HashMap::from([("pandas".to_string(), pandas.to_string())]));
-        let columns: Vec<ArrayRef> = vec![Arc::new(Int64Array::from(vec![0i64])), Arc::new(StringArray::from(vec![self.recording.task.as_str()]))];
+        let schema = Schema::new(vec![
+            Field::new("task_index", DataType::Int64, false),
+            Field::new("__index_level_0__", DataType::Utf8, false),
+        ])
+        .with_metadata(std::collections::HashMap::from([("pandas".to_string(), pandas.to_string())]));
+        let columns: Vec<ArrayRef> = vec![
+            Arc::new(Int64Array::from(vec![0i64])),
+            Arc::new(StringArray::from(vec![self.recording.task.as_str()])),
+        ];
         let path = self.root.join(TASKS_FILE);
         write_parquet(&path, RecordBatch::try_new(Arc::new(schema), columns).map_err(|e| invalid(&path, e))?)
     }
@@ -476,7 +512,13 @@ impl Dataset {
 
     /// Reads a whole episode back.
     pub fn read_episode(&self, index: usize) -> Result<Episode, DatasetError> {
-        let summary = self.episodes.lock().unwrap().get(&index).cloned().ok_or_else(|| invalid(&self.root.join(EPISODES_FILE), format!("no episode {index}")))?;
+        let summary = self
+            .episodes
+            .lock()
+            .unwrap()
+            .get(&index)
+            .cloned()
+            .ok_or_else(|| invalid(&self.root.join(EPISODES_FILE), format!("no episode {index}")))?;
         self.read_episode_unlocked(&summary)
     }
 
@@ -512,7 +554,15 @@ impl Dataset {
         if frames.len() != summary.length {
             return Err(invalid(&path, format!("{} frames, the episode table says {}", frames.len(), summary.length)));
         }
-        Ok(Episode { index, seed: summary.seed, tissue: summary.tissue.clone(), score: summary.score, coverage: summary.coverage, penalty: summary.penalty, frames })
+        Ok(Episode {
+            index,
+            seed: summary.seed,
+            tissue: summary.tissue.clone(),
+            score: summary.score,
+            coverage: summary.coverage,
+            penalty: summary.penalty,
+            frames,
+        })
     }
 
     /// A decoded frame (RGB bytes, depth in metres), cached in memory after the first use.
@@ -554,9 +604,16 @@ fn check_files(root: &Path, clean: bool) -> Result<(), DatasetError> {
             continue;
         }
         let is_data = rel.strip_prefix("data/chunk-").and_then(|r| r.split_once("/file-")).is_some_and(|(c, f)| {
-            c.len() == 3 && c.chars().all(|x| x.is_ascii_digit()) && f.strip_suffix(".parquet").is_some_and(|n| n.len() == 3 && n.chars().all(|x| x.is_ascii_digit()))
+            c.len() == 3
+                && c.chars().all(|x| x.is_ascii_digit())
+                && f.strip_suffix(".parquet").is_some_and(|n| n.len() == 3 && n.chars().all(|x| x.is_ascii_digit()))
         });
-        if !(is_data || rel == "meta/info.json" || rel == "meta/stats.json" || rel == EPISODES_FILE || rel == TASKS_FILE) {
+        if !(is_data
+            || rel == "meta/info.json"
+            || rel == "meta/stats.json"
+            || rel == EPISODES_FILE
+            || rel == TASKS_FILE)
+        {
             return Err(invalid(&path, "not part of a TissueScan dataset (foreign file)"));
         }
     }

@@ -54,7 +54,13 @@ pub struct EpisodeResult {
 }
 
 /// Runs one episode with `seed` on environment `env_id`.
-pub fn rollout(client: &mut EnvClient, env_id: &str, index: usize, seed: u64, agent: &mut Agent) -> Result<EpisodeResult, EvalRolloutError> {
+pub fn rollout(
+    client: &mut EnvClient,
+    env_id: &str,
+    index: usize,
+    seed: u64,
+    agent: &mut Agent,
+) -> Result<EpisodeResult, EvalRolloutError> {
     let (mut obs, _, _) = client.reset(env_id, Some(seed), None)?;
     if let Agent::Policy(p) = agent {
         p.reset();
@@ -64,8 +70,14 @@ pub fn rollout(client: &mut EnvClient, env_id: &str, index: usize, seed: u64, ag
             Agent::Expert => client.expert_action(env_id)?,
             Agent::StayStill => obs.position,
             Agent::Policy(p) => {
-                let images = obs.images.as_ref().ok_or_else(|| PolicyError::Observation("the server sends no images".into()))?;
-                let input = PolicyInput { position: obs.position, rgb: &images.rgb, depth: images.depth.as_deref(), side: images.size as usize };
+                let images =
+                    obs.images.as_ref().ok_or_else(|| PolicyError::Observation("the server sends no images".into()))?;
+                let input = PolicyInput {
+                    position: obs.position,
+                    rgb: &images.rgb,
+                    depth: images.depth.as_deref(),
+                    side: images.size as usize,
+                };
                 p.act(&input)?
             }
         };

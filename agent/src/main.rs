@@ -1,16 +1,16 @@
 //! `mact`: record demonstrations, train MACT / ACT on them, evaluate policies, benchmark.
 
+use burn::prelude::Device;
 use clap::{Parser, Subcommand};
 use mact::collect::{CollectOptions, LocalServer, collect};
-use burn::prelude::Device;
 use mact::dataset::{Dataset, Recording};
 use mact::eval::{Agent, Summary};
 use mact::model::resnet::NormKind;
 use mact::policy::{Execution, Policy};
 use mact::training::{Preset, TrainConfig, TrainOptions};
-use tissue_scan_client::ClientOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use tissue_scan_client::ClientOptions;
 
 #[derive(Parser)]
 #[command(name = "mact", version, about = "MACT agent: record demonstrations, train, evaluate, benchmark")]
@@ -332,7 +332,9 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
     if let (Some(asked), Some(trained)) = (a.image_size, trained_size)
         && asked != trained
     {
-        return Err(format!("invalid `--image-size` {asked}: the checkpoint was trained on {trained} px recordings").into());
+        return Err(
+            format!("invalid `--image-size` {asked}: the checkpoint was trained on {trained} px recordings").into()
+        );
     }
     let config = tissue_scan_core::EnvConfig {
         task: a.task.parse()?,
@@ -349,10 +351,11 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
         Agent::StayStill => "still".into(),
     };
     let options = ClientOptions { streaming: true, ..ClientOptions::default() };
-    let (results, failure) = match mact::eval::evaluate(&address, options, &config, &mut agent, a.episodes, a.seed, !a.json, &mut |_| ()) {
-        Ok(r) => (r, None),
-        Err((r, e)) => (r, Some(e)),
-    };
+    let (results, failure) =
+        match mact::eval::evaluate(&address, options, &config, &mut agent, a.episodes, a.seed, !a.json, &mut |_| ()) {
+            Ok(r) => (r, None),
+            Err((r, e)) => (r, Some(e)),
+        };
     let summary = Summary::new(&config, &name, results);
     if a.json {
         println!("{}", serde_json::to_string(&summary)?);

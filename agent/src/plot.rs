@@ -37,7 +37,11 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         let (lo, hi) = positive.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
         let (lo, hi) = if hi > 0.0 { (lo * 0.8, hi * 1.25) } else { (1e-3, 1.0) };
         let mut builder = ChartBuilder::on(&root);
-        builder.margin(12).x_label_area_size(if labels { 36 } else { 4 }).y_label_area_size(if labels { 60 } else { 4 });
+        builder.margin(12).x_label_area_size(if labels { 36 } else { 4 }).y_label_area_size(if labels {
+            60
+        } else {
+            4
+        });
         if labels {
             builder.caption("MACT training loss", ("sans-serif", 20));
         }
@@ -46,14 +50,20 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
             chart.configure_mesh().x_desc("epoch").y_desc("loss (log)").draw().map_err(|e| e.to_string())?;
         }
         for (col, name, color) in series {
-            let points: Vec<(f64, f64)> = rows.iter().map(|r| (r[0], r[col])).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
+            let points: Vec<(f64, f64)> =
+                rows.iter().map(|r| (r[0], r[col])).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
             let drawn = chart.draw_series(LineSeries::new(points, color.stroke_width(2))).map_err(|e| e.to_string())?;
             if labels {
                 drawn.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
             }
         }
         if labels {
-            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())?;
         }
         root.present().map_err(|e| e.to_string())?;
     }

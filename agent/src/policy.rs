@@ -82,7 +82,16 @@ impl Policy {
 
     /// A policy over an in-memory model.
     pub fn new(model: Mact, config: TrainConfig, norm: Normalisation, execution: Execution, device: &Device) -> Self {
-        Policy { model, config, norm, execution, device: device.clone(), history: VecDeque::new(), chunks: VecDeque::new(), step: 0 }
+        Policy {
+            model,
+            config,
+            norm,
+            execution,
+            device: device.clone(),
+            history: VecDeque::new(),
+            chunks: VecDeque::new(),
+            step: 0,
+        }
     }
 
     /// The run's config.
@@ -114,7 +123,11 @@ impl Policy {
         push_rgb(&mut rgb, &resize_rgb(input.rgb, from, s), s);
         let rgb = Tensor::from_data(TensorData::new(rgb, [1, 3, s, s]), &self.device);
         let depth = if m.depth {
-            let d = input.depth.ok_or_else(|| PolicyError::Observation("this checkpoint needs depth images (create the environment with depth on)".into()))?;
+            let d = input.depth.ok_or_else(|| {
+                PolicyError::Observation(
+                    "this checkpoint needs depth images (create the environment with depth on)".into(),
+                )
+            })?;
             let mm: Vec<u16> = d.iter().map(|&v| (v * 1000.0).round().clamp(0.0, 65535.0) as u16).collect();
             let mut out = Vec::with_capacity(3 * s * s);
             push_depth(&mut out, &resize_depth_mm(&mm, from, s), s);
@@ -135,16 +148,21 @@ impl Policy {
         }
         // Pad missing history with the earliest frame of the episode.
         let missing = m.history - self.history.len();
-        let frames: Vec<&FrameFeatures> = std::iter::repeat_n(&self.history[0], missing).chain(self.history.iter()).collect();
+        let frames: Vec<&FrameFeatures> =
+            std::iter::repeat_n(&self.history[0], missing).chain(self.history.iter()).collect();
         let rgb = Tensor::cat(frames.iter().map(|f| f.rgb.clone()).collect(), 1);
         let tokens = match frames[0].depth {
-            Some(_) => Tensor::cat(vec![rgb, Tensor::cat(frames.iter().map(|f| f.depth.clone().expect("depth")).collect(), 1)], 1),
+            Some(_) => Tensor::cat(
+                vec![rgb, Tensor::cat(frames.iter().map(|f| f.depth.clone().expect("depth")).collect(), 1)],
+                1,
+            ),
             None => rgb,
         };
         let state = Tensor::from_data(TensorData::new(self.norm.state(input.position).to_vec(), [1, 3]), &self.device);
         let z = Tensor::zeros([1, self.model.latent_dim()], &self.device);
         let pred = self.model.decode(tokens, state, z).into_data().convert::<f32>().try_to_vec::<f32>().expect("f32");
-        let chunk: Vec<[f32; 3]> = pred.chunks_exact(3).map(|o| self.norm.target([o[0], o[1], o[2]], input.position)).collect();
+        let chunk: Vec<[f32; 3]> =
+            pred.chunks_exact(3).map(|o| self.norm.target([o[0], o[1], o[2]], input.position)).collect();
         self.chunks.push_back((self.step, chunk));
         let k = m.chunk;
         while self.chunks.front().is_some_and(|(t, _)| t + k <= self.step) {

@@ -103,8 +103,10 @@ impl Preset {
             Preset::Paper => MactConfig::new(240, history, chunk, 512, 3200, ResNetConfig::new(64))
                 .with_decoder_layers(1)
                 .with_depth(depth),
-            Preset::Cpu => MactConfig::new(64, history, chunk, 128, 512, ResNetConfig::new(16).with_norm(NormKind::Batch))
-                .with_depth(depth),
+            Preset::Cpu => {
+                MactConfig::new(64, history, chunk, 128, 512, ResNetConfig::new(16).with_norm(NormKind::Batch))
+                    .with_depth(depth)
+            }
         }
     }
 
@@ -119,12 +121,21 @@ impl Preset {
 
 /// The loss of one batch: `(total, l1, kl)`, the latent sampled from the CVAE's posterior.
 pub fn loss(model: &Mact, batch: &Batch, kl_weight: f64) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
-    let noise = Tensor::random([batch.windows, model.latent_dim()], burn::tensor::Distribution::Normal(0.0, 1.0), &batch.state.device());
+    let noise = Tensor::random(
+        [batch.windows, model.latent_dim()],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &batch.state.device(),
+    );
     loss_with_noise(model, batch, kl_weight, noise)
 }
 
 /// [`loss`] with the reparameterisation noise given (`[B, latent]`): `z = mu + exp(logvar / 2) * noise`.
-pub fn loss_with_noise(model: &Mact, batch: &Batch, kl_weight: f64, noise: Tensor<2>) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+pub fn loss_with_noise(
+    model: &Mact,
+    batch: &Batch,
+    kl_weight: f64,
+    noise: Tensor<2>,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
     let features = model.encode_frames(batch.rgb.clone(), batch.depth.clone());
     let windows = features.windows(batch.index.clone(), batch.windows);
     let (mu, logvar) = model.posterior(batch.state.clone(), batch.actions.clone(), batch.pad.clone());
@@ -163,7 +174,8 @@ pub fn split(episodes: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<
     for i in (1..order.len()).rev() {
         order.swap(i, rng.below(i + 1));
     }
-    let n_val = if episodes < 2 { 0 } else { ((episodes as f64 * val_fraction).round() as usize).clamp(1, episodes - 1) };
+    let n_val =
+        if episodes < 2 { 0 } else { ((episodes as f64 * val_fraction).round() as usize).clamp(1, episodes - 1) };
     let mut val = order[..n_val].to_vec();
     let mut train = order[n_val..].to_vec();
     val.sort_unstable();
@@ -235,7 +247,8 @@ impl RunDir {
         std::fs::create_dir_all(&tmp).map_err(|e| run_error(&tmp, e))?;
         model.clone().save_file(tmp.join("model.bpk")).map_err(|e| run_error(&tmp, e))?;
         optim.save(tmp.join("optimizer.bpk")).map_err(|e| run_error(&tmp, e))?;
-        std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state).unwrap()).map_err(|e| run_error(&tmp, e))?;
+        std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state).unwrap())
+            .map_err(|e| run_error(&tmp, e))?;
         let current = self.checkpoint();
         let _ = std::fs::remove_dir_all(&old);
         if current.exists() {
@@ -284,7 +297,10 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         TrainConfig { epochs: config.epochs.max(saved.epochs), max_minutes: config.max_minutes, ..saved }
     } else {
         if run.config().exists() && !options.resume {
-            return Err(run_error(&run.config(), "a run already exists here: pass --resume to continue it, or choose another --out"));
+            return Err(run_error(
+                &run.config(),
+                "a run already exists here: pass --resume to continue it, or choose another --out",
+            ));
         }
         config
     };

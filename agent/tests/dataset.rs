@@ -17,7 +17,10 @@ fn server() -> &'static str {
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
             let config = ServerConfig::loopback(16);
-            tokio::runtime::Runtime::new().unwrap().block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap())).unwrap();
+            tokio::runtime::Runtime::new()
+                .unwrap()
+                .block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap()))
+                .unwrap();
         });
         rx.recv().unwrap()
     })
@@ -30,7 +33,14 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn recording(steps: u32) -> Recording {
-    Recording { task: "raster".into(), tissue: "all".into(), dynamic: false, image_size: 48, episode_steps: steps, seed: 100 }
+    Recording {
+        task: "raster".into(),
+        tissue: "all".into(),
+        dynamic: false,
+        image_size: 48,
+        episode_steps: steps,
+        seed: 100,
+    }
 }
 
 #[test]
@@ -44,7 +54,13 @@ fn recorded_episodes_round_trip_exactly() {
     // An independent in-process rollout of the same seeds must match every field.
     let library = Arc::new(TissueLibrary::load_default().unwrap());
     let gpu = GpuContext::new(&library, None).unwrap();
-    let config = EnvConfig { task: "raster".parse().unwrap(), tissue: "all".parse().unwrap(), image_size: 48, max_episode_steps: Some(12), ..EnvConfig::default() };
+    let config = EnvConfig {
+        task: "raster".parse().unwrap(),
+        tissue: "all".parse().unwrap(),
+        image_size: 48,
+        max_episode_steps: Some(12),
+        ..EnvConfig::default()
+    };
     let mut env = TissueScanEnv::new(config, library).unwrap().with_renderer(gpu);
     for summary in dataset.episodes() {
         let episode = dataset.read_episode(summary.index).unwrap();
@@ -71,8 +87,13 @@ fn recorded_episodes_round_trip_exactly() {
         assert!((summary.score - episode.frames.iter().map(|f| f.reward).sum::<f64>()).abs() < 1e-9);
     }
     // stats.json covers every frame.
-    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap()).unwrap();
-    let rewards: Vec<f64> = dataset.episodes().iter().flat_map(|e| dataset.read_episode(e.index).unwrap().frames.into_iter().map(|f| f.reward)).collect();
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap()).unwrap();
+    let rewards: Vec<f64> = dataset
+        .episodes()
+        .iter()
+        .flat_map(|e| dataset.read_episode(e.index).unwrap().frames.into_iter().map(|f| f.reward))
+        .collect();
     assert_eq!(stats["next.reward"]["count"], 36);
     let mean = rewards.iter().sum::<f64>() / rewards.len() as f64;
     assert!((stats["next.reward"]["mean"][0].as_f64().unwrap() - mean).abs() < 1e-9);
@@ -86,7 +107,8 @@ fn recorded_episodes_round_trip_exactly() {
 #[test]
 fn foreign_and_corrupt_files_are_named_in_the_error() {
     let out = temp_dir("foreign");
-    collect(server(), &out, &CollectOptions { recording: recording(5), episodes: 2, workers: 1, progress: false }).unwrap();
+    collect(server(), &out, &CollectOptions { recording: recording(5), episodes: 2, workers: 1, progress: false })
+        .unwrap();
     std::fs::write(out.join("data/notes.txt"), "hello").unwrap();
     let err = Dataset::open(&out).err().unwrap().to_string();
     assert!(err.contains("notes.txt"), "{err}");
@@ -105,12 +127,28 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
     let out = temp_dir("resume");
     let args = |out: &PathBuf| {
         let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_mact"));
-        c.args(["collect", "--task", "raster", "--tissue", "all", "--episodes", "20", "--size", "48", "--max-steps", "40", "--workers", "1", "--seed", "100"])
-            .arg("--out")
-            .arg(out)
-            .args(["--server", server()])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null());
+        c.args([
+            "collect",
+            "--task",
+            "raster",
+            "--tissue",
+            "all",
+            "--episodes",
+            "20",
+            "--size",
+            "48",
+            "--max-steps",
+            "40",
+            "--workers",
+            "1",
+            "--seed",
+            "100",
+        ])
+        .arg("--out")
+        .arg(out)
+        .args(["--server", server()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
         c
     };
     let mut child = args(&out).spawn().unwrap();
@@ -132,7 +170,8 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
     assert!(args(&out).status().unwrap().success());
     let resumed = Dataset::open(&out).unwrap();
     assert_eq!(resumed.episodes().iter().map(|e| e.index).collect::<Vec<_>>(), (0..20).collect::<Vec<_>>());
-    let stats: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap()).unwrap();
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("meta/stats.json")).unwrap()).unwrap();
     assert_eq!(stats["action"]["count"], 20 * 40, "stats cover the episodes recorded before and after the interrupt");
     let data_files = std::fs::read_dir(out.join("data/chunk-000")).unwrap().count();
     assert_eq!(data_files, 20, "no stray or duplicate episode files");

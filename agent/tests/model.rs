@@ -36,7 +36,12 @@ fn store(size: usize) -> FrameStore {
 }
 
 fn norm() -> Normalisation {
-    Normalisation { state_mean: [0.02, 0.0, 0.05], state_std: [0.02, 0.01, 0.01], offset_mean: [0.005, 0.0, 0.0], offset_std: [0.005; 3] }
+    Normalisation {
+        state_mean: [0.02, 0.0, 0.05],
+        state_std: [0.02, 0.01, 0.01],
+        offset_mean: [0.005, 0.0, 0.0],
+        offset_std: [0.005; 3],
+    }
 }
 
 struct Flatten(Vec<f32>);
@@ -62,7 +67,15 @@ fn shared_frame_batches_give_the_naive_loss_and_gradients() {
     let norm = norm();
     // Overlapping windows, one at an episode's start (padded history), one near its end.
     let windows = [(0, 5), (0, 6), (0, 7), (1, 0), (1, 1), (1, 11)];
-    let sampler = |share| WindowSampler { store: &store, norm: &norm, history: 4, chunk: 3, depth: true, share_frames: share, augment: 0.0 };
+    let sampler = |share| WindowSampler {
+        store: &store,
+        norm: &norm,
+        history: 4,
+        chunk: 3,
+        depth: true,
+        share_frames: share,
+        augment: 0.0,
+    };
     let naive = sampler(false).batch(&windows, None, &device);
     let shared = sampler(true).batch(&windows, None, &device);
     assert_eq!(naive.frames, 24);
@@ -98,9 +111,18 @@ fn history_before_the_episode_start_repeats_its_first_frame() {
     let device = Device::flex();
     let store = store(32);
     let norm = norm();
-    let sampler = WindowSampler { store: &store, norm: &norm, history: 4, chunk: 3, depth: false, share_frames: false, augment: 0.0 };
+    let sampler = WindowSampler {
+        store: &store,
+        norm: &norm,
+        history: 4,
+        chunk: 3,
+        depth: false,
+        share_frames: false,
+        augment: 0.0,
+    };
     let batch = sampler.batch(&[(1, 1)], None, &device);
-    let rows: Vec<Vec<f32>> = (0..4).map(|i| batch.rgb.clone().narrow(0, i, 1).into_data().try_to_vec::<f32>().unwrap()).collect();
+    let rows: Vec<Vec<f32>> =
+        (0..4).map(|i| batch.rgb.clone().narrow(0, i, 1).into_data().try_to_vec::<f32>().unwrap()).collect();
     assert_eq!(rows[0], rows[1]);
     assert_eq!(rows[1], rows[2]);
     assert_ne!(rows[2], rows[3], "the newest frame is frame 1");
@@ -123,7 +145,15 @@ fn a_saved_model_loads_to_identical_outputs() {
     let loaded = config.init(&device).try_load_file(&path).unwrap();
     let store = store(32);
     let norm = norm();
-    let sampler = WindowSampler { store: &store, norm: &norm, history: 3, chunk: 3, depth: false, share_frames: true, augment: 0.0 };
+    let sampler = WindowSampler {
+        store: &store,
+        norm: &norm,
+        history: 3,
+        chunk: 3,
+        depth: false,
+        share_frames: true,
+        augment: 0.0,
+    };
     let batch = sampler.batch(&[(0, 2), (1, 9)], None, &device);
     let fresh = config.init(&device);
     assert_ne!(inference_l1(&fresh, &batch), inference_l1(&model, &batch), "two inits differ");

@@ -1,6 +1,7 @@
 //! Real training on a real recorded dataset (recorded through a server on loopback), then the
 //! trained policy driving that server; and the errors a user meets on the way.
 
+use burn::prelude::Device;
 use mact::collect::{CollectOptions, collect};
 use mact::data::cache_path;
 use mact::dataset::Recording;
@@ -9,7 +10,6 @@ use mact::model::MactConfig;
 use mact::model::resnet::{NormKind, ResNetConfig};
 use mact::policy::{Execution, Policy, PolicyError};
 use mact::training::{RunDir, TrainConfig, TrainError, TrainOptions, train};
-use burn::prelude::Device;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use tissue_scan_client::{ClientOptions, LocalServer};
@@ -22,7 +22,10 @@ fn server() -> &'static str {
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
             let config = ServerConfig::loopback(16);
-            tokio::runtime::Runtime::new().unwrap().block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap())).unwrap();
+            tokio::runtime::Runtime::new()
+                .unwrap()
+                .block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap()))
+                .unwrap();
         });
         rx.recv().unwrap()
     })
@@ -42,7 +45,14 @@ fn dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = temp_dir("data").join("raster");
-        let recording = Recording { task: "raster".into(), tissue: "liver".into(), dynamic: false, image_size: SIZE, episode_steps: STEPS, seed: 0 };
+        let recording = Recording {
+            task: "raster".into(),
+            tissue: "liver".into(),
+            dynamic: false,
+            image_size: SIZE,
+            episode_steps: STEPS,
+            seed: 0,
+        };
         collect(server(), &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false }).unwrap();
         dir
     })
@@ -74,7 +84,10 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     let summary = train(&run, config(60), &options()).unwrap();
     assert_eq!(summary.epochs, 60);
     let ratio = summary.first_l1 / summary.last_l1;
-    println!("train L1 {:.4} -> {:.4} ({ratio:.1}x), validation {:?}", summary.first_l1, summary.last_l1, summary.val_l1);
+    println!(
+        "train L1 {:.4} -> {:.4} ({ratio:.1}x), validation {:?}",
+        summary.first_l1, summary.last_l1, summary.val_l1
+    );
     assert!(ratio >= 5.0, "L1 fell only {ratio:.2}x");
     let dir = RunDir(run.clone());
     let metrics = std::fs::read_to_string(dir.metrics()).unwrap();
@@ -94,10 +107,16 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     assert!(err.contains("--resume"), "{err}");
 
     // The policy drives the real server for a whole episode, with and without the ensemble.
-    let env = EnvConfig { task: "raster".parse().unwrap(), image_size: SIZE, max_episode_steps: Some(STEPS), ..EnvConfig::default() };
+    let env = EnvConfig {
+        task: "raster".parse().unwrap(),
+        image_size: SIZE,
+        max_episode_steps: Some(STEPS),
+        ..EnvConfig::default()
+    };
     for execution in [Execution::FirstAction, Execution::TemporalEnsemble { alpha: 0.1 }] {
         let mut agent = Agent::Policy(Box::new(Policy::load(&run, execution, &Device::flex()).unwrap()));
-        let results = evaluate(server(), ClientOptions::default(), &env, &mut agent, 1, 1000, false, &mut |_| ()).unwrap();
+        let results =
+            evaluate(server(), ClientOptions::default(), &env, &mut agent, 1, 1000, false, &mut |_| ()).unwrap();
         assert_eq!(results[0].steps, STEPS);
         assert!(results[0].score.is_finite());
     }
@@ -105,9 +124,13 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     // An image size the checkpoint was not trained on: a clear error, no episode.
     let wrong = EnvConfig { image_size: 64, ..env.clone() };
     let mut agent = Agent::Policy(Box::new(Policy::load(&run, Execution::FirstAction, &Device::flex()).unwrap()));
-    let (done, err) = evaluate(server(), ClientOptions::default(), &wrong, &mut agent, 1, 1000, false, &mut |_| ()).unwrap_err();
+    let (done, err) =
+        evaluate(server(), ClientOptions::default(), &wrong, &mut agent, 1, 1000, false, &mut |_| ()).unwrap_err();
     assert!(done.is_empty());
-    assert!(matches!(err, EvalError::Policy(PolicyError::Observation(_))) && err.to_string().contains("48 px"), "{err}");
+    assert!(
+        matches!(err, EvalError::Policy(PolicyError::Observation(_))) && err.to_string().contains("48 px"),
+        "{err}"
+    );
 
     // A checkpoint from another config is refused, naming the file.
     let mut other = saved.clone();
@@ -121,12 +144,15 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
 #[test]
 fn missing_or_foreign_dataset_folders_are_named() {
     let missing = temp_dir("missing");
-    let err = train(&temp_dir("run-missing"), TrainConfig { data: vec![missing.clone()], ..config(1) }, &options()).unwrap_err();
+    let err = train(&temp_dir("run-missing"), TrainConfig { data: vec![missing.clone()], ..config(1) }, &options())
+        .unwrap_err();
     assert!(matches!(err, TrainError::Data(_)) && err.to_string().contains(&missing.display().to_string()), "{err}");
     let foreign = temp_dir("foreign");
     std::fs::create_dir_all(&foreign).unwrap();
     std::fs::write(foreign.join("notes.txt"), "hello").unwrap();
-    let err = train(&temp_dir("run-foreign"), TrainConfig { data: vec![foreign.clone()], ..config(1) }, &options()).unwrap_err().to_string();
+    let err = train(&temp_dir("run-foreign"), TrainConfig { data: vec![foreign.clone()], ..config(1) }, &options())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("notes.txt") || err.contains(&foreign.display().to_string()), "{err}");
     let not_a_run = temp_dir("not-a-run");
     std::fs::create_dir_all(&not_a_run).unwrap();
@@ -139,13 +165,20 @@ fn a_server_that_dies_mid_eval_is_named_and_finished_episodes_are_kept() {
     let local = LocalServer::start().unwrap();
     let address = local.address().to_string();
     let pid = local.pid();
-    let env = EnvConfig { task: "raster".parse().unwrap(), image_size: 32, max_episode_steps: Some(20), ..EnvConfig::default() };
+    let env = EnvConfig {
+        task: "raster".parse().unwrap(),
+        image_size: 32,
+        max_episode_steps: Some(20),
+        ..EnvConfig::default()
+    };
     let mut kill_after_two = |r: &mact::eval::EpisodeResult| {
         if r.index == 1 {
             unsafe { libc::kill(pid as i32, libc::SIGKILL) };
         }
     };
-    let (done, err) = evaluate(&address, ClientOptions::default(), &env, &mut Agent::StayStill, 5, 0, false, &mut kill_after_two).unwrap_err();
+    let (done, err) =
+        evaluate(&address, ClientOptions::default(), &env, &mut Agent::StayStill, 5, 0, false, &mut kill_after_two)
+            .unwrap_err();
     assert_eq!(done.len(), 2, "the two finished episodes are reported");
     assert!(err.to_string().contains(&address), "{err}");
     drop(local);

@@ -9,7 +9,11 @@ use std::process::ExitCode;
 use tissue_scan_server::logging::{self, LogFormat, LogLevel};
 
 #[derive(Parser)]
-#[command(name = "tissue-scan", version, about = "TissueScan: tissue-scanning simulator, renderer, scripted expert and gRPC server")]
+#[command(
+    name = "tissue-scan",
+    version,
+    about = "TissueScan: tissue-scanning simulator, renderer, scripted expert and gRPC server"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

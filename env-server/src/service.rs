@@ -50,7 +50,14 @@ impl Sessions {
     /// Empty session table over the loaded tissues and a pool of GPU devices (at least one).
     pub fn new(library: Arc<TissueLibrary>, gpus: Vec<Arc<GpuContext>>, options: ServiceOptions) -> Arc<Self> {
         assert!(!gpus.is_empty(), "at least one GPU context");
-        Arc::new(Sessions { library, gpus, options, sessions: Mutex::new(HashMap::new()), next_id: AtomicU64::new(1), started: Instant::now() })
+        Arc::new(Sessions {
+            library,
+            gpus,
+            options,
+            sessions: Mutex::new(HashMap::new()),
+            next_id: AtomicU64::new(1),
+            started: Instant::now(),
+        })
     }
 
     fn now_ms(&self) -> u64 {
@@ -72,7 +79,8 @@ impl Sessions {
     }
 
     fn slot(&self, env_id: &str) -> Result<Arc<Slot>, Status> {
-        let slot = self.table().get(env_id).cloned().ok_or_else(|| Status::not_found(format!("unknown env_id {env_id:?}")))?;
+        let slot =
+            self.table().get(env_id).cloned().ok_or_else(|| Status::not_found(format!("unknown env_id {env_id:?}")))?;
         slot.last_used.store(self.now_ms(), Ordering::Relaxed);
         Ok(slot)
     }
@@ -101,12 +109,20 @@ impl Sessions {
         let slot = self.slot(env_id)?;
         // Run in place on this worker (no hand-off to another thread: a step is a few ms and
         // hand-offs showed up in the wire overhead); tokio moves the worker's other tasks away.
-        let run = || std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(&mut slot.env.lock().unwrap_or_else(|p| p.into_inner()))));
+        let run = || {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                f(&mut slot.env.lock().unwrap_or_else(|p| p.into_inner()))
+            }))
+        };
         match tokio::task::block_in_place(run) {
             Ok(result) => result.map_err(convert::status),
             Err(panic) => {
                 self.remove(env_id);
-                let what = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned()).unwrap_or_default();
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_default();
                 warn!(env_id, panic = what, "session failed and was closed");
                 Err(Status::internal(format!("session {env_id} failed and was closed: {what}")))
             }
@@ -121,10 +137,11 @@ impl Sessions {
         }
         let n = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (library, gpu) = (self.library.clone(), self.gpus[n as usize % self.gpus.len()].clone());
-        let env = tokio::task::spawn_blocking(move || TissueScanEnv::new(config, library).map(|e| e.with_renderer(gpu)))
-            .await
-            .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
-            .map_err(convert::status)?;
+        let env =
+            tokio::task::spawn_blocking(move || TissueScanEnv::new(config, library).map(|e| e.with_renderer(gpu)))
+                .await
+                .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
+                .map_err(convert::status)?;
         // Unguessable ids: a counter mixed with the clock through SplitMix64.
         let salt = Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
         let env_id = format!("env-{n}-{salt:016x}");
@@ -152,7 +169,10 @@ impl Sessions {
                 Ok((o, i, env.episode_seed()?))
             })
             .await?;
-        Ok(pb::ResetResponse { observation: convert::pb_observation(observation), info: Some(convert::pb_info(&info, seed)) })
+        Ok(pb::ResetResponse {
+            observation: convert::pb_observation(observation),
+            info: Some(convert::pb_info(&info, seed)),
+        })
     }
 
     /// `Step`: one step towards the action.
@@ -163,7 +183,10 @@ impl Sessions {
     }
 
     /// `ExpertAction`: the scripted expert's next action.
-    pub async fn expert_action(self: &Arc<Self>, r: pb::ExpertActionRequest) -> Result<pb::ExpertActionResponse, Status> {
+    pub async fn expert_action(
+        self: &Arc<Self>,
+        r: pb::ExpertActionRequest,
+    ) -> Result<pb::ExpertActionResponse, Status> {
         let action = self.with_env(&r.env_id, |env| env.expert_action()).await?;
         Ok(pb::ExpertActionResponse { action: Some(convert::f32_tensor(&[3], &action)) })
     }
@@ -193,7 +216,11 @@ impl Sessions {
             .map(|i| {
                 let m = &self.library.by_index(i).mesh;
                 let (lo, hi) = m.bounds();
-                pb::Tissue { name: m.name.clone(), triangles: m.triangles.len() as u32, size: (0..3).map(|k| hi[k] - lo[k]).collect() }
+                pb::Tissue {
+                    name: m.name.clone(),
+                    triangles: m.triangles.len() as u32,
+                    size: (0..3).map(|k| hi[k] - lo[k]).collect(),
+                }
             })
             .collect();
         pb::ListTissuesResponse { tissues }
@@ -248,7 +275,10 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
         self.sessions.step(request.into_inner()).await.map(tonic::Response::new)
     }
 
-    async fn expert_action(&self, request: tonic::Request<pb::ExpertActionRequest>) -> Answer<pb::ExpertActionResponse> {
+    async fn expert_action(
+        &self,
+        request: tonic::Request<pb::ExpertActionRequest>,
+    ) -> Answer<pb::ExpertActionResponse> {
         self.sessions.expert_action(request.into_inner()).await.map(tonic::Response::new)
     }
 
@@ -271,7 +301,10 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
     type SessionStream = ReceiverStream<Result<pb::SessionResponse, Status>>;
 
     /// Requests answered in order; environments created on the stream close with it.
-    async fn session(&self, request: tonic::Request<tonic::Streaming<pb::SessionRequest>>) -> Answer<Self::SessionStream> {
+    async fn session(
+        &self,
+        request: tonic::Request<tonic::Streaming<pb::SessionRequest>>,
+    ) -> Answer<Self::SessionStream> {
         let mut inbound = request.into_inner();
         let sessions = self.sessions.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -283,7 +316,10 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
                         Ok(response) => response,
                         Err(s) => Response::Error(pb::Error { code: s.code() as i32, message: s.message().into() }),
                     },
-                    None => Response::Error(pb::Error { code: Code::InvalidArgument as i32, message: "invalid `request`: empty".into() }),
+                    None => Response::Error(pb::Error {
+                        code: Code::InvalidArgument as i32,
+                        message: "invalid `request`: empty".into(),
+                    }),
                 };
                 if let Response::CreateEnv(c) = &response {
                     created.push(c.env_id.clone());

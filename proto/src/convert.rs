@@ -205,8 +205,7 @@ pub fn pb_reset_options(tissue: Option<TissueChoice>) -> pb::ResetOptions {
 /// A domain observation from named tensors.
 pub fn observation(mut m: HashMap<String, pb::Tensor>) -> Result<Observation, Status> {
     let position = m.get(POSITION).map(|t| floats(t, "position")).transpose()?.unwrap_or_default();
-    let position: [f32; 3] =
-        position.try_into().map_err(|_| Status::internal("observation without a 3-D position"))?;
+    let position: [f32; 3] = position.try_into().map_err(|_| Status::internal("observation without a 3-D position"))?;
     let images = match m.remove(RGB) {
         Some(rgb) => {
             let size = rgb.shape.first().copied().unwrap_or(0) as u32;

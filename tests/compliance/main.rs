@@ -84,7 +84,8 @@ fn every_rpc_answers_with_a_spec_driven_shape() {
     let spec = &env.spec;
     assert_eq!(spec.max_episode_steps, 150);
     assert_eq!(&c.spec(&env.env_id).unwrap(), spec);
-    let field = |name: &str| spec.observations.iter().find(|f| f.name == name).unwrap_or_else(|| panic!("no {name}")).clone();
+    let field =
+        |name: &str| spec.observations.iter().find(|f| f.name == name).unwrap_or_else(|| panic!("no {name}")).clone();
     assert_eq!((field("rgb").shape, field("rgb").dtype), (vec![96, 96, 3], Dtype::Uint8));
     assert_eq!((field("depth").shape, field("depth").dtype), (vec![96, 96, 1], Dtype::Float32));
     assert_eq!(field("position").shape, vec![3]);
@@ -136,7 +137,11 @@ fn every_error_has_its_code_and_names_the_field() {
     let (nan_code, message) = code(c.step(&env, [f32::NAN, p[1], p[2]]));
     assert_eq!(nan_code, Code::InvalidArgument);
     assert!(message.contains("action"), "{message}");
-    let heart = pb::ResetRequest { env_id: env.clone(), seed: None, options: Some(pb::ResetOptions { tissue: "heart".into() }) };
+    let heart = pb::ResetRequest {
+        env_id: env.clone(),
+        seed: None,
+        options: Some(pb::ResetOptions { tissue: "heart".into() }),
+    };
     assert_eq!(raw(async |raw| raw.reset(heart).await.unwrap_err().code()), tonic::Code::InvalidArgument);
     c.reset(&env, Some(1), None).unwrap();
     c.step(&env, p).unwrap();
@@ -146,11 +151,17 @@ fn every_error_has_its_code_and_names_the_field() {
     // Raw requests: a wrong-length action, and a request over the size limit.
     c.reset(&env, Some(1), None).unwrap();
     raw(async |raw| {
-        let short = pb::StepRequest { env_id: env.clone(), action: Some(tissuescan_proto::convert::f32_tensor(&[2], &[0.0, 0.1])) };
+        let short = pb::StepRequest {
+            env_id: env.clone(),
+            action: Some(tissuescan_proto::convert::f32_tensor(&[2], &[0.0, 0.1])),
+        };
         let e = raw.step(short).await.unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument);
         assert!(e.message().contains("action"), "{}", e.message());
-        let huge = pb::StepRequest { env_id: env.clone(), action: Some(pb::Tensor { dtype: 2, shape: vec![3], data: vec![0; 4 << 20] }) };
+        let huge = pb::StepRequest {
+            env_id: env.clone(),
+            action: Some(pb::Tensor { dtype: 2, shape: vec![3], data: vec![0; 4 << 20] }),
+        };
         let e = raw.step(huge).await.unwrap_err();
         assert!(matches!(e.code(), tonic::Code::OutOfRange | tonic::Code::ResourceExhausted), "{e:?}");
     });
@@ -202,19 +213,39 @@ fn streaming_session_answers_in_order_survives_errors_and_cleans_up() {
 fn health_and_reflection_answer_stock_clients() {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
-        let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", shared())).unwrap().connect().await.unwrap();
+        let channel =
+            tonic::transport::Endpoint::from_shared(format!("http://{}", shared())).unwrap().connect().await.unwrap();
         let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
         for service in ["", "tissuescan.v1.TissueScan"] {
-            let r = health.check(tonic_health::pb::HealthCheckRequest { service: service.into() }).await.unwrap().into_inner();
+            let r = health
+                .check(tonic_health::pb::HealthCheckRequest { service: service.into() })
+                .await
+                .unwrap()
+                .into_inner();
             assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32, "{service:?}");
         }
-        use tonic_reflection::pb::v1::{ServerReflectionRequest, server_reflection_client::ServerReflectionClient, server_reflection_request::MessageRequest, server_reflection_response::MessageResponse};
+        use tonic_reflection::pb::v1::{
+            ServerReflectionRequest, server_reflection_client::ServerReflectionClient,
+            server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+        };
         let mut reflection = ServerReflectionClient::new(channel);
-        let request = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
-        let mut responses = reflection.server_reflection_info(tokio_stream::iter([request])).await.unwrap().into_inner();
-        let Some(MessageResponse::ListServicesResponse(list)) = responses.message().await.unwrap().unwrap().message_response else { panic!("no service list") };
+        let request = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut responses =
+            reflection.server_reflection_info(tokio_stream::iter([request])).await.unwrap().into_inner();
+        let Some(MessageResponse::ListServicesResponse(list)) =
+            responses.message().await.unwrap().unwrap().message_response
+        else {
+            panic!("no service list")
+        };
         let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-        assert!(names.contains(&"tissuescan.v1.TissueScan".to_string()) && names.contains(&"grpc.health.v1.Health".to_string()), "{names:?}");
+        assert!(
+            names.contains(&"tissuescan.v1.TissueScan".to_string())
+                && names.contains(&"grpc.health.v1.Health".to_string()),
+            "{names:?}"
+        );
     });
 }
 
@@ -225,8 +256,13 @@ fn certs() -> PathBuf {
 #[test]
 fn tls_with_a_bearer_token() {
     let (cert, key) = (certs().join("server.crt"), certs().join("server.key"));
-    let server = start(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--token", "s3cret"]);
-    let tls = |token: Option<&str>| ClientOptions { tls_ca: Some(certs().join("ca.crt")), token: token.map(String::from), ..ClientOptions::default() };
+    let server =
+        start(&["--tls-cert", cert.to_str().unwrap(), "--tls-key", key.to_str().unwrap(), "--token", "s3cret"]);
+    let tls = |token: Option<&str>| ClientOptions {
+        tls_ca: Some(certs().join("ca.crt")),
+        token: token.map(String::from),
+        ..ClientOptions::default()
+    };
     let mut good = EnvClient::connect(server.address(), tls(Some("s3cret"))).unwrap();
     let env = good.create_env(&config("contour", "liver", 96)).unwrap().env_id;
     good.reset(&env, Some(1), None).unwrap();
@@ -235,7 +271,10 @@ fn tls_with_a_bearer_token() {
         assert_eq!(code(c.list_tissues()).0, Code::Unauthenticated, "token {token:?}");
     }
     // Plain text cannot talk to the TLS port.
-    let plain = EnvClient::connect(server.address(), ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() });
+    let plain = EnvClient::connect(
+        server.address(),
+        ClientOptions { connect_timeout: Duration::from_secs(2), ..ClientOptions::default() },
+    );
     assert!(plain.and_then(|mut c| c.list_tissues()).is_err());
 }
 
@@ -276,7 +315,11 @@ fn many_concurrent_clients_succeed_with_flat_memory() {
                 .map(|i| {
                     let address = server.address().to_string();
                     s.spawn(move || {
-                        let mut c = EnvClient::connect(&address, ClientOptions { streaming: i % 2 == 0, ..ClientOptions::default() }).unwrap();
+                        let mut c = EnvClient::connect(
+                            &address,
+                            ClientOptions { streaming: i % 2 == 0, ..ClientOptions::default() },
+                        )
+                        .unwrap();
                         let env = c.create_env(&config("raster", "all", 96)).unwrap().env_id;
                         c.reset(&env, Some(i as u64), None).unwrap();
                         for _ in 0..steps {
@@ -299,7 +342,11 @@ fn many_concurrent_clients_succeed_with_flat_memory() {
     let start = Instant::now();
     run(100);
     let after = rss_kib(server.pid());
-    println!("{} steps by {clients} clients in {:.1} s; server RSS {before} -> {after} KiB", clients * 100, start.elapsed().as_secs_f64());
+    println!(
+        "{} steps by {clients} clients in {:.1} s; server RSS {before} -> {after} KiB",
+        clients * 100,
+        start.elapsed().as_secs_f64()
+    );
     assert!(after < before + 40 * 1024, "server memory grew from {before} to {after} KiB");
 }
 

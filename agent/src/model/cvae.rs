@@ -3,8 +3,8 @@
 
 use super::posemb::sinusoid_table;
 use super::transformer::{EncoderLayer, LayerConfig};
-use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::module::Param;
+use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::prelude::*;
 
 /// Configuration of the CVAE encoder.

@@ -15,9 +15,9 @@ pub mod posemb;
 pub mod resnet;
 pub mod transformer;
 
+use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::module::Param;
 use burn::prelude::*;
 use cvae::{CvaeEncoder, CvaeEncoderConfig};
 use resnet::{ResNet, ResNetConfig};
@@ -129,8 +129,7 @@ impl MactConfig {
         let c = self.backbone.out_channels();
         let proj = || Conv2dConfig::new([c, self.d_model], [1, 1]).init(device);
         let side = self.feature_side();
-        let mut table =
-            posemb::hybrid_table(self.history, side, side, self.d_model, self.temporal_embedding);
+        let mut table = posemb::hybrid_table(self.history, side, side, self.d_model, self.temporal_embedding);
         if self.depth {
             // One table shared by both backbones (the paper: no distinction between cameras).
             table.extend_from_within(..);

@@ -2,10 +2,10 @@
 //! because burn ships none. `width` scales every stage; `stages` (1-4) truncates the network to
 //! keep a larger feature map for small images.
 
+use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::norm::{BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
-use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 

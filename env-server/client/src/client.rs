@@ -134,7 +134,8 @@ pub struct EnvClient {
 impl EnvClient {
     /// Connects to `address` (`host:port`), retrying until `connect_timeout`.
     pub fn connect(address: &str, options: ClientOptions) -> Result<Self, ClientError> {
-        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(ClientError::Runtime)?;
+        let runtime =
+            tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(ClientError::Runtime)?;
         let scheme = if options.tls_ca.is_some() { "https" } else { "http" };
         let mut endpoint = Endpoint::from_shared(format!("{scheme}://{address}"))
             .map_err(|e| ClientError::InvalidOption { field: "address", reason: format!("{address:?}: {e}") })?
@@ -145,8 +146,10 @@ impl EnvClient {
             .initial_connection_window_size(HTTP2_WINDOW)
             .max_frame_size(HTTP2_MAX_FRAME);
         if let Some(ca) = &options.tls_ca {
-            let pem = std::fs::read(ca)
-                .map_err(|e| ClientError::InvalidOption { field: "tls_ca", reason: format!("{}: {e}", ca.display()) })?;
+            let pem = std::fs::read(ca).map_err(|e| ClientError::InvalidOption {
+                field: "tls_ca",
+                reason: format!("{}: {e}", ca.display()),
+            })?;
             let tls = ClientTlsConfig::new()
                 .ca_certificate(Certificate::from_pem(pem))
                 .domain_name(options.tls_domain.clone().unwrap_or("localhost".into()));
@@ -196,10 +199,15 @@ impl EnvClient {
                 let Some(s) = stream else { return request.unary(client).await.map_err(from_status) };
                 let message = pb::SessionRequest { request: Some(request.wrap()) };
                 s.requests.send(message).await.map_err(|_| gone("session stream closed"))?;
-                let answer = s.responses.message().await.map_err(from_status)?.ok_or_else(|| gone("session stream ended"))?;
+                let answer =
+                    s.responses.message().await.map_err(from_status)?.ok_or_else(|| gone("session stream ended"))?;
                 match answer.response {
-                    Some(Response::Error(e)) => Err(ClientError::Status { code: Code::from_i32(e.code), message: e.message }),
-                    Some(r) => R::unwrap(r).ok_or_else(|| ClientError::Protocol("the answer is to a different request".into())),
+                    Some(Response::Error(e)) => {
+                        Err(ClientError::Status { code: Code::from_i32(e.code), message: e.message })
+                    }
+                    Some(r) => {
+                        R::unwrap(r).ok_or_else(|| ClientError::Protocol("the answer is to a different request".into()))
+                    }
                     None => Err(ClientError::Protocol("empty session response".into())),
                 }
             };

@@ -15,7 +15,8 @@ pub fn augment(rgb: &mut [u8], n: usize, strength: f32, rng: &mut Rng) {
     }
     if apply(rng) {
         let shift: Vec<f64> = (0..3).map(|_| rng.uniform(-20.0, 20.0) * s).collect();
-        rgb.chunks_exact_mut(3).for_each(|px| px.iter_mut().zip(&shift).for_each(|(v, d)| *v = (*v as f64 + d).clamp(0.0, 255.0) as u8));
+        rgb.chunks_exact_mut(3)
+            .for_each(|px| px.iter_mut().zip(&shift).for_each(|(v, d)| *v = (*v as f64 + d).clamp(0.0, 255.0) as u8));
     }
     if apply(rng) {
         // Horizontal shear about the image centre, nearest neighbour, edges clamped.

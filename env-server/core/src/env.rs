@@ -8,9 +8,9 @@ use crate::image_io::RgbImage;
 use crate::metric::EpisodeMetric;
 use crate::observation::{Observation, StepInfo, StepResult};
 use crate::region::{RegionSize, TargetRegion};
+use crate::render::EnvRenderer;
 #[cfg(feature = "render")]
 use crate::render::GpuContext;
-use crate::render::EnvRenderer;
 use crate::rng::Rng;
 use crate::scene::Scene;
 use crate::task::{Task, TissueChoice};
@@ -162,7 +162,15 @@ impl TissueScanEnv {
         config.validate()?;
         let seeds = Rng::new(config.seed.unwrap_or(0));
         let workspace = Workspace::around(&library);
-        Ok(TissueScanEnv { config, library, camera: PinholeCamera::default(), seeds, workspace, episode: None, renderer: None })
+        Ok(TissueScanEnv {
+            config,
+            library,
+            camera: PinholeCamera::default(),
+            seeds,
+            workspace,
+            episode: None,
+            renderer: None,
+        })
     }
 
     #[cfg(feature = "render")]
@@ -232,7 +240,13 @@ impl TissueScanEnv {
 
     /// A random start above the tissue from which a region can be drawn that the expert scans
     /// within its step budget; returns the start tip, the region and the expert's plan.
-    fn draw_start(&self, scene: &Scene, tissue: &Tissue, size: RegionSize, rng: &mut Rng) -> Result<(Vec3, TargetRegion, ScriptedExpert), EnvError> {
+    fn draw_start(
+        &self,
+        scene: &Scene,
+        tissue: &Tissue,
+        size: RegionSize,
+        rng: &mut Rng,
+    ) -> Result<(Vec3, TargetRegion, ScriptedExpert), EnvError> {
         let (task, budget) = (self.config.task, self.config.task.expert_budget(self.config.dynamic));
         let (lo, hi) = tissue.mesh.bounds();
         let mut last_error = EnvError::RegionGeneration(0);
@@ -305,7 +319,8 @@ impl TissueScanEnv {
     /// drawn over the surface (`OVERVIEW_SIZE`).
     pub fn render_overview(&mut self) -> Result<RgbImage, EnvError> {
         let episode = self.episode.as_ref().ok_or(EnvError::NotReset)?;
-        let renderer = self.renderer.as_mut().ok_or_else(|| EnvError::Render("this environment has no renderer".into()))?;
+        let renderer =
+            self.renderer.as_mut().ok_or_else(|| EnvError::Render("this environment has no renderer".into()))?;
         renderer.overview(episode.tip, &episode.path)
     }
 

@@ -12,10 +12,10 @@
 //! replans implicitly: it heads for its next waypoint where the waypoint now is, sliding along
 //! the surface, and carries on.
 
-use crate::task::Task;
 use crate::geom2d::{self, P2};
 use crate::region::{TargetRegion, lift};
 use crate::scene::Scene;
+use crate::task::Task;
 use rapier3d::math::Vec3;
 
 /// Step length of the demonstrations (metres).
@@ -118,7 +118,9 @@ impl ScriptedExpert {
 /// The outline, starting at its point nearest `start` and closing the loop.
 fn contour_waypoints(outline: &[P2], start: P2) -> Vec<P2> {
     let ring = geom2d::resample_closed(outline, PATH_RESOLUTION);
-    let first = (0..ring.len()).min_by(|&a, &b| geom2d::dist(ring[a], start).total_cmp(&geom2d::dist(ring[b], start))).unwrap_or(0);
+    let first = (0..ring.len())
+        .min_by(|&a, &b| geom2d::dist(ring[a], start).total_cmp(&geom2d::dist(ring[b], start)))
+        .unwrap_or(0);
     (0..=ring.len()).map(|k| ring[(first + k) % ring.len()]).collect()
 }
 

@@ -50,11 +50,8 @@ pub fn distance_to_outline(poly: &[P2], p: P2) -> f64 {
             let (a, b) = (poly[i], poly[(i + 1) % n]);
             let ab = [b[0] - a[0], b[1] - a[1]];
             let len2 = ab[0] * ab[0] + ab[1] * ab[1];
-            let t = if len2 > 0.0 {
-                (((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
+            let t =
+                if len2 > 0.0 { (((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0) } else { 0.0 };
             dist(p, [a[0] + t * ab[0], a[1] + t * ab[1]])
         })
         .fold(f64::INFINITY, f64::min)

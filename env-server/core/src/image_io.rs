@@ -94,5 +94,11 @@ pub fn decode_png(bytes: &[u8]) -> Result<DecodedPng, String> {
     let mut buf = vec![0; reader.output_buffer_size().ok_or("image too large")?];
     let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
     buf.truncate(info.buffer_size());
-    Ok(DecodedPng { data: buf, width: info.width, height: info.height, color: info.color_type, bit_depth: info.bit_depth })
+    Ok(DecodedPng {
+        data: buf,
+        width: info.width,
+        height: info.height,
+        color: info.color_type,
+        bit_depth: info.bit_depth,
+    })
 }

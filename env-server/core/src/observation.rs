@@ -74,4 +74,3 @@ pub struct StepResult {
     /// Metric and diagnostics.
     pub info: StepInfo,
 }
-

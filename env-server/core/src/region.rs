@@ -75,7 +75,13 @@ pub struct TargetRegion {
 
 impl TargetRegion {
     /// Draws a region in the image of `camera` with the tip at `tip` (world), sized within `size`.
-    pub fn draw(scene: &Scene, camera: &PinholeCamera, tip: Vec3, size: RegionSize, rng: &mut Rng) -> Result<Self, EnvError> {
+    pub fn draw(
+        scene: &Scene,
+        camera: &PinholeCamera,
+        tip: Vec3,
+        size: RegionSize,
+        rng: &mut Rng,
+    ) -> Result<Self, EnvError> {
         let pose = camera.pose(tip);
         let image_metres = |distance: f32| 2.0 * distance as f64 * camera.tan_half_fov() as f64;
         // One surface hit per normalised image point, in local coordinates.
@@ -105,7 +111,8 @@ impl TargetRegion {
                 let image_outline: Vec<P2> = (0..OUTLINE_VERTICES)
                     .map(|i| {
                         let theta = std::f64::consts::TAU * i as f64 / OUTLINE_VERTICES as f64;
-                        let r = radius * (1.0 + harmonics.iter().map(|&(k, a, ph)| a * (k * theta + ph).cos()).sum::<f64>());
+                        let r = radius
+                            * (1.0 + harmonics.iter().map(|&(k, a, ph)| a * (k * theta + ph).cos()).sum::<f64>());
                         [centre[0] + r * theta.cos(), centre[1] - r * theta.sin()]
                     })
                     .collect();
@@ -180,7 +187,10 @@ impl TargetRegion {
         let (lo, hi) = geom2d::bounds(&self.outline_xy);
         let (nx, ny) = (((hi[0] - lo[0]) / POINT_SPACING) as usize + 1, ((hi[1] - lo[1]) / POINT_SPACING) as usize + 1);
         let grid = (0..ny)
-            .flat_map(|j| (0..nx).map(move |i| [lo[0] + (i as f64 + 0.5) * POINT_SPACING, lo[1] + (j as f64 + 0.5) * POINT_SPACING]))
+            .flat_map(|j| {
+                (0..nx)
+                    .map(move |i| [lo[0] + (i as f64 + 0.5) * POINT_SPACING, lo[1] + (j as f64 + 0.5) * POINT_SPACING])
+            })
             .filter(|&p| geom2d::contains(&self.outline_xy, p));
         lift(scene, grid.collect())
     }
@@ -221,7 +231,10 @@ fn triangulate(outline: &[P2], grid: f64, cast: &impl Fn(P2) -> Option<(Vec3, Ve
     let triangles = cdt
         .inner_faces()
         .filter(|f| {
-            let c = f.vertices().iter().fold([0.0; 2], |acc, v| [acc[0] + v.position().x / 3.0, acc[1] + v.position().y / 3.0]);
+            let c = f
+                .vertices()
+                .iter()
+                .fold([0.0; 2], |acc, v| [acc[0] + v.position().x / 3.0, acc[1] + v.position().y / 3.0]);
             geom2d::contains(outline, c)
         })
         .map(|f| f.vertices().map(|v| v.fix().index() as u32))

@@ -46,7 +46,10 @@ pub fn run_expert(
             .map(|t| {
                 s.spawn(move || {
                     let mut env = TissueScanEnv::new(config.clone(), library.clone())?;
-                    (t..episodes).step_by(threads).map(|i| run_episode(&mut env, seed + i as u64).map(|info| (i, info))).collect::<Result<Vec<_>, _>>()
+                    (t..episodes)
+                        .step_by(threads)
+                        .map(|i| run_episode(&mut env, seed + i as u64).map(|info| (i, info)))
+                        .collect::<Result<Vec<_>, _>>()
                 })
             })
             .collect();

@@ -78,7 +78,8 @@ impl Scene {
     pub fn new(tissue: &Tissue) -> Self {
         let mut colliders = ColliderSet::new();
         let handle = colliders.insert(ColliderBuilder::new(tissue.shape.clone()).build());
-        let table = ColliderBuilder::cuboid(TABLE_HALF_SIDE, TABLE_HALF_SIDE, 0.01).translation(Vec3::new(0.0, 0.0, -0.01));
+        let table =
+            ColliderBuilder::cuboid(TABLE_HALF_SIDE, TABLE_HALF_SIDE, 0.01).translation(Vec3::new(0.0, 0.0, -0.01));
         colliders.insert(table.build());
         // The probe is the very triangle mesh the renderer draws (parry's analytic Cylinder
         // ray cast was measured millimetres off for the camera's steep rays).

@@ -70,13 +70,29 @@ impl EnvSpec {
     /// The spec of an environment with `config` whose tip is kept in `workspace`.
     pub fn new(config: &EnvConfig, workspace: &Workspace) -> Self {
         let n = config.image_size as i64;
-        let (lo, hi) = (workspace.min.to_array().map(f64::from).to_vec(), workspace.max.to_array().map(f64::from).to_vec());
-        let mut observations = vec![TensorSpec::new(RGB, Dtype::Uint8, &[n, n, 3], vec![0.0], vec![255.0], "wrist camera RGB")];
+        let (lo, hi) =
+            (workspace.min.to_array().map(f64::from).to_vec(), workspace.max.to_array().map(f64::from).to_vec());
+        let mut observations =
+            vec![TensorSpec::new(RGB, Dtype::Uint8, &[n, n, 3], vec![0.0], vec![255.0], "wrist camera RGB")];
         if config.depth {
             let about = "wrist depth along the optical axis (m); 0 = no surface or outside 7-30 cm";
-            observations.push(TensorSpec::new(DEPTH, Dtype::Float32, &[n, n, 1], vec![0.0], vec![f64::INFINITY], about));
+            observations.push(TensorSpec::new(
+                DEPTH,
+                Dtype::Float32,
+                &[n, n, 1],
+                vec![0.0],
+                vec![f64::INFINITY],
+                about,
+            ));
         }
-        observations.push(TensorSpec::new(POSITION, Dtype::Float32, &[3], lo.clone(), hi.clone(), "probe tip (m, world frame)"));
+        observations.push(TensorSpec::new(
+            POSITION,
+            Dtype::Float32,
+            &[3],
+            lo.clone(),
+            hi.clone(),
+            "probe tip (m, world frame)",
+        ));
         let mut config = config.clone();
         config.max_episode_steps = Some(config.episode_steps());
         EnvSpec {

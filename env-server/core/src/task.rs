@@ -88,8 +88,10 @@ impl FromStr for TissueChoice {
             return Ok(TissueChoice::All);
         }
         TISSUE_NAMES.iter().position(|n| *n == s).map(TissueChoice::Named).ok_or_else(|| {
-            EnvError::option("tissue", format!("unknown tissue {s:?} (expected one of {} or \"all\")", TISSUE_NAMES.join(", ")))
+            EnvError::option(
+                "tissue",
+                format!("unknown tissue {s:?} (expected one of {} or \"all\")", TISSUE_NAMES.join(", ")),
+            )
         })
     }
 }
-

@@ -12,8 +12,8 @@
 use crate::error::EnvError;
 use crate::image_io::{RgbImage, encode_rgb_png};
 use crate::rng::Rng;
-use rapier3d::prelude::SharedShape;
 use rapier3d::math::Vec3;
+use rapier3d::prelude::SharedShape;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -399,7 +399,9 @@ impl Grid {
     fn render_lod(&self) -> GridMesh {
         let (bx, by) = (self.nx / 2, self.ny / 2);
         let full: Vec<bool> = (0..bx * by).map(|b| self.full_block(b % bx, b / bx)).collect();
-        let is_full = |ci: isize, cj: isize| ci >= 0 && cj >= 0 && (ci as usize) < bx && (cj as usize) < by && full[cj as usize * bx + ci as usize];
+        let is_full = |ci: isize, cj: isize| {
+            ci >= 0 && cj >= 0 && (ci as usize) < bx && (cj as usize) < by && full[cj as usize * bx + ci as usize]
+        };
         let mut triangles = Vec::new();
         for cj in 0..by {
             for ci in 0..bx {
@@ -454,7 +456,8 @@ impl Grid {
 /// Smooth value noise in [0, 1] on a lattice hashed from `seed`.
 fn value_noise(seed: u64, x: f64, y: f64) -> f64 {
     let lattice = |i: i64, j: i64| {
-        let h = Rng::new(seed ^ (i as u64).wrapping_mul(0x9E37_79B9) ^ (j as u64).wrapping_mul(0x85EB_CA6B_0000_0001)).next_u64();
+        let h = Rng::new(seed ^ (i as u64).wrapping_mul(0x9E37_79B9) ^ (j as u64).wrapping_mul(0x85EB_CA6B_0000_0001))
+            .next_u64();
         (h >> 11) as f64 / (1u64 << 53) as f64
     };
     let (xi, yi) = (x.floor() as i64, y.floor() as i64);
@@ -502,7 +505,8 @@ fn png_path(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.png"))
 }
 
-const PLY_PROPERTIES: &str = "property float x\nproperty float y\nproperty float z\nproperty float s\nproperty float t\n";
+const PLY_PROPERTIES: &str =
+    "property float x\nproperty float y\nproperty float z\nproperty float s\nproperty float t\n";
 const PLY_FACE: &str = "property list uchar uint vertex_indices\n";
 
 /// Writes `mesh` as `dir/NAME.ply` (binary little-endian PLY with x y z s t), its rendering
@@ -511,12 +515,24 @@ pub fn write_tissue(dir: &Path, mesh: &TissueMesh) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     let lod = &mesh.render_lod;
     write_ply(&ply_path(dir, &mesh.name), &mesh.name, &mesh.positions, &mesh.uvs, &mesh.triangles)?;
-    write_ply(&lod_path(dir, &mesh.name), &format!("{} (render LOD)", mesh.name), &lod.positions, &lod.uvs, &lod.triangles)?;
+    write_ply(
+        &lod_path(dir, &mesh.name),
+        &format!("{} (render LOD)", mesh.name),
+        &lod.positions,
+        &lod.uvs,
+        &lod.triangles,
+    )?;
     let side = mesh.texture_size as u32;
     std::fs::write(png_path(dir, &mesh.name), encode_rgb_png(side, side, &mesh.texture))
 }
 
-fn write_ply(path: &Path, what: &str, positions: &[[f32; 3]], uvs: &[[f32; 2]], triangles: &[[u32; 3]]) -> std::io::Result<()> {
+fn write_ply(
+    path: &Path,
+    what: &str,
+    positions: &[[f32; 3]],
+    uvs: &[[f32; 2]],
+    triangles: &[[u32; 3]],
+) -> std::io::Result<()> {
     let mut ply = format!(
         "ply\nformat binary_little_endian 1.0\ncomment TissueScan tissue '{what}' (metres, z up), made by `tissue-scan assets`\nelement vertex {}\n{PLY_PROPERTIES}element face {}\n{PLY_FACE}end_header\n",
         positions.len(),
@@ -562,7 +578,8 @@ fn read_ply(path: &Path) -> Result<GridMesh, EnvError> {
     let bad = |reason: String| EnvError::Asset { path: path.display().to_string(), reason };
     let bytes = std::fs::read(path).map_err(|e| bad(format!("{e} (regenerate with `tissue-scan assets`)")))?;
     let end = b"end_header\n";
-    let header_len = bytes.windows(end.len()).position(|w| w == end).ok_or_else(|| bad("no PLY header".into()))? + end.len();
+    let header_len =
+        bytes.windows(end.len()).position(|w| w == end).ok_or_else(|| bad("no PLY header".into()))? + end.len();
     let header = std::str::from_utf8(&bytes[..header_len]).map_err(|_| bad("header is not text".into()))?;
     let count = |element: &str| -> Result<usize, EnvError> {
         header
@@ -572,12 +589,19 @@ fn read_ply(path: &Path) -> Result<GridMesh, EnvError> {
             .ok_or_else(|| bad(format!("no `element {element}` count")))
     };
     let (nv, nf) = (count("vertex")?, count("face")?);
-    if !header.starts_with("ply\nformat binary_little_endian 1.0\n") || !header.contains(PLY_PROPERTIES) || !header.contains(PLY_FACE) {
+    if !header.starts_with("ply\nformat binary_little_endian 1.0\n")
+        || !header.contains(PLY_PROPERTIES)
+        || !header.contains(PLY_FACE)
+    {
         return Err(bad("expected binary little-endian PLY with float x y z s t and uint faces".into()));
     }
     let body = &bytes[header_len..];
     if body.len() != nv * 20 + nf * 13 {
-        return Err(bad(format!("body is {} bytes, expected {} for {nv} vertices and {nf} faces", body.len(), nv * 20 + nf * 13)));
+        return Err(bad(format!(
+            "body is {} bytes, expected {} for {nv} vertices and {nf} faces",
+            body.len(),
+            nv * 20 + nf * 13
+        )));
     }
     let f32_at = |o: usize| f32::from_le_bytes(body[o..o + 4].try_into().unwrap());
     let u32_at = |o: usize| u32::from_le_bytes(body[o..o + 4].try_into().unwrap());
@@ -625,7 +649,11 @@ mod tests {
             let m = generate(name).unwrap();
             let lod = &m.render_lod;
             assert!(lod.triangles.len() * 3 < m.triangles.len(), "{name}: LOD not coarser");
-            let lod_mesh = SharedShape::trimesh(lod.positions.iter().map(|p| Vec3::from_array(*p)).collect(), lod.triangles.clone()).unwrap();
+            let lod_mesh = SharedShape::trimesh(
+                lod.positions.iter().map(|p| Vec3::from_array(*p)).collect(),
+                lod.triangles.clone(),
+            )
+            .unwrap();
             let mut worst = 0f32;
             // Triangle centroids of the collider mesh (rays through its vertices may graze edges).
             let centroids = m.triangles.iter().map(|t| {

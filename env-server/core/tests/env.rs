@@ -9,7 +9,8 @@ fn library() -> Arc<TissueLibrary> {
 }
 
 fn env(task: &str, tissue: &str, dynamic: bool) -> TissueScanEnv {
-    let config = EnvConfig { task: task.parse().unwrap(), tissue: tissue.parse().unwrap(), dynamic, ..EnvConfig::default() };
+    let config =
+        EnvConfig { task: task.parse().unwrap(), tissue: tissue.parse().unwrap(), dynamic, ..EnvConfig::default() };
     TissueScanEnv::new(config, library()).unwrap()
 }
 
@@ -140,13 +141,17 @@ fn dynamic_episodes_shift_the_tissue_once_and_the_expert_follows() {
     let mut env = env("raster", "liver", true);
     for seed in 0..5 {
         let steps = expert_episode(&mut env, seed);
-        let shifts: Vec<usize> = steps.iter().enumerate().filter(|(_, s)| s.info.tissue_shifted).map(|(i, _)| i).collect();
+        let shifts: Vec<usize> =
+            steps.iter().enumerate().filter(|(_, s)| s.info.tissue_shifted).map(|(i, _)| i).collect();
         assert_eq!(shifts.len(), 1, "seed {seed}: shifts at {shifts:?}");
         let pose = env.scene().unwrap().pose();
         {
             let moved = pose.translation.truncate().length();
             let angle = pose.rotation.to_scaled_axis().z.abs().to_degrees();
-            assert!(moved <= 0.03 + 1e-6 && angle <= 20.0 + 1e-3 && (moved > 0.0 || angle > 0.0), "{moved} m, {angle} deg");
+            assert!(
+                moved <= 0.03 + 1e-6 && angle <= 20.0 + 1e-3 && (moved > 0.0 || angle > 0.0),
+                "{moved} m, {angle} deg"
+            );
             assert!(steps.last().unwrap().info.coverage > 90.0);
         }
     }
@@ -155,7 +160,8 @@ fn dynamic_episodes_shift_the_tissue_once_and_the_expert_follows() {
 #[test]
 fn all_tissues_draws_every_model_and_options_override() {
     let mut env = env("contour", "all", false);
-    let seen: std::collections::BTreeSet<&str> = (0..40).map(|s| env.reset(Some(s), &ResetOptions::default()).unwrap().1.tissue).collect();
+    let seen: std::collections::BTreeSet<&str> =
+        (0..40).map(|s| env.reset(Some(s), &ResetOptions::default()).unwrap().1.tissue).collect();
     assert_eq!(seen.len(), 5, "{seen:?}");
     let options = ResetOptions { tissue: Some("colon".parse().unwrap()) };
     assert_eq!(env.reset(Some(1), &options).unwrap().1.tissue, "colon");

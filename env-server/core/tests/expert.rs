@@ -19,7 +19,8 @@ fn expert_scores_meet_the_acceptance_bounds() {
     println!("task     tissue   dynamic  score   coverage  penalty  min    bound");
     let mut failures = Vec::new();
     for (task, tissue, dynamic, bound) in cases {
-        let config = EnvConfig { task: task.parse().unwrap(), tissue: tissue.parse().unwrap(), dynamic, ..EnvConfig::default() };
+        let config =
+            EnvConfig { task: task.parse().unwrap(), tissue: tissue.parse().unwrap(), dynamic, ..EnvConfig::default() };
         let s = run_expert(&config, &library, 50, 0).unwrap();
         println!(
             "{task:8} {tissue:8} {dynamic:7}  {:6.2}  {:8.2}  {:7.2}  {:5.1}  >= {bound}",

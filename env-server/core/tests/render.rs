@@ -7,7 +7,9 @@
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use tissue_scan_core::camera::DEPTH_RANGE;
-use tissue_scan_core::{EnvConfig, GpuContext, RgbImage, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv, WristImages};
+use tissue_scan_core::{
+    EnvConfig, GpuContext, ResetOptions, RgbImage, TISSUE_NAMES, TissueLibrary, TissueScanEnv, WristImages,
+};
 
 fn library() -> Arc<TissueLibrary> {
     static LIBRARY: OnceLock<Arc<TissueLibrary>> = OnceLock::new();
@@ -16,11 +18,17 @@ fn library() -> Arc<TissueLibrary> {
 
 fn gpu() -> Arc<GpuContext> {
     static GPU: OnceLock<Arc<GpuContext>> = OnceLock::new();
-    GPU.get_or_init(|| GpuContext::new(&library(), None).expect("a wgpu adapter (lavapipe: mesa-vulkan-drivers)")).clone()
+    GPU.get_or_init(|| GpuContext::new(&library(), None).expect("a wgpu adapter (lavapipe: mesa-vulkan-drivers)"))
+        .clone()
 }
 
 fn env(task: &str, tissue: &str, size: u32) -> TissueScanEnv {
-    let config = EnvConfig { task: task.parse().unwrap(), tissue: tissue.parse().unwrap(), image_size: size, ..EnvConfig::default() };
+    let config = EnvConfig {
+        task: task.parse().unwrap(),
+        tissue: tissue.parse().unwrap(),
+        image_size: size,
+        ..EnvConfig::default()
+    };
     TissueScanEnv::new(config, library()).unwrap().with_renderer(gpu())
 }
 
@@ -77,21 +85,39 @@ fn rendered_depth_agrees_with_ray_casts_on_the_colliders() {
                             let px = &img.rgb[3 * (j * n + i)..3 * (j * n + i) + 3];
                             if err >= 0.001 {
                                 let (tu, tv, td) = cam.project(&pose, tip).unwrap();
-                                let nb: Vec<_> = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)].iter().map(|&(a, b)| (expected(a, b), depth[b * n + a])).collect();
+                                let nb: Vec<_> = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)]
+                                    .iter()
+                                    .map(|&(a, b)| (expected(a, b), depth[b * n + a]))
+                                    .collect();
                                 for a in 43..54 {
                                     let dir = cam.ray(&pose, (a as f32 + 0.5) / n as f32, (j as f32 + 0.5) / n as f32);
                                     // closest approach of the ray to the probe axis (vertical line through tip)
                                     let w = pose.eye - tip;
                                     let (ax, bx) = (rapier3d::math::Vec3::Z, dir);
                                     let c = ax.cross(bx).normalize();
-                                    eprintln!("col {a}: axis distance {:.2} mm, expected {:?}, rendered {}", w.dot(c).abs() * 1e3, expected(a, j), depth[j * n + a]);
+                                    eprintln!(
+                                        "col {a}: axis distance {:.2} mm, expected {:?}, rendered {}",
+                                        w.dot(c).abs() * 1e3,
+                                        expected(a, j),
+                                        depth[j * n + a]
+                                    );
                                 }
-                                eprintln!("tip at ({}, {}) depth {td}; neighbours {nb:?}", tu * n as f32, tv * n as f32);
+                                eprintln!(
+                                    "tip at ({}, {}) depth {td}; neighbours {nb:?}",
+                                    tu * n as f32,
+                                    tv * n as f32
+                                );
                             }
-                            assert!(err < 0.001, "{tissue} seed {seed} phase {phase}: pixel ({i}, {j}) rendered {rendered} m, ray cast {e} m, colour {px:?}");
+                            assert!(
+                                err < 0.001,
+                                "{tissue} seed {seed} phase {phase}: pixel ({i}, {j}) rendered {rendered} m, ray cast {e} m, colour {px:?}"
+                            );
                             compared += 1;
                         } else {
-                            assert_eq!(rendered, 0.0, "{tissue}: pixel ({i}, {j}) at {e} m is out of the sensor's range");
+                            assert_eq!(
+                                rendered, 0.0,
+                                "{tissue}: pixel ({i}, {j}) at {e} m is out of the sensor's range"
+                            );
                         }
                     }
                 }
@@ -136,7 +162,10 @@ fn probe_tip_appears_in_the_wrist_image() {
         let dir = cam.ray(&pose, (pi as f32 + 0.5) / n as f32, (pj as f32 + 0.5) / n as f32);
         let hit = env.scene().unwrap().cast_ray_visible(pose.eye, dir, 1.0).unwrap() * dir.dot(pose.forward);
         let d = img.depth.as_ref().unwrap()[pj * n + pi];
-        assert!((d - hit).abs() < 0.001 && d <= tip_depth + 0.001, "seed {seed}: probe depth {d}, ray cast {hit}, tip {tip_depth}");
+        assert!(
+            (d - hit).abs() < 0.001 && d <= tip_depth + 0.001,
+            "seed {seed}: probe depth {d}, ray cast {hit}, tip {tip_depth}"
+        );
     }
 }
 

@@ -84,7 +84,13 @@ fn config(size: u32) -> EnvConfig {
 }
 
 /// Runs `steps` steps in each of `sessions` concurrent sessions.
-fn measure(wire: Wire, sessions: usize, size: u32, steps: usize, backend: Option<String>) -> Result<BenchResult, BoxError> {
+fn measure(
+    wire: Wire,
+    sessions: usize,
+    size: u32,
+    steps: usize,
+    backend: Option<String>,
+) -> Result<BenchResult, BoxError> {
     let sessions = sessions.max(1);
     let elapsed = match wire {
         Wire::Inproc => {

@@ -27,7 +27,13 @@ pub fn run(Args { out, seed }: Args) -> super::Result {
             let info = run_episode(&mut env, seed)?;
             let path = out.join(format!("{tissue}_{task}.png"));
             episode_figure(&env, 480)?.write_png(&path)?;
-            println!("{} score {:.1} (coverage {:.1}, penalty {:.2})", path.display(), info.score, info.coverage, info.penalty);
+            println!(
+                "{} score {:.1} (coverage {:.1}, penalty {:.2})",
+                path.display(),
+                info.score,
+                info.coverage,
+                info.penalty
+            );
         }
     }
     Ok(())

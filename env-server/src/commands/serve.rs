@@ -47,7 +47,11 @@ pub fn run(args: Args) -> super::Result {
     let Args { addr, max_sessions, idle_timeout, workers, backend, tls_cert, tls_key, token, panic_on_seed, .. } = args;
     let config = ServerConfig {
         address: addr,
-        service: ServiceOptions { max_sessions, idle_timeout: Duration::from_secs_f64(idle_timeout.max(0.001)), panic_on_seed },
+        service: ServiceOptions {
+            max_sessions,
+            idle_timeout: Duration::from_secs_f64(idle_timeout.max(0.001)),
+            panic_on_seed,
+        },
         backend,
         tls: tls_cert.zip(tls_key),
         token,

@@ -8,7 +8,12 @@ use rapier3d::math::{Pose3, Vec3};
 use std::ops::Range;
 
 /// Index ranges of the tissue tiles inside the wrist camera's frustum, adjacent ones merged.
-pub(super) fn visible_tiles(camera: &PinholeCamera, pose: &CameraPose, tissue_pose: Pose3, tiles: &[Tile]) -> Vec<Range<u32>> {
+pub(super) fn visible_tiles(
+    camera: &PinholeCamera,
+    pose: &CameraPose,
+    tissue_pose: Pose3,
+    tiles: &[Tile],
+) -> Vec<Range<u32>> {
     let t = camera.tan_half_fov();
     // Inward plane normals through the eye (sides), then near and far.
     let sides = [

@@ -121,7 +121,13 @@ impl GpuContext {
         ObjectSlot { buffer, bind }
     }
 
-    pub(super) fn object_bind(&self, label: &str, buffer: &wgpu::Buffer, texture: &wgpu::TextureView, mask: &wgpu::TextureView) -> wgpu::BindGroup {
+    pub(super) fn object_bind(
+        &self,
+        label: &str,
+        buffer: &wgpu::Buffer,
+        texture: &wgpu::TextureView,
+        mask: &wgpu::TextureView,
+    ) -> wgpu::BindGroup {
         self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some(label),
             layout: &self.pipelines.object_layout,
@@ -135,7 +141,14 @@ impl GpuContext {
     }
 
     /// Writes an object's uniform; `mask` places the target mask (origin, 1 / extent) if painted.
-    pub(super) fn write_object(&self, slot: &ObjectSlot, model: Mat4, colour: [f32; 4], textured: bool, mask: Option<[f32; 4]>) {
+    pub(super) fn write_object(
+        &self,
+        slot: &ObjectSlot,
+        model: Mat4,
+        colour: [f32; 4],
+        textured: bool,
+        mask: Option<[f32; 4]>,
+    ) {
         let params = [textured as u8 as f32, mask.is_some() as u8 as f32, 0.0, 0.0];
         let u = ObjectUniform { model: model.to_cols_array_2d(), colour, params, mask: mask.unwrap_or_default() };
         self.queue.write_buffer(&slot.buffer, 0, bytemuck::bytes_of(&u));

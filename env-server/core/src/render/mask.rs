@@ -35,7 +35,8 @@ pub(super) fn rasterise_patch(region: &TargetRegion) -> (Vec<u8>, [f32; 4]) {
     let to_texel = |p: Vec3| [(p.x as f64 - origin[0]) / texel - 0.5, (p.y as f64 - origin[1]) / texel - 0.5];
     for t in &region.patch_triangles {
         let [a, b, c] = t.map(|i| to_texel(region.patch_vertices[i as usize]));
-        let edge = |p: [f64; 2], q: [f64; 2], r: [f64; 2]| (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]);
+        let edge =
+            |p: [f64; 2], q: [f64; 2], r: [f64; 2]| (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]);
         let area = edge(a, b, c);
         let clamp = |v: f64| (v.max(0.0) as usize).min(MASK_SIZE - 1);
         let (x0, x1) = (clamp(a[0].min(b[0]).min(c[0]).floor()), clamp(a[0].max(b[0]).max(c[0]).ceil()));

@@ -46,7 +46,13 @@ pub(super) fn upload_mesh(device: &wgpu::Device, label: &str, vertices: &[Vertex
     GpuMesh { vertices, indices: index_buffer, index_count: indices.len() as u32 }
 }
 
-pub(super) fn upload_texture(device: &wgpu::Device, queue: &wgpu::Queue, label: &str, size: usize, rgb: &[u8]) -> wgpu::TextureView {
+pub(super) fn upload_texture(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    label: &str,
+    size: usize,
+    rgb: &[u8],
+) -> wgpu::TextureView {
     let rgba: Vec<u8> = rgb.chunks_exact(3).flat_map(|c| [c[0], c[1], c[2], 255]).collect();
     let texture = device.create_texture_with_data(
         queue,
@@ -118,7 +124,11 @@ pub(super) fn tiled_tissue(mesh: &RenderLod) -> (Vec<Vertex>, Vec<u32>, Vec<Tile
 /// The probe's triangle mesh (shared with its collider) as vertices.
 pub(super) fn probe_vertices() -> (Vec<Vertex>, Vec<u32>) {
     let (positions, normals, triangles) = probe_mesh();
-    let vertices = positions.iter().zip(&normals).map(|(p, n)| Vertex { position: p.to_array(), normal: n.to_array(), uv: [0.0; 2] }).collect();
+    let vertices = positions
+        .iter()
+        .zip(&normals)
+        .map(|(p, n)| Vertex { position: p.to_array(), normal: n.to_array(), uv: [0.0; 2] })
+        .collect();
     (vertices, triangles.into_iter().flatten().collect())
 }
 

@@ -114,7 +114,8 @@ impl EnvRenderer {
         );
         self.mask_placement = placement;
         let texture = &gpu.tissues[tissue_index].texture;
-        self.tissue_object.bind = gpu.object_bind("tissue object", &self.tissue_object.buffer, texture, &self.mask_view);
+        self.tissue_object.bind =
+            gpu.object_bind("tissue object", &self.tissue_object.buffer, texture, &self.mask_view);
         self.path_uploaded = 0;
         self.set_tissue_pose(pose);
     }
@@ -191,7 +192,10 @@ impl EnvRenderer {
                     view,
                     depth_slice: None,
                     resolve_target: None,
-                    ops: wgpu::Operations { load: wgpu::LoadOp::Clear(wgpu::Color::BLACK), store: wgpu::StoreOp::Store },
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                        store: wgpu::StoreOp::Store,
+                    },
                 })
             };
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
@@ -227,7 +231,8 @@ impl EnvRenderer {
             }
         }
         let size = wgpu::Extent3d { width: target.width, height: target.height, depth_or_array_layers: 1 };
-        let depth_copy = wgpu::TexelCopyTextureInfo { aspect: wgpu::TextureAspect::DepthOnly, ..target.depth.as_image_copy() };
+        let depth_copy =
+            wgpu::TexelCopyTextureInfo { aspect: wgpu::TextureAspect::DepthOnly, ..target.depth.as_image_copy() };
         for (i, texture) in [target.colour.as_image_copy(), depth_copy].into_iter().enumerate() {
             encoder.copy_texture_to_buffer(
                 texture,

@@ -45,7 +45,11 @@ impl Pipelines {
         let uniform_entry = |binding| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-            ty: wgpu::BindingType::Buffer { ty: wgpu::BufferBindingType::Uniform, has_dynamic_offset: false, min_binding_size: None },
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
             count: None,
         };
         let camera_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -89,7 +93,8 @@ impl Pipelines {
             bind_group_layouts: &[Some(&camera_layout), Some(&object_layout)],
             immediate_size: 0,
         });
-        let targets = [Some(wgpu::ColorTargetState { format: COLOUR_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL })];
+        let targets =
+            [Some(wgpu::ColorTargetState { format: COLOUR_FORMAT, blend: None, write_mask: wgpu::ColorWrites::ALL })];
         let vertex_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x2];
         let surface_buffers = [Some(wgpu::VertexBufferLayout {
             array_stride: std::mem::size_of::<Vertex>() as u64,
@@ -106,7 +111,12 @@ impl Pipelines {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
                 layout: Some(&layout),
-                vertex: wgpu::VertexState { module: &shader, entry_point: Some(vs), compilation_options: Default::default(), buffers },
+                vertex: wgpu::VertexState {
+                    module: &shader,
+                    entry_point: Some(vs),
+                    compilation_options: Default::default(),
+                    buffers,
+                },
                 primitive: wgpu::PrimitiveState { topology, cull_mode: None, ..Default::default() },
                 depth_stencil: Some(wgpu::DepthStencilState {
                     format: DEPTH_FORMAT,
@@ -127,9 +137,22 @@ impl Pipelines {
             })
         };
         let tri = wgpu::PrimitiveTopology::TriangleList;
-        let surface_pipeline = pipeline("surface pipeline", "vs_surface", "fs_surface", &surface_buffers, tri, wgpu::CompareFunction::Less);
-        let line_pipeline =
-            pipeline("path pipeline", "vs_line", "fs_line", &line_buffers, wgpu::PrimitiveTopology::LineStrip, wgpu::CompareFunction::Always);
+        let surface_pipeline = pipeline(
+            "surface pipeline",
+            "vs_surface",
+            "fs_surface",
+            &surface_buffers,
+            tri,
+            wgpu::CompareFunction::Less,
+        );
+        let line_pipeline = pipeline(
+            "path pipeline",
+            "vs_line",
+            "fs_line",
+            &line_buffers,
+            wgpu::PrimitiveTopology::LineStrip,
+            wgpu::CompareFunction::Always,
+        );
 
         Pipelines { surface: surface_pipeline, line: line_pipeline, camera_layout, object_layout }
     }

@@ -91,7 +91,9 @@ impl Target {
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = sender.send(r);
         });
-        gpu.device.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| EnvError::Render(format!("GPU wait failed: {e}")))?;
+        gpu.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| EnvError::Render(format!("GPU wait failed: {e}")))?;
         receiver
             .recv()
             .map_err(|_| EnvError::Render("readback was dropped".into()))?
