@@ -389,7 +389,7 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
                 last_checkpoint = Instant::now();
             }
         }
-        let finished_epoch = state.step as usize % steps_per_epoch == 0;
+        let finished_epoch = (state.step as usize).is_multiple_of(steps_per_epoch);
         if finished_epoch {
             state.epoch += 1;
         }
