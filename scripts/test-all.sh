@@ -1,9 +1,18 @@
 #!/usr/bin/env bash
-# Every test: Rust (unit, integration, acceptance, compliance) and Python (gymnasium package).
+# Every check and test: formatting, lints, module cycles, Rust (unit, integration, compliance, then
+# the slow expert acceptance test), Python (gymnasium package).
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$repo"
-cargo test --workspace --locked -- --skip expert_scores_meet_the_acceptance_bounds
-# The expert acceptance test prints its score table.
-cargo test --workspace --locked --test expert -- --nocapture
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets --locked -- -D warnings
+python3 scripts/check-module-cycles.py
+if command -v cargo-machete >/dev/null; then
+  cargo machete
+else
+  echo "cargo-machete not installed (cargo install cargo-machete): unused-dependency check skipped"
+fi
+cargo test --workspace --locked
+# The expert acceptance test is #[ignore]d (slow); run it explicitly, printing its score table.
+cargo test --locked -p tissue-scan-core --test expert -- --ignored --nocapture
 .venv/bin/python -m pytest -q python/tests
