@@ -14,5 +14,5 @@ else
 fi
 cargo test --workspace --locked
 # The expert acceptance test is #[ignore]d (slow); run it explicitly, printing its score table.
-cargo test --locked -p tissue-scan-core --test expert -- --ignored --nocapture
+cargo test --workspace --locked --test expert -- --ignored --nocapture
 .venv/bin/python -m pytest -q python/tests
