@@ -4,8 +4,8 @@
 
 use crate::data::{EpisodeFrames, FrameStore, Normalisation, WindowSampler};
 use crate::policy::{Execution, Policy, PolicyInput};
-use crate::training::{Preset, TrainConfig, loss};
-use burn::optim::{AdamWConfig, GradientsParams};
+use crate::training::{Preset, TrainConfig, train_step};
+use burn::optim::AdamWConfig;
 use burn::prelude::*;
 use std::time::Instant;
 use tissue_scan_core::rng::Rng;
@@ -19,6 +19,8 @@ pub struct BenchResult {
     pub history: usize,
     /// Batching ("naive", "shared" or "adjacent-pairs"), empty for the policy.
     pub batching: String,
+    /// Training threads (data-parallel slices of the batch).
+    pub threads: usize,
     /// Windows per second (training).
     pub samples_per_s: Option<f64>,
     /// Distinct frames per batch through the backbone (training).
@@ -45,7 +47,7 @@ fn unit_norm() -> Normalisation {
 }
 
 /// Training throughput: `steps` optimizer steps after one warm-up step.
-pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device) -> BenchResult {
+pub fn train_rate(history: usize, batching: &str, threads: usize, steps: usize, device: &Device) -> BenchResult {
     let preset = Preset::Cpu;
     let model_config = preset.model(history, 5, false);
     let store = synthetic_store(model_config.image_size, 20, 150);
@@ -77,18 +79,17 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device)
             (start, windows, frames) = (Instant::now(), 0, 0);
         }
         let w = sampler.sample(&episodes, batch_size, group, &mut rng);
-        let batch = sampler.batch(&w, Some(&mut rng), &device);
-        let (total, ..) = loss(&model, &batch, 10.0);
-        let grads = GradientsParams::from_grads(total.backward(), &model);
-        model = optim.step(1e-4, model, grads);
-        windows += batch.windows;
-        frames += batch.frames;
+        let (next, _, _, n) = train_step(model, &mut optim, &sampler, &w, threads, 1e-4, 10.0, &mut rng, &device);
+        model = next;
+        windows += w.len();
+        frames += n;
     }
     let secs = start.elapsed().as_secs_f64();
     BenchResult {
         what: "train".into(),
         history,
         batching: batching.into(),
+        threads,
         samples_per_s: Some(windows as f64 / secs),
         frames_per_batch: Some(frames as f64 / steps as f64),
         ms_per_step: None,
@@ -115,6 +116,7 @@ pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchRes
         what: "policy".into(),
         history,
         batching: String::new(),
+        threads: 1,
         samples_per_s: None,
         frames_per_batch: None,
         ms_per_step: Some(start.elapsed().as_secs_f64() * 1000.0 / steps as f64),

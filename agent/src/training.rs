@@ -79,6 +79,10 @@ pub struct TrainConfig {
     /// Run frames that overlapping windows share through the backbone once.
     #[config(default = true)]
     pub share_frames: bool,
+    /// Threads that each take a slice of the batch through forward and backward (their
+    /// gradients are summed): the CPU backend runs much of a step on one core.
+    #[config(default = 1)]
+    pub threads: usize,
     /// Share of episodes held out for validation.
     #[config(default = 0.1)]
     pub val_fraction: f64,
@@ -144,6 +148,52 @@ pub fn loss_with_noise(
     let l1 = masked_l1(pred, batch.actions.clone(), batch.mask.clone());
     let kl = kl_divergence(mu, logvar);
     (l1.clone() + kl.clone() * kl_weight, l1, kl)
+}
+
+/// One optimizer step on `windows`, split over `threads` threads (each slice's loss weighted by
+/// its share of the windows, so the summed gradient is the whole batch's). Returns the model
+/// and the batch's `(l1, kl, distinct frames)`.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: Mact,
+    optim: &mut burn::optim::ModuleOptimizer,
+    sampler: &WindowSampler,
+    windows: &[crate::data::Window],
+    threads: usize,
+    lr: f64,
+    kl_weight: f64,
+    rng: &mut Rng,
+    device: &Device,
+) -> (Mact, f64, f64, usize) {
+    let threads = threads.clamp(1, windows.len().max(1));
+    let per = windows.len().div_ceil(threads);
+    let slices: Vec<(&[crate::data::Window], u64)> = windows.chunks(per).map(|w| (w, rng.next_u64())).collect();
+    let total = windows.len() as f64;
+    let run = |(w, seed): &(&[crate::data::Window], u64)| {
+        let batch = sampler.batch(w, Some(&mut Rng::new(*seed)), device);
+        let (loss_total, l1, kl) = loss(&model, &batch, kl_weight);
+        let share = w.len() as f64 / total;
+        let grads = GradientsParams::from_grads((loss_total * share).backward(), &model);
+        (grads, scalar(l1) * share, scalar(kl) * share, batch.frames)
+    };
+    let parts: Vec<_> = if slices.len() == 1 {
+        vec![run(&slices[0])]
+    } else {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = slices.iter().map(|slice| s.spawn(|| run(slice))).collect();
+            handles.into_iter().map(|h| h.join().expect("training thread")).collect()
+        })
+    };
+    let (l1, kl, frames) = parts.iter().fold((0.0, 0.0, 0), |(a, b, c), p| (a + p.1, b + p.2, c + p.3));
+    let model = if parts.len() == 1 {
+        let grads = parts.into_iter().next().expect("one part").0;
+        optim.step(lr, model, grads)
+    } else {
+        let grads =
+            burn::optim::MultiGradientsParams { grads: parts.into_iter().map(|p| (p.0, device.clone())).collect() };
+        optim.step_multi(lr, model, grads)
+    };
+    (model, l1, kl, frames)
 }
 
 /// Mean absolute error over the real (unpadded) actions.
@@ -293,8 +343,13 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
     let resuming = options.resume && run.checkpoint().join("state.json").exists();
     let mut config = if resuming {
         let saved = run.load_config()?;
-        // A resumed run keeps its own settings except for how long it may still run.
-        TrainConfig { epochs: config.epochs.max(saved.epochs), max_minutes: config.max_minutes, ..saved }
+        // A resumed run keeps its own settings except for how long it may run and on how many threads.
+        TrainConfig {
+            epochs: config.epochs.max(saved.epochs),
+            max_minutes: config.max_minutes,
+            threads: config.threads,
+            ..saved
+        }
     } else {
         if run.config().exists() && !options.resume {
             return Err(run_error(
@@ -362,15 +417,22 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         let epoch_step0 = state.step as usize % steps_per_epoch;
         for _ in epoch_step0..steps_per_epoch {
             let windows = sampler.sample(&train_eps, config.batch_size, config.window_group, &mut rng);
-            let batch = sampler.batch(&windows, Some(&mut rng), &device);
-            let (total, l1, kl) = loss(&model, &batch, config.kl_weight);
-            let grads = GradientsParams::from_grads(total.backward(), &model);
-            model = optim.step(config.lr, model, grads);
-            let (l1, kl) = (scalar(l1), scalar(kl));
+            let (next, l1, kl, _) = train_step(
+                model,
+                &mut optim,
+                &sampler,
+                &windows,
+                config.threads,
+                config.lr,
+                config.kl_weight,
+                &mut rng,
+                &device,
+            );
+            model = next;
             sum_l1 += l1;
             sum_kl += kl;
             n += 1;
-            samples += batch.windows;
+            samples += windows.len();
             state.step += 1;
             state.seconds = seconds_before + session.elapsed().as_secs_f64();
             bar.inc(1);

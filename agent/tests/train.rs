@@ -99,7 +99,8 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     assert!(saved.normalisation.is_some());
 
     // Resuming continues the same run where it stopped.
-    let resumed = train(&run, config(62), &TrainOptions { resume: true, ..options() }).unwrap();
+    // (on two threads: the data-parallel step)
+    let resumed = train(&run, config(62).with_threads(2), &TrainOptions { resume: true, ..options() }).unwrap();
     assert_eq!(resumed.epochs, 62);
     assert_eq!(std::fs::read_to_string(dir.metrics()).unwrap().lines().count(), 63);
     // Without --resume an existing run is refused, not overwritten.
