@@ -83,14 +83,18 @@ pub fn kl_divergence(mu: Tensor<2>, logvar: Tensor<2>) -> Tensor<1> {
 mod tests {
     use super::*;
 
+    fn value(t: Tensor<1>) -> f32 {
+        t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()[0]
+    }
+
     #[test]
     fn kl_is_zero_for_a_standard_normal_posterior_and_positive_otherwise() {
         let device = Device::flex();
         let zero = Tensor::<2>::zeros([4, 32], &device);
-        assert!(crate::training::scalar(kl_divergence(zero.clone(), zero.clone())).abs() < 1e-9);
+        assert!(value(kl_divergence(zero.clone(), zero.clone())).abs() < 1e-9);
         let mu = Tensor::<2>::ones([4, 32], &device);
         // Each dimension contributes mu^2 / 2 = 0.5: 16 per sample.
-        let kl = crate::training::scalar(kl_divergence(mu, zero));
+        let kl = value(kl_divergence(mu, zero));
         assert!((kl - 16.0).abs() < 1e-4, "{kl}");
     }
 }
