@@ -19,8 +19,6 @@ pub struct BenchResult {
     pub history: usize,
     /// Batching ("naive", "shared" or "adjacent-pairs"), empty for the policy.
     pub batching: String,
-    /// Training threads (data-parallel slices of the batch).
-    pub threads: usize,
     /// Windows per second (training).
     pub samples_per_s: Option<f64>,
     /// Distinct frames per batch through the backbone (training).
@@ -47,7 +45,7 @@ fn unit_norm() -> Normalisation {
 }
 
 /// Training throughput: `steps` optimizer steps after one warm-up step.
-pub fn train_rate(history: usize, batching: &str, threads: usize, steps: usize, device: &Device) -> BenchResult {
+pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device) -> BenchResult {
     let preset = Preset::Cpu;
     let model_config = preset.model(history, 5, false);
     let store = synthetic_store(model_config.image_size, 20, 150);
@@ -79,7 +77,7 @@ pub fn train_rate(history: usize, batching: &str, threads: usize, steps: usize, 
             (start, windows, frames) = (Instant::now(), 0, 0);
         }
         let w = sampler.sample(&episodes, batch_size, group, &mut rng);
-        let (next, _, _, n) = train_step(model, &mut optim, &sampler, &w, threads, 1e-4, 10.0, &mut rng, &device);
+        let (next, _, _, n) = train_step(model, &mut optim, &sampler, &w, 1e-4, 10.0, &mut rng, &device);
         model = next;
         windows += w.len();
         frames += n;
@@ -89,7 +87,6 @@ pub fn train_rate(history: usize, batching: &str, threads: usize, steps: usize, 
         what: "train".into(),
         history,
         batching: batching.into(),
-        threads,
         samples_per_s: Some(windows as f64 / secs),
         frames_per_batch: Some(frames as f64 / steps as f64),
         ms_per_step: None,
@@ -116,7 +113,6 @@ pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchRes
         what: "policy".into(),
         history,
         batching: String::new(),
-        threads: 1,
         samples_per_s: None,
         frames_per_batch: None,
         ms_per_step: Some(start.elapsed().as_secs_f64() * 1000.0 / steps as f64),

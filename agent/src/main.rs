@@ -145,9 +145,6 @@ struct TrainArgs {
     /// Run every window's frames through the backbone, even when windows share them.
     #[arg(long)]
     no_shared_frames: bool,
-    /// Threads that each run a slice of every batch (their gradients are summed).
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
     /// GroupNorm instead of BatchNorm in the backbone.
     #[arg(long)]
     group_norm: bool,
@@ -234,8 +231,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let device = Device::default();
             let mut results = Vec::new();
             for &history in &ts {
-                for (batching, threads) in [("naive", 1), ("shared", 1), ("shared", 2), ("adjacent-pairs", 2)] {
-                    results.push(mact::bench::train_rate(history, batching, threads, steps, &device));
+                for batching in ["naive", "shared", "adjacent-pairs"] {
+                    results.push(mact::bench::train_rate(history, batching, steps, &device));
                     report_bench(results.last().unwrap(), json);
                 }
             }
@@ -267,10 +264,9 @@ fn report_bench(r: &mact::bench::BenchResult, json: bool) {
         println!("{}", serde_json::to_string(r).unwrap());
     } else if let Some(rate) = r.samples_per_s {
         println!(
-            "train  T={:<2} {:<15} {} thread(s) {rate:7.1} samples/s  ({:.0} frames/batch through the backbone)",
+            "train  T={:<2} {:<15} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone)",
             r.history,
             r.batching,
-            r.threads,
             r.frames_per_batch.unwrap_or(0.0)
         );
     } else {
@@ -301,7 +297,6 @@ fn train(a: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
         .with_augment(a.augment)
         .with_window_group(a.window_group)
         .with_share_frames(!a.no_shared_frames)
-        .with_threads(a.threads)
         .with_seed(a.seed);
     let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
     let summary = mact::training::train(&a.out, config, &options)?;

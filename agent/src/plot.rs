@@ -16,7 +16,7 @@ fn register_font() -> bool {
     })
 }
 
-/// Draws `metrics.csv` (columns epoch, step, seconds, train_l1, train_kl, val_l1) to `out`.
+/// Draws `metrics.csv` (columns epoch, step, seconds, train_l1, train_kl, val_l1) over steps to `out`.
 pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
     let text = std::fs::read_to_string(metrics).map_err(|e| e.to_string())?;
     let rows: Vec<Vec<f64>> = text
@@ -32,7 +32,8 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let series = [(3, "train L1", BLUE), (5, "validation L1 (z = 0)", RED), (4, "train KL", GREEN)];
-        let x_max = rows.iter().map(|r| r[0]).fold(1.0, f64::max);
+        // x: optimizer steps (column 1).
+        let x_max = rows.iter().map(|r| r[1]).fold(1.0, f64::max);
         let positive = rows.iter().flat_map(|r| [r[3], r[4], r[5]]).filter(|v| v.is_finite() && *v > 0.0);
         let (lo, hi) = positive.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
         let (lo, hi) = if hi > 0.0 { (lo * 0.8, hi * 1.25) } else { (1e-3, 1.0) };
@@ -47,7 +48,13 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         }
         let mut chart = builder.build_cartesian_2d(0f64..x_max, (lo..hi).log_scale()).map_err(|e| e.to_string())?;
         if labels {
-            chart.configure_mesh().x_desc("epoch").y_desc("loss (log)").draw().map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("optimizer step")
+                .y_desc("loss (log)")
+                .y_label_formatter(&|v| format!("{v:.3}"))
+                .draw()
+                .map_err(|e| e.to_string())?;
         }
         for (col, name, color) in series {
             let points: Vec<(f64, f64)> =

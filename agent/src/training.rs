@@ -79,10 +79,6 @@ pub struct TrainConfig {
     /// Run frames that overlapping windows share through the backbone once.
     #[config(default = true)]
     pub share_frames: bool,
-    /// Threads that each take a slice of the batch through forward and backward (their
-    /// gradients are summed): the CPU backend runs much of a step on one core.
-    #[config(default = 1)]
-    pub threads: usize,
     /// Share of episodes held out for validation.
     #[config(default = 0.1)]
     pub val_fraction: f64,
@@ -150,50 +146,24 @@ pub fn loss_with_noise(
     (l1.clone() + kl.clone() * kl_weight, l1, kl)
 }
 
-/// One optimizer step on `windows`, split over `threads` threads (each slice's loss weighted by
-/// its share of the windows, so the summed gradient is the whole batch's). Returns the model
-/// and the batch's `(l1, kl, distinct frames)`.
+/// One optimizer step on `windows`. Returns the model and the batch's `(l1, kl, distinct
+/// frames)`. (Splitting the batch over threads deadlocks in burn 0.22.1's autodiff: two
+/// backward passes over one model's parameters take its graph locks in opposite orders.)
 #[allow(clippy::too_many_arguments)]
 pub fn train_step(
     model: Mact,
     optim: &mut burn::optim::ModuleOptimizer,
     sampler: &WindowSampler,
     windows: &[crate::data::Window],
-    threads: usize,
     lr: f64,
     kl_weight: f64,
     rng: &mut Rng,
     device: &Device,
 ) -> (Mact, f64, f64, usize) {
-    let threads = threads.clamp(1, windows.len().max(1));
-    let per = windows.len().div_ceil(threads);
-    let slices: Vec<(&[crate::data::Window], u64)> = windows.chunks(per).map(|w| (w, rng.next_u64())).collect();
-    let total = windows.len() as f64;
-    let run = |(w, seed): &(&[crate::data::Window], u64)| {
-        let batch = sampler.batch(w, Some(&mut Rng::new(*seed)), device);
-        let (loss_total, l1, kl) = loss(&model, &batch, kl_weight);
-        let share = w.len() as f64 / total;
-        let grads = GradientsParams::from_grads((loss_total * share).backward(), &model);
-        (grads, scalar(l1) * share, scalar(kl) * share, batch.frames)
-    };
-    let parts: Vec<_> = if slices.len() == 1 {
-        vec![run(&slices[0])]
-    } else {
-        std::thread::scope(|s| {
-            let handles: Vec<_> = slices.iter().map(|slice| s.spawn(|| run(slice))).collect();
-            handles.into_iter().map(|h| h.join().expect("training thread")).collect()
-        })
-    };
-    let (l1, kl, frames) = parts.iter().fold((0.0, 0.0, 0), |(a, b, c), p| (a + p.1, b + p.2, c + p.3));
-    let model = if parts.len() == 1 {
-        let grads = parts.into_iter().next().expect("one part").0;
-        optim.step(lr, model, grads)
-    } else {
-        let grads =
-            burn::optim::MultiGradientsParams { grads: parts.into_iter().map(|p| (p.0, device.clone())).collect() };
-        optim.step_multi(lr, model, grads)
-    };
-    (model, l1, kl, frames)
+    let batch = sampler.batch(windows, Some(rng), device);
+    let (total, l1, kl) = loss(&model, &batch, kl_weight);
+    let grads = GradientsParams::from_grads(total.backward(), &model);
+    (optim.step(lr, model, grads), scalar(l1), scalar(kl), batch.frames)
 }
 
 /// Mean absolute error over the real (unpadded) actions.
@@ -343,13 +313,8 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
     let resuming = options.resume && run.checkpoint().join("state.json").exists();
     let mut config = if resuming {
         let saved = run.load_config()?;
-        // A resumed run keeps its own settings except for how long it may run and on how many threads.
-        TrainConfig {
-            epochs: config.epochs.max(saved.epochs),
-            max_minutes: config.max_minutes,
-            threads: config.threads,
-            ..saved
-        }
+        // A resumed run keeps its own settings except for how long it may still run.
+        TrainConfig { epochs: config.epochs.max(saved.epochs), max_minutes: config.max_minutes, ..saved }
     } else {
         if run.config().exists() && !options.resume {
             return Err(run_error(
@@ -417,21 +382,22 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         let epoch_step0 = state.step as usize % steps_per_epoch;
         for _ in epoch_step0..steps_per_epoch {
             let windows = sampler.sample(&train_eps, config.batch_size, config.window_group, &mut rng);
-            let (next, l1, kl, _) = train_step(
-                model,
-                &mut optim,
-                &sampler,
-                &windows,
-                config.threads,
-                config.lr,
-                config.kl_weight,
-                &mut rng,
-                &device,
-            );
+            let (next, l1, kl, _) =
+                train_step(model, &mut optim, &sampler, &windows, config.lr, config.kl_weight, &mut rng, &device);
             model = next;
             sum_l1 += l1;
             sum_kl += kl;
             n += 1;
+            // (the epoch's last step is logged by the epoch's row, with the validation L1)
+            if n == LOG_EVERY && !(state.step as usize + 1).is_multiple_of(steps_per_epoch) {
+                let epoch =
+                    state.epoch as f64 + (state.step as usize % steps_per_epoch + 1) as f64 / steps_per_epoch as f64;
+                let (l1, kl) = (sum_l1 / n as f64, sum_kl / n as f64);
+                first_l1.get_or_insert(l1);
+                let row = MetricsRow { epoch, step: state.step + 1, seconds: state.seconds, l1, kl, val_l1: None };
+                row.write(&mut metrics).map_err(|e| run_error(&run.metrics(), e))?;
+                (sum_l1, sum_kl, n) = (0.0, 0.0, 0);
+            }
             samples += windows.len();
             state.step += 1;
             state.seconds = seconds_before + session.elapsed().as_secs_f64();
@@ -464,17 +430,15 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
             if let Some(v) = v {
                 state.best_val_l1 = Some(state.best_val_l1.map_or(v, |b: f64| b.min(v)));
             }
-            writeln!(
-                metrics,
-                "{},{},{:.1},{l1:.6},{:.6},{}",
-                state.epoch,
-                state.step,
-                state.seconds,
-                sum_kl / n as f64,
-                v.map_or(String::new(), |v| format!("{v:.6}"))
-            )
-            .map_err(|e| run_error(&run.metrics(), e))?;
-            metrics.flush().map_err(|e| run_error(&run.metrics(), e))?;
+            let row = MetricsRow {
+                epoch: state.epoch as f64,
+                step: state.step,
+                seconds: state.seconds,
+                l1,
+                kl: sum_kl / n as f64,
+                val_l1: v,
+            };
+            row.write(&mut metrics).map_err(|e| run_error(&run.metrics(), e))?;
         }
         state.rng_seed = rng.next_u64();
         rng = Rng::new(state.rng_seed);
@@ -491,6 +455,28 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         val_l1,
         samples_per_s: samples as f64 / session.elapsed().as_secs_f64().max(1e-9),
     })
+}
+
+/// Training rows are written every `LOG_EVERY` steps and at each epoch's end (the latter with
+/// the validation L1).
+const LOG_EVERY: usize = 50;
+
+/// One line of `metrics.csv`.
+struct MetricsRow {
+    epoch: f64,
+    step: u64,
+    seconds: f64,
+    l1: f64,
+    kl: f64,
+    val_l1: Option<f64>,
+}
+
+impl MetricsRow {
+    fn write(&self, w: &mut impl Write) -> std::io::Result<()> {
+        let val = self.val_l1.map_or(String::new(), |v| format!("{v:.6}"));
+        writeln!(w, "{:.3},{},{:.1},{:.6},{:.6},{val}", self.epoch, self.step, self.seconds, self.l1, self.kl)?;
+        w.flush()
+    }
 }
 
 fn open_metrics(path: &Path, append: bool) -> Result<std::io::BufWriter<std::fs::File>, TrainError> {
