@@ -58,7 +58,7 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         }
         for (col, name, color) in series {
             let points: Vec<(f64, f64)> =
-                rows.iter().map(|r| (r[0], r[col])).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
+                rows.iter().map(|r| (r[1], r[col])).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
             let drawn = chart.draw_series(LineSeries::new(points, color.stroke_width(2))).map_err(|e| e.to_string())?;
             if labels {
                 drawn.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
@@ -67,6 +67,7 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         if labels {
             chart
                 .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
                 .draw()
