@@ -4,7 +4,8 @@
 
 use crate::policy::{Policy, PolicyError, PolicyInput};
 use tissue_scan_client::{ClientError, ClientOptions, EnvClient};
-use tissue_scan_core::EnvConfig;
+use tissue_scan_core::rollout::EpisodesSummary;
+use tissue_scan_core::{EnvConfig, StepInfo};
 
 /// Who acts.
 pub enum Agent {
@@ -32,25 +33,17 @@ pub enum EvalError {
     Policy(#[from] PolicyError),
 }
 
-/// One finished episode.
+/// One finished episode: its index and seed, and the environment's final info (tissue,
+/// coverage, penalty, score, steps, success, ...).
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct EpisodeResult {
     /// Episode index in the evaluation.
     pub index: usize,
     /// Reset seed.
     pub seed: u64,
-    /// Tissue model.
-    pub tissue: String,
-    /// Final coverage (percent).
-    pub coverage: f64,
-    /// Final penalty.
-    pub penalty: f64,
-    /// Final score.
-    pub score: f64,
-    /// Steps taken.
-    pub steps: u32,
-    /// Coverage >= 90 and mean e < 5 mm.
-    pub success: bool,
+    /// The final step's info.
+    #[serde(flatten)]
+    pub info: StepInfo,
 }
 
 /// Runs one episode with `seed` on environment `env_id`.
@@ -83,17 +76,7 @@ pub fn rollout(
         };
         let r = client.step(env_id, action)?;
         if r.terminated || r.truncated {
-            let i = r.info;
-            return Ok(EpisodeResult {
-                index,
-                seed,
-                tissue: i.tissue.to_string(),
-                coverage: i.coverage,
-                penalty: i.penalty,
-                score: i.score,
-                steps: i.step,
-                success: i.is_success,
-            });
+            return Ok(EpisodeResult { index, seed, info: r.info });
         }
         obs = r.observation;
     }
@@ -110,31 +93,14 @@ pub enum EvalRolloutError {
     Policy(#[from] PolicyError),
 }
 
-/// Aggregates in the fields of `tissue-scan expert --json`.
+/// An evaluation's report: the fields of `tissue-scan expert --json`, who acted, every episode.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Summary {
-    /// Task name.
-    pub task: String,
-    /// Tissue name or "all".
-    pub tissue: String,
-    /// Dynamic episodes.
-    pub dynamic: bool,
+    /// Aggregates.
+    #[serde(flatten)]
+    pub stats: EpisodesSummary,
     /// Who acted.
     pub policy: String,
-    /// Episodes finished.
-    pub episodes: usize,
-    /// Mean score.
-    pub mean_score: f64,
-    /// Mean coverage.
-    pub mean_coverage: f64,
-    /// Mean penalty.
-    pub mean_penalty: f64,
-    /// Lowest score.
-    pub min_score: f64,
-    /// Share of successful episodes.
-    pub success_rate: f64,
-    /// Mean steps.
-    pub mean_steps: f64,
     /// Per episode.
     pub results: Vec<EpisodeResult>,
 }
@@ -142,22 +108,8 @@ pub struct Summary {
 impl Summary {
     /// Aggregates `results`.
     pub fn new(config: &EnvConfig, policy: &str, results: Vec<EpisodeResult>) -> Self {
-        let n = results.len().max(1) as f64;
-        let mean = |f: &dyn Fn(&EpisodeResult) -> f64| results.iter().map(f).sum::<f64>() / n;
-        Summary {
-            task: config.task.name().to_string(),
-            tissue: config.tissue.name().to_string(),
-            dynamic: config.dynamic,
-            policy: policy.to_string(),
-            episodes: results.len(),
-            mean_score: mean(&|r| r.score),
-            mean_coverage: mean(&|r| r.coverage),
-            mean_penalty: mean(&|r| r.penalty),
-            min_score: results.iter().map(|r| r.score).fold(f64::INFINITY, f64::min),
-            success_rate: mean(&|r| r.success as u8 as f64),
-            mean_steps: mean(&|r| r.steps as f64),
-            results,
-        }
+        let finals: Vec<StepInfo> = results.iter().map(|r| r.info.clone()).collect();
+        Summary { stats: EpisodesSummary::new(config, &finals), policy: policy.to_string(), results }
     }
 }
 
@@ -189,7 +141,7 @@ pub fn evaluate(
             Err(EvalRolloutError::Client(e)) => return Err((results, server(e))),
             Err(EvalRolloutError::Policy(e)) => return Err((results, e.into())),
         }
-        let mean = results.iter().map(|r| r.score).sum::<f64>() / results.len() as f64;
+        let mean = results.iter().map(|r| r.info.score).sum::<f64>() / results.len() as f64;
         bar.set_message(format!("mean score {mean:.1}"));
         bar.inc(1);
     }

@@ -365,18 +365,18 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
     } else {
         println!(
             "{name}: {} {} {} episodes: mean score {:.2} (min {:.2}), coverage {:.2}, penalty {:.2}, success {:.0}%",
-            summary.task,
-            summary.tissue,
-            summary.episodes,
-            summary.mean_score,
-            summary.min_score,
-            summary.mean_coverage,
-            summary.mean_penalty,
-            summary.success_rate * 100.0
+            summary.stats.task,
+            summary.stats.tissue,
+            summary.stats.episodes,
+            summary.stats.mean_score,
+            summary.stats.min_score,
+            summary.stats.mean_coverage,
+            summary.stats.mean_penalty,
+            summary.stats.success_rate * 100.0
         );
     }
     match failure {
-        Some(e) => Err(format!("{e} (after {} finished episodes, reported above)", summary.episodes).into()),
+        Some(e) => Err(format!("{e} (after {} finished episodes, reported above)", summary.stats.episodes).into()),
         None => Ok(()),
     }
 }

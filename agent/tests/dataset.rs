@@ -4,33 +4,13 @@
 use mact::collect::{CollectOptions, collect};
 use mact::dataset::{Dataset, Recording, data_path};
 use std::path::PathBuf;
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tissue_scan_core::image_io::{decode_png, depth_to_mm};
 use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, TissueLibrary, TissueScanEnv};
-use tissue_scan_server::server::{ServerConfig, serve};
+mod common;
 
-/// One server for the whole test binary, on a thread of its own.
-fn server() -> &'static str {
-    static ADDRESS: OnceLock<String> = OnceLock::new();
-    ADDRESS.get_or_init(|| {
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let config = ServerConfig::loopback(16);
-            tokio::runtime::Runtime::new()
-                .unwrap()
-                .block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap()))
-                .unwrap();
-        });
-        rx.recv().unwrap()
-    })
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mact-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+use common::{server, temp_dir};
 
 fn recording(steps: u32) -> Recording {
     Recording {

@@ -14,28 +14,9 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use tissue_scan_client::{ClientOptions, LocalServer};
 use tissue_scan_core::EnvConfig;
-use tissue_scan_server::server::{ServerConfig, serve};
+mod common;
 
-fn server() -> &'static str {
-    static ADDRESS: OnceLock<String> = OnceLock::new();
-    ADDRESS.get_or_init(|| {
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let config = ServerConfig::loopback(16);
-            tokio::runtime::Runtime::new()
-                .unwrap()
-                .block_on(serve(config, std::future::pending(), |a| tx.send(a.to_string()).unwrap()))
-                .unwrap();
-        });
-        rx.recv().unwrap()
-    })
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mact-train-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+use common::{server, temp_dir};
 
 const STEPS: u32 = 60;
 const SIZE: u32 = 48;
@@ -44,7 +25,7 @@ const SIZE: u32 = 48;
 fn dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let dir = temp_dir("data").join("raster");
+        let dir = temp_dir("train-data").join("raster");
         let recording = Recording {
             task: "raster".into(),
             tissue: "liver".into(),
@@ -80,7 +61,7 @@ fn options() -> TrainOptions {
 
 #[test]
 fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
-    let run = temp_dir("run");
+    let run = temp_dir("train-run");
     let summary = train(&run, config(60), &options()).unwrap();
     assert_eq!(summary.epochs, 60);
     let ratio = summary.first_l1 / summary.last_l1;
@@ -118,8 +99,8 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
         let mut agent = Agent::Policy(Box::new(Policy::load(&run, execution, &Device::flex()).unwrap()));
         let results =
             evaluate(server(), ClientOptions::default(), &env, &mut agent, 1, 1000, false, &mut |_| ()).unwrap();
-        assert_eq!(results[0].steps, STEPS);
-        assert!(results[0].score.is_finite());
+        assert_eq!(results[0].info.step, STEPS);
+        assert!(results[0].info.score.is_finite());
     }
 
     // An image size the checkpoint was not trained on: a clear error, no episode.
@@ -144,18 +125,20 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
 
 #[test]
 fn missing_or_foreign_dataset_folders_are_named() {
-    let missing = temp_dir("missing");
-    let err = train(&temp_dir("run-missing"), TrainConfig { data: vec![missing.clone()], ..config(1) }, &options())
-        .unwrap_err();
+    let missing = temp_dir("train-missing");
+    let err =
+        train(&temp_dir("train-run-missing"), TrainConfig { data: vec![missing.clone()], ..config(1) }, &options())
+            .unwrap_err();
     assert!(matches!(err, TrainError::Data(_)) && err.to_string().contains(&missing.display().to_string()), "{err}");
-    let foreign = temp_dir("foreign");
+    let foreign = temp_dir("train-foreign");
     std::fs::create_dir_all(&foreign).unwrap();
     std::fs::write(foreign.join("notes.txt"), "hello").unwrap();
-    let err = train(&temp_dir("run-foreign"), TrainConfig { data: vec![foreign.clone()], ..config(1) }, &options())
-        .unwrap_err()
-        .to_string();
+    let err =
+        train(&temp_dir("train-run-foreign"), TrainConfig { data: vec![foreign.clone()], ..config(1) }, &options())
+            .unwrap_err()
+            .to_string();
     assert!(err.contains("notes.txt") || err.contains(&foreign.display().to_string()), "{err}");
-    let not_a_run = temp_dir("not-a-run");
+    let not_a_run = temp_dir("train-not-a-run");
     std::fs::create_dir_all(&not_a_run).unwrap();
     let err = Policy::load(&not_a_run, Execution::FirstAction, &Device::flex()).err().unwrap().to_string();
     assert!(err.contains("config.json"), "{err}");

@@ -7,9 +7,10 @@ use crate::observation::StepInfo;
 use crate::tissue::TissueLibrary;
 use std::sync::Arc;
 
-/// Mean results of the expert over a set of episodes.
+/// Mean results of a policy (the expert's here, a trained one in the agent) over a set of
+/// episodes: the fields of `tissue-scan expert --json`.
 #[derive(Clone, Debug, serde::Serialize)]
-pub struct ExpertSummary {
+pub struct EpisodesSummary {
     /// Task name.
     pub task: &'static str,
     /// Tissue name or "all".
@@ -39,7 +40,7 @@ pub fn run_expert(
     library: &Arc<TissueLibrary>,
     episodes: usize,
     seed: u64,
-) -> Result<ExpertSummary, EnvError> {
+) -> Result<EpisodesSummary, EnvError> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(episodes.max(1));
     let finals: Vec<StepInfo> = std::thread::scope(|s| {
         let workers: Vec<_> = (0..threads)
@@ -60,20 +61,27 @@ pub fn run_expert(
         all.sort_by_key(|(i, _)| *i);
         Ok::<_, EnvError>(all.into_iter().map(|(_, info)| info).collect())
     })?;
-    let n = finals.len().max(1) as f64;
-    let mean = |f: fn(&StepInfo) -> f64| finals.iter().map(f).sum::<f64>() / n;
-    Ok(ExpertSummary {
-        task: config.task.name(),
-        tissue: config.tissue.name(),
-        dynamic: config.dynamic,
-        episodes: finals.len(),
-        mean_score: mean(|i| i.score),
-        mean_coverage: mean(|i| i.coverage),
-        mean_penalty: mean(|i| i.penalty),
-        min_score: finals.iter().map(|i| i.score).fold(f64::INFINITY, f64::min),
-        success_rate: mean(|i| i.is_success as u8 as f64),
-        mean_steps: mean(|i| i.step as f64),
-    })
+    Ok(EpisodesSummary::new(config, &finals))
+}
+
+impl EpisodesSummary {
+    /// Aggregates the final infos of episodes run with `config`.
+    pub fn new(config: &EnvConfig, finals: &[StepInfo]) -> Self {
+        let n = finals.len().max(1) as f64;
+        let mean = |f: fn(&StepInfo) -> f64| finals.iter().map(f).sum::<f64>() / n;
+        EpisodesSummary {
+            task: config.task.name(),
+            tissue: config.tissue.name(),
+            dynamic: config.dynamic,
+            episodes: finals.len(),
+            mean_score: mean(|i| i.score),
+            mean_coverage: mean(|i| i.coverage),
+            mean_penalty: mean(|i| i.penalty),
+            min_score: finals.iter().map(|i| i.score).fold(f64::INFINITY, f64::min),
+            success_rate: mean(|i| i.is_success as u8 as f64),
+            mean_steps: mean(|i| i.step as f64),
+        }
+    }
 }
 
 /// One expert episode to its end; returns the final info.
