@@ -2,7 +2,7 @@
 //! shared-frame batches, and the policy's per-step latency at T = 1, 5, 15. Synthetic frames,
 //! so it needs no dataset; the model and the batch shapes are the real ones.
 
-use crate::data::{EpisodeFrames, FrameStore, Normalisation, WindowSampler};
+use crate::data::{FrameStore, Normalisation, WindowSampler};
 use crate::policy::{Execution, Policy, PolicyInput};
 use crate::training::{Preset, TrainConfig, train_step};
 use burn::optim::AdamWConfig;
@@ -27,19 +27,6 @@ pub struct BenchResult {
     pub ms_per_step: Option<f64>,
 }
 
-fn synthetic_store(size: usize, episodes: usize, len: usize) -> FrameStore {
-    let mut rng = Rng::new(1);
-    let episodes = (0..episodes)
-        .map(|_| EpisodeFrames {
-            rgb: (0..len * size * size * 3).map(|_| rng.below(256) as u8).collect(),
-            depth: (0..len * size * size).map(|_| 70 + rng.below(200) as u16).collect(),
-            state: (0..len).map(|t| [t as f32 * 0.005, 0.0, 0.05]).collect(),
-            action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.0, 0.05]).collect(),
-        })
-        .collect();
-    FrameStore { size, source_size: size, episodes }
-}
-
 fn unit_norm() -> Normalisation {
     Normalisation { state_mean: [0.0; 3], state_std: [0.05; 3], offset_mean: [0.0; 3], offset_std: [0.01; 3] }
 }
@@ -48,7 +35,7 @@ fn unit_norm() -> Normalisation {
 pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device) -> BenchResult {
     let preset = Preset::Cpu;
     let model_config = preset.model(history, 5, false);
-    let store = synthetic_store(model_config.image_size, 20, 150);
+    let store = FrameStore::synthetic(model_config.image_size, 20, 150, 1);
     let norm = unit_norm();
     let (share, group) = match batching {
         "naive" => (false, 1),

@@ -273,6 +273,21 @@ impl FrameStore {
         Ok(FrameStore { size, source_size: source_size.unwrap_or(size), episodes })
     }
 
+    /// Random frames along a straight tip path (5 mm steps in x), for benchmarks and tests that
+    /// need real shapes but no recording.
+    pub fn synthetic(size: usize, episodes: usize, len: usize, seed: u64) -> Self {
+        let mut rng = Rng::new(seed);
+        let episodes = (0..episodes)
+            .map(|_| EpisodeFrames {
+                rgb: (0..len * size * size * 3).map(|_| rng.below(256) as u8).collect(),
+                depth: (0..len * size * size).map(|_| 70 + rng.below(230) as u16).collect(),
+                state: (0..len).map(|t| [t as f32 * 0.005, 0.01, 0.05]).collect(),
+                action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.012, 0.049]).collect(),
+            })
+            .collect();
+        FrameStore { size, source_size: size, episodes }
+    }
+
     /// Frames in all episodes.
     pub fn frames(&self) -> usize {
         self.episodes.iter().map(|e| e.len()).sum()

@@ -4,11 +4,10 @@
 use burn::module::{ModuleVisitor, Param};
 use burn::optim::{GradientsParams, SgdConfig};
 use burn::prelude::*;
-use mact::data::{EpisodeFrames, FrameStore, Normalisation, WindowSampler};
+use mact::data::{FrameStore, Normalisation, WindowSampler};
 use mact::model::resnet::{NormKind, ResNetConfig};
 use mact::model::{Mact, MactConfig};
 use mact::training::{inference_l1, loss_with_noise, scalar};
-use tissue_scan_core::rng::Rng;
 
 fn small(history: usize, depth: bool) -> MactConfig {
     MactConfig::new(32, history, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
@@ -20,19 +19,7 @@ fn small(history: usize, depth: bool) -> MactConfig {
 }
 
 fn store(size: usize) -> FrameStore {
-    let mut rng = Rng::new(9);
-    let episodes = (0..2)
-        .map(|_| {
-            let len = 12;
-            EpisodeFrames {
-                rgb: (0..len * size * size * 3).map(|_| rng.below(256) as u8).collect(),
-                depth: (0..len * size * size).map(|_| 70 + rng.below(230) as u16).collect(),
-                state: (0..len).map(|t| [t as f32 * 0.005, 0.01, 0.05]).collect(),
-                action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.012, 0.049]).collect(),
-            }
-        })
-        .collect();
-    FrameStore { size, source_size: size, episodes }
+    FrameStore::synthetic(size, 2, 12, 9)
 }
 
 fn norm() -> Normalisation {
