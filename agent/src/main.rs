@@ -23,15 +23,8 @@ struct Cli {
 enum Command {
     /// Record scripted-expert episodes through a TissueScan server (resumes an interrupted run).
     Collect {
-        /// contour or raster.
-        #[arg(long, default_value = "raster")]
-        task: String,
-        /// Tissue name or "all".
-        #[arg(long, default_value = "liver")]
-        tissue: String,
-        /// Shift the tissue once per episode.
-        #[arg(long)]
-        dynamic: bool,
+        #[command(flatten)]
+        scene: TaskArgs,
         /// Episodes the dataset should hold.
         #[arg(long, default_value_t = 50)]
         episodes: usize,
@@ -159,11 +152,9 @@ struct TrainArgs {
     json: bool,
 }
 
+/// Which task, on which tissue (`mact collect` and `mact eval`).
 #[derive(clap::Args)]
-struct EvalArgs {
-    /// A training run folder, or "expert", or "still" (a policy that stays where it is).
-    #[arg(long)]
-    checkpoint: String,
+struct TaskArgs {
     /// contour or raster.
     #[arg(long, default_value = "raster")]
     task: String,
@@ -173,6 +164,15 @@ struct EvalArgs {
     /// Shift the tissue once per episode.
     #[arg(long)]
     dynamic: bool,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// A training run folder, or "expert", or "still" (a policy that stays where it is).
+    #[arg(long)]
+    checkpoint: String,
+    #[command(flatten)]
+    scene: TaskArgs,
     /// Episodes (seeds seed .. seed + N - 1).
     #[arg(long, default_value_t = 20)]
     episodes: usize,
@@ -205,7 +205,16 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::Collect { task, tissue, dynamic, episodes, out, server, workers, seed, size, max_steps } => {
+        Command::Collect {
+            scene: TaskArgs { task, tissue, dynamic },
+            episodes,
+            out,
+            server,
+            workers,
+            seed,
+            size,
+            max_steps,
+        } => {
             let task_kind: tissue_scan_core::Task = task.parse()?;
             tissue.parse::<tissue_scan_core::TissueChoice>()?;
             let episode_steps = if max_steps > 0 { max_steps } else { task_kind.default_max_episode_steps() };
@@ -340,9 +349,9 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     let config = tissue_scan_core::EnvConfig {
-        task: a.task.parse()?,
-        tissue: a.tissue.parse()?,
-        dynamic: a.dynamic,
+        task: a.scene.task.parse()?,
+        tissue: a.scene.tissue.parse()?,
+        dynamic: a.scene.dynamic,
         image_size: a.image_size.or(trained_size).unwrap_or(240),
         ..tissue_scan_core::EnvConfig::default()
     };
