@@ -125,8 +125,7 @@ fn fingerprint(root: &Path, size: usize) -> Result<String, DataError> {
     for rel in ["meta/info.json", "meta/episodes/chunk-000/file-000.parquet"] {
         let path = root.join(rel);
         let bytes = std::fs::read(&path).map_err(|e| file_error(&path, e))?;
-        // FNV-1a: stable across runs and platforms.
-        let hash = bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3));
+        let hash = crate::fnv1a(&bytes);
         parts.push(format!("{rel}={}:{hash:016x}", bytes.len()));
     }
     Ok(parts.join(";"))

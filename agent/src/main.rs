@@ -2,11 +2,12 @@
 
 use burn::prelude::Device;
 use clap::{Parser, Subcommand};
+use mact::batch::{BatchOptions, PolicySpec, Shard};
 use mact::collect::{CollectOptions, LocalServer, collect};
 use mact::dataset::{Dataset, Recording};
-use mact::eval::{Agent, Summary};
 use mact::model::resnet::NormKind;
-use mact::policy::{Execution, Policy};
+use mact::policy::Execution;
+use mact::report::Report;
 use mact::training::{Preset, TrainConfig, TrainOptions};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -50,7 +51,7 @@ enum Command {
     /// Train MACT (ACT with --history 1) on recorded demonstrations (resumable).
     Train(Box<TrainArgs>),
     /// Roll a policy out on held-out seeds through a TissueScan server.
-    Eval(Box<EvalArgs>),
+    Eval(Box<EvalCommand>),
     /// Training samples/s (naive vs shared-frame batches) and policy latency, cpu preset.
     Bench {
         /// Optimizer steps measured per training configuration.
@@ -123,6 +124,9 @@ struct TrainArgs {
     /// Stop after this many minutes (0: no limit); --resume continues.
     #[arg(long, default_value_t = 0.0)]
     max_minutes: f64,
+    /// Stop after this many optimizer steps in total (0: no limit); --resume continues.
+    #[arg(long, default_value_t = 0)]
+    max_steps: u64,
     /// AdamW learning rate.
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
@@ -167,28 +171,71 @@ struct TaskArgs {
 }
 
 #[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+struct EvalCommand {
+    #[command(subcommand)]
+    merge: Option<EvalSubcommand>,
+    #[command(flatten)]
+    args: EvalArgs,
+}
+
+#[derive(Subcommand)]
+enum EvalSubcommand {
+    /// Merge the reports of a sharded job's parts into the report of the whole job.
+    Merge {
+        /// Part folders (or their report.json files).
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// Where the merged report goes.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
 struct EvalArgs {
     /// A training run folder, or "expert", or "still" (a policy that stays where it is).
-    #[arg(long)]
-    checkpoint: String,
+    #[arg(long, alias = "checkpoint", required = true)]
+    policy: Option<String>,
     #[command(flatten)]
     scene: TaskArgs,
-    /// Episodes (seeds seed .. seed + N - 1).
+    /// Episodes of the whole job (seeds seed .. seed + N - 1).
     #[arg(long, default_value_t = 20)]
     episodes: usize,
     /// Seed of the first episode (the recorded datasets use 0 ..; 1000 keeps clear of them).
     #[arg(long, default_value_t = 1000)]
     seed: u64,
-    /// Server address host:port; default: start a local one.
+    /// Server addresses host:port, comma-separated; a name may resolve to many servers (a
+    /// headless Service). Default: start local servers, one per core.
+    #[arg(long, alias = "server", value_delimiter = ',')]
+    servers: Vec<String>,
+    /// Local servers to start when no --servers are given (default: one per core).
     #[arg(long)]
-    server: Option<String>,
+    local_servers: Option<usize>,
+    /// Sessions (worker threads) per server.
+    #[arg(long, default_value_t = 1)]
+    workers_per_server: usize,
+    /// Run shard I of N (episodes i with i % N == I); also read from JOB_COMPLETION_INDEX /
+    /// JOB_COMPLETION_COUNT (Kubernetes Indexed Job) or SLURM_ARRAY_TASK_ID / _COUNT.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Seconds a server may take to answer one request before it counts as hung.
+    #[arg(long, default_value_t = 30.0)]
+    timeout: f64,
     /// Temporal ensemble with this alpha (default: the newest chunk's first action).
     #[arg(long)]
     temporal_ensemble: Option<f64>,
     /// Image side to ask the environment for (default: what the checkpoint was trained on).
     #[arg(long)]
     image_size: Option<u32>,
-    /// Print one JSON object (the fields of `tissue-scan expert --json`, plus per-episode results).
+    /// Report folder (report.json, report.csv, report.md, pictures/); a shard writes
+    /// OUT/shard-I-of-N.
+    #[arg(long, default_value = "out/eval")]
+    out: PathBuf,
+    /// Episodes (the first ones) to save pictures of: overview with the tip path, wrist GIF.
+    #[arg(long, default_value_t = 3)]
+    pictures: usize,
+    /// Print the report as JSON instead of a line.
     #[arg(long)]
     json: bool,
 }
@@ -235,7 +282,19 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             );
         }
         Command::Train(args) => train(*args)?,
-        Command::Eval(args) => eval(*args)?,
+        Command::Eval(command) => match command.merge {
+            Some(EvalSubcommand::Merge { parts, out }) => {
+                let report = Report::new(mact::report::merge(&parts)?)?;
+                report.write(&out)?;
+                for part in &parts {
+                    let dir = if part.is_dir() { part.clone() } else { part.parent().unwrap_or(part).to_path_buf() };
+                    copy_pictures(&dir.join("pictures"), &out.join("pictures"))?;
+                }
+                println!("{}", report.headline());
+                println!("merged {} parts into {}", parts.len(), out.display());
+            }
+            None => eval(command.args)?,
+        },
         Command::Bench { steps, policy_steps, history: ts, json } => {
             let device = Device::default();
             let mut results = Vec::new();
@@ -301,6 +360,7 @@ fn train(a: TrainArgs) -> Result<(), Box<dyn std::error::Error>> {
     let config = TrainConfig::new(model, a.batch_size.unwrap_or(a.preset.batch_size()), a.data, 0)
         .with_epochs(a.epochs)
         .with_max_minutes(a.max_minutes)
+        .with_max_steps(a.max_steps)
         .with_lr(a.lr)
         .with_kl_weight(a.kl_weight)
         .with_augment(a.augment)
@@ -332,60 +392,72 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
         Some(alpha) => Execution::TemporalEnsemble { alpha },
         None => Execution::FirstAction,
     };
-    let (mut agent, trained_size) = match a.checkpoint.as_str() {
-        "expert" => (Agent::Expert, None),
-        "still" => (Agent::StayStill, None),
-        dir => {
-            let policy = Policy::load(std::path::Path::new(dir), execution, &device)?;
-            let size = policy.config().source_image_size as u32;
-            (Agent::Policy(Box::new(policy)), Some(size))
-        }
+    let spec = PolicySpec::parse(a.policy.as_deref().expect("required by clap"), execution);
+    let TaskArgs { task, tissue, dynamic } = &a.scene;
+    let job = spec.job((task, tissue, *dynamic), a.image_size, a.episodes, a.seed)?;
+    let shard = match &a.shard {
+        Some(text) => Shard::parse(text)?,
+        None => Shard::from_env(|k| std::env::var(k).ok())?.unwrap_or(Shard::WHOLE),
     };
-    if let (Some(asked), Some(trained)) = (a.image_size, trained_size)
-        && asked != trained
-    {
-        return Err(
-            format!("invalid `--image-size` {asked}: the checkpoint was trained on {trained} px recordings").into()
-        );
-    }
-    let config = tissue_scan_core::EnvConfig {
-        task: a.scene.task.parse()?,
-        tissue: a.scene.tissue.parse()?,
-        dynamic: a.scene.dynamic,
-        image_size: a.image_size.or(trained_size).unwrap_or(240),
-        ..tissue_scan_core::EnvConfig::default()
-    };
-    let local = if a.server.is_none() { Some(LocalServer::start()?) } else { None };
-    let address = a.server.clone().unwrap_or_else(|| local.as_ref().unwrap().address().to_string());
-    let name = match &agent {
-        Agent::Policy(_) => a.checkpoint.clone(),
-        Agent::Expert => "expert".into(),
-        Agent::StayStill => "still".into(),
-    };
-    let options = ClientOptions { streaming: true, ..ClientOptions::default() };
-    let (results, failure) =
-        match mact::eval::evaluate(&address, options, &config, &mut agent, a.episodes, a.seed, !a.json, &mut |_| ()) {
-            Ok(r) => (r, None),
-            Err((r, e)) => (r, Some(e)),
-        };
-    let summary = Summary::new(&config, &name, results);
-    if a.json {
-        println!("{}", serde_json::to_string(&summary)?);
+    let out = if shard == Shard::WHOLE {
+        a.out.clone()
     } else {
-        println!(
-            "{name}: {} {} {} episodes: mean score {:.2} (min {:.2}), coverage {:.2}, penalty {:.2}, success {:.0}%",
-            summary.stats.task,
-            summary.stats.tissue,
-            summary.stats.episodes,
-            summary.stats.mean_score,
-            summary.stats.min_score,
-            summary.stats.mean_coverage,
-            summary.stats.mean_penalty,
-            summary.stats.success_rate * 100.0
-        );
+        a.out.join(format!("shard-{}-of-{}", shard.index, shard.count))
+    };
+    if !(a.timeout > 0.0 && a.timeout.is_finite()) {
+        return Err(format!("invalid `--timeout` {}: a positive number of seconds", a.timeout).into());
     }
-    match failure {
-        Some(e) => Err(format!("{e} (after {} finished episodes, reported above)", summary.stats.episodes).into()),
-        None => Ok(()),
+    let (_local, servers, unresolved) = if a.servers.is_empty() {
+        let n = a.local_servers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        let (local, addresses) = mact::batch::start_local_servers(n)?;
+        (local, addresses, Vec::new())
+    } else {
+        let (servers, unresolved) = mact::batch::resolve_servers(&a.servers);
+        (Vec::new(), servers, unresolved)
+    };
+    for f in &unresolved {
+        eprintln!("mact: server {}: {}", f.server, f.error);
     }
+    let options = BatchOptions {
+        workers_per_server: a.workers_per_server,
+        client: ClientOptions {
+            streaming: true,
+            timeout: std::time::Duration::from_secs_f64(a.timeout),
+            ..ClientOptions::default()
+        },
+        progress: !a.json,
+        pictures: a.pictures,
+        pictures_dir: Some(out.join("pictures")),
+    };
+    let mut part = mact::batch::run(&job, shard, &servers, &|| spec.agent(&device), &options, &|_| ())?;
+    part.server_failures.splice(0..0, unresolved);
+    for f in &part.server_failures {
+        eprintln!("mact: server {}: {}", f.server, f.error);
+    }
+    let missing = part.missing.clone();
+    let report = Report::new(part)?;
+    report.write(&out)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!("{}", report.headline());
+        println!("report in {}/report.{{json,csv,md}}", out.display());
+    }
+    if !missing.is_empty() {
+        return Err(format!("no server left for episodes {missing:?} (the report holds the others)").into());
+    }
+    Ok(())
+}
+
+/// Copies the files of `from` (if it exists) into `to`.
+fn copy_pictures(from: &std::path::Path, to: &std::path::Path) -> std::io::Result<()> {
+    if !from.is_dir() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(to)?;
+    for entry in std::fs::read_dir(from)? {
+        let entry = entry?;
+        std::fs::copy(entry.path(), to.join(entry.file_name()))?;
+    }
+    Ok(())
 }

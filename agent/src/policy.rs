@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 use std::path::Path;
 
 /// How the executed action is chosen from the predicted chunks.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Execution {
     /// The first action of the newest chunk.
     FirstAction,

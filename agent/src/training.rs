@@ -70,6 +70,10 @@ pub struct TrainConfig {
     /// Stop after this many minutes of training (0: no limit); resumable like any stop.
     #[config(default = 0.0)]
     pub max_minutes: f64,
+    /// Stop after this many optimizer steps in total (0: no limit); a fixed budget that,
+    /// unlike minutes, gives the same run on any machine.
+    #[config(default = 0)]
+    pub max_steps: u64,
     /// Augmentation strength, 0-1 (0: none).
     #[config(default = 0.5)]
     pub augment: f32,
@@ -234,6 +238,12 @@ impl RunDir {
     pub fn model(&self) -> PathBuf {
         self.checkpoint().join("model.bpk")
     }
+    /// A fingerprint of the newest checkpoint's weights (`fnv1a:` and 16 hex digits).
+    pub fn fingerprint(&self) -> Result<String, TrainError> {
+        let path = self.model();
+        let bytes = std::fs::read(&path).map_err(|e| run_error(&path, e))?;
+        Ok(format!("fnv1a:{:016x}", crate::fnv1a(&bytes)))
+    }
     /// `metrics.csv`.
     pub fn metrics(&self) -> PathBuf {
         self.0.join("metrics.csv")
@@ -314,7 +324,12 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
     let mut config = if resuming {
         let saved = run.load_config()?;
         // A resumed run keeps its own settings except for how long it may still run.
-        TrainConfig { epochs: config.epochs.max(saved.epochs), max_minutes: config.max_minutes, ..saved }
+        TrainConfig {
+            epochs: config.epochs.max(saved.epochs),
+            max_minutes: config.max_minutes,
+            max_steps: config.max_steps,
+            ..saved
+        }
     } else {
         if run.config().exists() && !options.resume {
             return Err(run_error(
@@ -374,9 +389,16 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
     let mut last_checkpoint = Instant::now();
     let (mut first_l1, mut last_l1, mut val_l1) = (None, f64::NAN, None);
     let mut samples = 0usize;
-    let out_of_time = |state: &LoopState| config.max_minutes > 0.0 && state.seconds >= config.max_minutes * 60.0;
-    let bar = crate::progress::bar((config.epochs * steps_per_epoch) as u64, "training", options.progress);
-    bar.set_position(state.step.min((config.epochs * steps_per_epoch) as u64));
+    let out_of_time = |state: &LoopState| {
+        (config.max_minutes > 0.0 && state.seconds >= config.max_minutes * 60.0)
+            || (config.max_steps > 0 && state.step >= config.max_steps)
+    };
+    let mut total_steps = (config.epochs * steps_per_epoch) as u64;
+    if config.max_steps > 0 {
+        total_steps = total_steps.min(config.max_steps);
+    }
+    let bar = crate::progress::bar(total_steps, "training", options.progress);
+    bar.set_position(state.step.min(total_steps));
     while state.epoch < config.epochs && !out_of_time(&state) {
         let (mut sum_l1, mut sum_kl, mut n) = (0.0, 0.0, 0usize);
         let epoch_step0 = state.step as usize % steps_per_epoch;

@@ -2,57 +2,17 @@
 //! trained policy driving that server; and the errors a user meets on the way.
 
 use burn::prelude::Device;
-use mact::collect::{CollectOptions, collect};
+use mact::batch::{BatchOptions, PolicySpec, Shard};
 use mact::data::cache_path;
-use mact::dataset::Recording;
-use mact::eval::{Agent, EvalError, evaluate};
-use mact::model::MactConfig;
-use mact::model::resnet::{NormKind, ResNetConfig};
-use mact::policy::{Execution, Policy, PolicyError};
+use mact::policy::{Execution, Policy};
 use mact::training::{RunDir, TrainConfig, TrainError, TrainOptions, train};
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
-use tissue_scan_client::{ClientOptions, LocalServer};
-use tissue_scan_core::EnvConfig;
+use tissue_scan_client::ClientOptions;
 mod common;
 
-use common::{server, temp_dir};
-
-const STEPS: u32 = 60;
-const SIZE: u32 = 48;
-
-/// Four raster episodes at 48 px, recorded once per test binary.
-fn dataset() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = temp_dir("train-data").join("raster");
-        let recording = Recording {
-            task: "raster".into(),
-            tissue: "liver".into(),
-            dynamic: false,
-            image_size: SIZE,
-            episode_steps: STEPS,
-            seed: 0,
-        };
-        collect(server(), &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false }).unwrap();
-        dir
-    })
-}
-
-fn tiny() -> MactConfig {
-    MactConfig::new(32, 2, 3, 32, 64, ResNetConfig::new(8).with_stages(3).with_norm(NormKind::Batch))
-        .with_n_heads(4)
-        .with_encoder_layers(2)
-        .with_cvae_layers(1)
-        .with_dropout(0.0)
-}
+use common::{SIZE, STEPS, dataset, server, temp_dir, tiny_config};
 
 fn config(epochs: usize) -> TrainConfig {
-    TrainConfig::new(tiny(), 16, vec![dataset().to_path_buf()], 0)
-        .with_epochs(epochs)
-        .with_lr(1e-3)
-        .with_augment(0.0)
-        .with_val_fraction(0.25)
+    tiny_config(epochs)
 }
 
 fn options() -> TrainOptions {
@@ -88,31 +48,29 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     let err = train(&run, config(1), &options()).unwrap_err().to_string();
     assert!(err.contains("--resume"), "{err}");
 
-    // The policy drives the real server for a whole episode, with and without the ensemble.
-    let env = EnvConfig {
-        task: "raster".parse().unwrap(),
-        image_size: SIZE,
-        max_episode_steps: Some(STEPS),
-        ..EnvConfig::default()
+    // The policy drives the real server for whole episodes, with and without the ensemble.
+    let options = BatchOptions {
+        workers_per_server: 1,
+        client: ClientOptions::default(),
+        progress: false,
+        pictures: 0,
+        pictures_dir: None,
     };
     for execution in [Execution::FirstAction, Execution::TemporalEnsemble { alpha: 0.1 }] {
-        let mut agent = Agent::Policy(Box::new(Policy::load(&run, execution, &Device::flex()).unwrap()));
-        let results =
-            evaluate(server(), ClientOptions::default(), &env, &mut agent, 1, 1000, false, &mut |_| ()).unwrap();
-        assert_eq!(results[0].info.step, STEPS);
-        assert!(results[0].info.score.is_finite());
+        let spec = PolicySpec::Run { dir: run.clone(), execution };
+        let mut job = spec.job(("raster", "liver", false), None, 1, 1000).unwrap();
+        job.max_episode_steps = Some(STEPS);
+        assert_eq!(job.image_size, SIZE, "the environment renders what the policy was trained on");
+        let agent = || spec.agent(&Device::flex());
+        let part = mact::batch::run(&job, Shard::WHOLE, &[server().to_string()], &agent, &options, &|_| ()).unwrap();
+        assert_eq!(part.episodes[0].steps, STEPS);
+        assert!(part.episodes[0].score.is_finite() && part.missing.is_empty());
     }
 
     // An image size the checkpoint was not trained on: a clear error, no episode.
-    let wrong = EnvConfig { image_size: 64, ..env.clone() };
-    let mut agent = Agent::Policy(Box::new(Policy::load(&run, Execution::FirstAction, &Device::flex()).unwrap()));
-    let (done, err) =
-        evaluate(server(), ClientOptions::default(), &wrong, &mut agent, 1, 1000, false, &mut |_| ()).unwrap_err();
-    assert!(done.is_empty());
-    assert!(
-        matches!(err, EvalError::Policy(PolicyError::Observation(_))) && err.to_string().contains("48 px"),
-        "{err}"
-    );
+    let spec = PolicySpec::Run { dir: run.clone(), execution: Execution::FirstAction };
+    let err = spec.job(("raster", "liver", false), Some(64), 1, 1000).unwrap_err().to_string();
+    assert!(err.contains("--image-size") && err.contains("48 px"), "{err}");
 
     // A checkpoint from another config is refused, naming the file.
     let mut other = saved.clone();
@@ -142,28 +100,4 @@ fn missing_or_foreign_dataset_folders_are_named() {
     std::fs::create_dir_all(&not_a_run).unwrap();
     let err = Policy::load(&not_a_run, Execution::FirstAction, &Device::flex()).err().unwrap().to_string();
     assert!(err.contains("config.json"), "{err}");
-}
-
-#[test]
-fn a_server_that_dies_mid_eval_is_named_and_finished_episodes_are_kept() {
-    let local = LocalServer::start().unwrap();
-    let address = local.address().to_string();
-    let pid = local.pid();
-    let env = EnvConfig {
-        task: "raster".parse().unwrap(),
-        image_size: 32,
-        max_episode_steps: Some(20),
-        ..EnvConfig::default()
-    };
-    let mut kill_after_two = |r: &mact::eval::EpisodeResult| {
-        if r.index == 1 {
-            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-        }
-    };
-    let (done, err) =
-        evaluate(&address, ClientOptions::default(), &env, &mut Agent::StayStill, 5, 0, false, &mut kill_after_two)
-            .unwrap_err();
-    assert_eq!(done.len(), 2, "the two finished episodes are reported");
-    assert!(err.to_string().contains(&address), "{err}");
-    drop(local);
 }

@@ -1,7 +1,14 @@
 //! What the agent's integration tests share: one in-process server per test binary and
-//! per-process temporary folders.
+//! per-process temporary folders, a small recorded dataset and a tiny network to train on it.
 
-use std::path::PathBuf;
+#![allow(dead_code)] // each test binary uses its own share of these
+
+use mact::collect::{CollectOptions, collect};
+use mact::dataset::Recording;
+use mact::model::MactConfig;
+use mact::model::resnet::{NormKind, ResNetConfig};
+use mact::training::TrainConfig;
+use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use tissue_scan_server::server::{ServerConfig, serve};
 
@@ -26,4 +33,45 @@ pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("mact-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     dir
+}
+
+/// Steps per recorded episode.
+pub const STEPS: u32 = 60;
+/// Wrist image side of the recording.
+pub const SIZE: u32 = 48;
+
+/// Four raster episodes at 48 px, recorded once per test binary.
+pub fn dataset() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = temp_dir("train-data").join("raster");
+        let recording = Recording {
+            task: "raster".into(),
+            tissue: "liver".into(),
+            dynamic: false,
+            image_size: SIZE,
+            episode_steps: STEPS,
+            seed: 0,
+        };
+        collect(server(), &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false }).unwrap();
+        dir
+    })
+}
+
+/// A network small enough to train in seconds (T = 2, K = 3, 32 px).
+pub fn tiny() -> MactConfig {
+    MactConfig::new(32, 2, 3, 32, 64, ResNetConfig::new(8).with_stages(3).with_norm(NormKind::Batch))
+        .with_n_heads(4)
+        .with_encoder_layers(2)
+        .with_cvae_layers(1)
+        .with_dropout(0.0)
+}
+
+/// Training the tiny network on [`dataset`] for `epochs`.
+pub fn tiny_config(epochs: usize) -> TrainConfig {
+    TrainConfig::new(tiny(), 16, vec![dataset().to_path_buf()], 0)
+        .with_epochs(epochs)
+        .with_lr(1e-3)
+        .with_augment(0.0)
+        .with_val_fraction(0.25)
 }

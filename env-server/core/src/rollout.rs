@@ -61,14 +61,36 @@ pub fn run_expert(
         all.sort_by_key(|(i, _)| *i);
         Ok::<_, EnvError>(all.into_iter().map(|(_, info)| info).collect())
     })?;
-    Ok(EpisodesSummary::new(config, &finals))
+    let outcomes: Vec<Outcome> = finals.iter().map(Outcome::from).collect();
+    Ok(EpisodesSummary::new(config, &outcomes))
+}
+
+/// What the summary needs of one finished episode (its final info, or a report's row).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outcome {
+    /// Final score.
+    pub score: f64,
+    /// Final coverage (percent).
+    pub coverage: f64,
+    /// Final penalty.
+    pub penalty: f64,
+    /// Coverage >= 90 and mean e < 5 mm.
+    pub is_success: bool,
+    /// Episode length.
+    pub step: u32,
+}
+
+impl From<&StepInfo> for Outcome {
+    fn from(i: &StepInfo) -> Self {
+        Outcome { score: i.score, coverage: i.coverage, penalty: i.penalty, is_success: i.is_success, step: i.step }
+    }
 }
 
 impl EpisodesSummary {
-    /// Aggregates the final infos of episodes run with `config`.
-    pub fn new(config: &EnvConfig, finals: &[StepInfo]) -> Self {
+    /// Aggregates the outcomes of episodes run with `config`, in the order given.
+    pub fn new(config: &EnvConfig, finals: &[Outcome]) -> Self {
         let n = finals.len().max(1) as f64;
-        let mean = |f: fn(&StepInfo) -> f64| finals.iter().map(f).sum::<f64>() / n;
+        let mean = |f: fn(&Outcome) -> f64| finals.iter().map(f).sum::<f64>() / n;
         EpisodesSummary {
             task: config.task.name(),
             tissue: config.tissue.name(),
