@@ -17,6 +17,7 @@ pub mod plot;
 pub mod policy;
 pub mod progress;
 pub mod report;
+pub mod reproduce;
 pub mod training;
 
 /// Writes `bytes` to a temporary file beside `path`, then renames it into place.

@@ -67,6 +67,32 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The paper's Table I in our simulator: collect, train every row, evaluate, write the table
+    /// (resumes where it stopped).
+    Reproduce {
+        /// Network preset.
+        #[arg(long, value_enum, default_value = "cpu")]
+        preset: Preset,
+        /// Raster on one tissue only, Script / ACT / MACT T=5 (first action and TE) / still,
+        /// 5-minute budgets, 20 held-out episodes: about 13 minutes on 2 cores.
+        #[arg(long)]
+        quick: bool,
+        /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The table's Markdown file; default docs/RESULTS.md (full table) or OUT/RESULTS.md (--quick).
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// Training budget per network in minutes of 2 cores (default: 10 full, 5 quick).
+        #[arg(long)]
+        budget_minutes: Option<f64>,
+        /// Held-out episodes per evaluation (default: 50 full, 20 quick).
+        #[arg(long)]
+        eval_episodes: Option<usize>,
+        /// Local servers to evaluate on (default: one per core).
+        #[arg(long)]
+        local_servers: Option<usize>,
+    },
     /// Inspect datasets.
     Dataset {
         #[command(subcommand)]
@@ -308,6 +334,38 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 results.push(mact::bench::policy_latency(history, policy_steps, &device));
                 report_bench(results.last().unwrap(), json);
             }
+        }
+        Command::Reproduce { preset, quick, out, results, budget_minutes, eval_episodes, local_servers } => {
+            let mut plan = mact::reproduce::Plan::new(preset, quick);
+            if let Some(m) = budget_minutes {
+                if !(m > 0.0 && m.is_finite()) {
+                    return Err(format!("invalid `--budget-minutes` {m}: a positive number").into());
+                }
+                plan.budget_minutes = m;
+            }
+            if let Some(n) = eval_episodes {
+                if n == 0 {
+                    return Err("invalid `--eval-episodes` 0: at least 1".into());
+                }
+                plan.eval_episodes = n;
+            }
+            let name =
+                format!("reproduce-{}{}", format!("{preset:?}").to_lowercase(), if quick { "-quick" } else { "" });
+            let out = out.unwrap_or_else(|| PathBuf::from("out").join(name));
+            let results =
+                results.unwrap_or_else(|| if quick { out.join("RESULTS.md") } else { "docs/RESULTS.md".into() });
+            let n = local_servers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let (_servers, addresses) = mact::batch::start_local_servers(n)?;
+            let start = std::time::Instant::now();
+            let layout = mact::reproduce::Layout(out.clone());
+            let table = mact::reproduce::reproduce(&plan, &layout, &addresses, &results, &Device::default())?;
+            println!("\n{table}");
+            println!(
+                "table in {}; datasets, runs, reports and pictures in {} ({:.1} min this session)",
+                results.display(),
+                out.display(),
+                start.elapsed().as_secs_f64() / 60.0
+            );
         }
         Command::Dataset { command: DatasetCommand::Info { path } } => {
             let dataset = Dataset::open(&path)?;

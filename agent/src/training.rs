@@ -238,6 +238,11 @@ impl RunDir {
     pub fn model(&self) -> PathBuf {
         self.checkpoint().join("model.bpk")
     }
+    /// The loop state of the newest checkpoint, if there is one.
+    pub fn state(&self) -> Option<LoopState> {
+        let text = std::fs::read_to_string(self.checkpoint().join("state.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
     /// A fingerprint of the newest checkpoint's weights (`fnv1a:` and 16 hex digits).
     pub fn fingerprint(&self) -> Result<String, TrainError> {
         let path = self.model();
@@ -410,8 +415,11 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
             sum_l1 += l1;
             sum_kl += kl;
             n += 1;
-            // (the epoch's last step is logged by the epoch's row, with the validation L1)
-            if n == LOG_EVERY && !(state.step as usize + 1).is_multiple_of(steps_per_epoch) {
+            // (the epoch's and the run's last step are logged by the closing row, with the
+            // validation L1)
+            let closing = (state.step as usize + 1).is_multiple_of(steps_per_epoch)
+                || (config.max_steps > 0 && state.step + 1 >= config.max_steps);
+            if n == LOG_EVERY && !closing {
                 let epoch =
                     state.epoch as f64 + (state.step as usize % steps_per_epoch + 1) as f64 / steps_per_epoch as f64;
                 let (l1, kl) = (sum_l1 / n as f64, sum_kl / n as f64);
@@ -452,8 +460,10 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
             if let Some(v) = v {
                 state.best_val_l1 = Some(state.best_val_l1.map_or(v, |b: f64| b.min(v)));
             }
+            // A run stopped mid-epoch (minutes or steps) logs the fraction it reached.
+            let into_epoch = (state.step as usize % steps_per_epoch) as f64 / steps_per_epoch as f64;
             let row = MetricsRow {
-                epoch: state.epoch as f64,
+                epoch: state.epoch as f64 + into_epoch,
                 step: state.step,
                 seconds: state.seconds,
                 l1,

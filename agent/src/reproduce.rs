@@ -1,0 +1,641 @@
+//! `mact reproduce`: the paper's Table I in our simulator. Collects the three demonstration sets,
+//! trains every row, evaluates each on held-out seeds and writes the table (ours beside the
+//! paper's) to a Markdown file. Every stage resumes: a dataset that is complete, a run that has
+//! its steps and a report of the same job are kept, so an interrupted reproduction continues
+//! where it stopped.
+//!
+//! Training budgets are step counts, not minutes, so that a rerun anywhere trains the same
+//! rows the same way. Every row gets the same compute: a budget in minutes of this machine
+//! (2 cores) converted into steps with the per-window cost measured by `mact bench`.
+
+use crate::batch::{BatchOptions, Job, PolicySpec, Shard};
+use crate::collect::{CollectOptions, collect};
+use crate::dataset::{Dataset, Recording};
+use crate::policy::Execution;
+use crate::report::Report;
+use crate::training::{Preset, RunDir, TrainConfig, TrainOptions, train};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tissue_scan_client::ClientOptions;
+
+/// A column of Table I: a task and its demonstrations.
+#[derive(Clone, Copy, Debug)]
+pub struct Column {
+    /// Folder and report name.
+    pub key: &'static str,
+    /// Header.
+    pub label: &'static str,
+    /// contour or raster.
+    pub task: &'static str,
+    /// Tissue name or "all".
+    pub tissue: &'static str,
+}
+
+/// The paper's three simulated settings.
+pub const COLUMNS: [Column; 3] = [
+    Column { key: "contour_1", label: "Contour, 1 tissue", task: "contour", tissue: "liver" },
+    Column { key: "raster_1", label: "Raster, 1 tissue", task: "raster", tissue: "liver" },
+    Column { key: "raster_5", label: "Raster, 5 tissues", task: "raster", tissue: "all" },
+];
+
+/// Who acts in a row.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Actor {
+    /// The scripted expert.
+    Script,
+    /// A policy that stays where it starts (our floor).
+    Still,
+    /// A trained network.
+    Net {
+        /// Frames of history.
+        t: usize,
+        /// Chunk length.
+        k: usize,
+        /// With the depth backbone.
+        depth: bool,
+        /// Executed with the temporal ensemble.
+        te: bool,
+        /// With the temporal positional embedding (the PosEmb ablation drops it).
+        posemb: bool,
+    },
+}
+
+/// A row of the table.
+#[derive(Clone, Copy, Debug)]
+pub struct Row {
+    /// Report name.
+    pub key: &'static str,
+    /// Method as the paper names it.
+    pub method: &'static str,
+    /// Who acts.
+    pub actor: Actor,
+    /// The paper's Table I figures per column (None: not in Table I).
+    pub paper: [Option<f64>; 3],
+}
+
+impl Row {
+    /// The training run a network row evaluates (the TE row shares the depth row's network).
+    pub fn run_key(&self) -> Option<String> {
+        match self.actor {
+            Actor::Net { t, k, depth, posemb, .. } => Some(format!(
+                "{}_t{t}_k{k}{}{}",
+                if t == 1 { "act" } else { "mact" },
+                if depth { "_depth" } else { "" },
+                if posemb { "" } else { "_noposemb" }
+            )),
+            _ => None,
+        }
+    }
+}
+
+const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
+    Actor::Net { t, k, depth, te, posemb: true }
+}
+
+/// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
+/// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
+/// ablation and our still floor.
+pub const ROWS: [Row; 12] = [
+    Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)] },
+    Row {
+        key: "act_t1_k5",
+        method: "ACT",
+        actor: net(1, 5, false, false),
+        paper: [Some(53.1), Some(28.1), Some(15.6)],
+    },
+    Row {
+        key: "mact_t5_k5",
+        method: "MACT",
+        actor: net(5, 5, false, false),
+        paper: [Some(71.2), Some(33.1), Some(25.9)],
+    },
+    Row { key: "mact_t5_k5_te", method: "MACT (ours: + TE)", actor: net(5, 5, false, true), paper: [None; 3] },
+    Row {
+        key: "mact_t15_k5",
+        method: "MACT*",
+        actor: net(15, 5, false, false),
+        paper: [Some(71.5), Some(46.8), Some(58.5)],
+    },
+    Row {
+        key: "mact_t30_k5",
+        method: "MACT",
+        actor: net(30, 5, false, false),
+        paper: [Some(69.7), Some(62.9), Some(52.3)],
+    },
+    Row {
+        key: "mact_t15_k5_depth",
+        method: "MACT",
+        actor: net(15, 5, true, false),
+        paper: [Some(85.9), Some(55.6), Some(60.5)],
+    },
+    Row {
+        key: "mact_t15_k5_depth_te",
+        method: "MACT",
+        actor: net(15, 5, true, true),
+        paper: [Some(72.6), Some(41.7), Some(66.3)],
+    },
+    Row {
+        key: "mact_t15_k30_depth_te",
+        method: "MACT",
+        actor: net(15, 30, true, true),
+        paper: [Some(80.6), Some(56.4), Some(57.6)],
+    },
+    Row {
+        key: "act_t1_k20",
+        method: "ACT (K = 20, real-world table)",
+        actor: net(1, 20, false, false),
+        paper: [None; 3],
+    },
+    Row {
+        key: "mact_t15_k5_noposemb",
+        method: "MACT* without temporal PosEmb",
+        actor: Actor::Net { t: 15, k: 5, depth: false, te: false, posemb: false },
+        paper: [None; 3],
+    },
+    Row { key: "still", method: "Stay still (floor)", actor: Actor::Still, paper: [None; 3] },
+];
+
+/// What to reproduce and how hard.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Plan {
+    /// Network preset.
+    pub preset: Preset,
+    /// Row keys.
+    pub rows: Vec<&'static str>,
+    /// Column keys.
+    pub columns: Vec<&'static str>,
+    /// Demonstrations per dataset.
+    pub demonstrations: usize,
+    /// Held-out episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Seed of the first held-out episode.
+    pub eval_seed: u64,
+    /// Training budget per network, minutes of this machine's compute (turned into steps).
+    pub budget_minutes: f64,
+    /// Temporal-ensemble alpha of the TE rows.
+    pub te_alpha: f64,
+    /// Wrist image side of the recordings.
+    pub image_size: u32,
+}
+
+impl Plan {
+    /// The whole table, or the quick subset (raster on one tissue: Script, still, ACT, MACT T=5).
+    pub fn new(preset: Preset, quick: bool) -> Plan {
+        let all_rows = ROWS.iter().map(|r| r.key).collect();
+        // Raster on one tissue first: the paper's central comparison is there.
+        let all_columns = vec!["raster_1", "contour_1", "raster_5"];
+        if quick {
+            Plan {
+                preset,
+                rows: vec!["script", "act_t1_k5", "mact_t5_k5", "mact_t5_k5_te", "still"],
+                columns: vec!["raster_1"],
+                demonstrations: 50,
+                eval_episodes: 20,
+                eval_seed: 1000,
+                budget_minutes: 5.0,
+                te_alpha: 0.1,
+                image_size: 240,
+            }
+        } else {
+            Plan {
+                preset,
+                rows: all_rows,
+                columns: all_columns,
+                demonstrations: 50,
+                eval_episodes: 50,
+                eval_seed: 1000,
+                budget_minutes: 10.0,
+                te_alpha: 0.1,
+                image_size: 240,
+            }
+        }
+    }
+
+    fn rows(&self) -> impl Iterator<Item = &'static Row> + '_ {
+        ROWS.iter().filter(|r| self.rows.contains(&r.key))
+    }
+
+    /// The columns in the table's order.
+    fn columns(&self) -> impl Iterator<Item = &'static Column> + '_ {
+        COLUMNS.iter().filter(|c| self.columns.contains(&c.key))
+    }
+
+    /// The columns in the order they are run (`columns`' order).
+    fn run_order(&self) -> Vec<&'static Column> {
+        self.columns.iter().filter_map(|k| COLUMNS.iter().find(|c| c.key == *k)).collect()
+    }
+}
+
+/// Optimizer steps that take `minutes` on 2 cores for a network with `t` frames (and depth).
+/// Measured with `mact bench` (cpu preset, batch 16, shared frames): about 6.5 ms per window
+/// plus 7.5 ms per frame through the RGB backbone, the depth backbone adding 80% of that.
+pub fn budget_steps(preset: Preset, minutes: f64, t: usize, depth: bool) -> u64 {
+    let per_window_ms = 6.5 + 7.5 * t as f64 * if depth { 1.8 } else { 1.0 };
+    let step_seconds = preset.batch_size() as f64 * per_window_ms / 1000.0;
+    ((minutes * 60.0 / step_seconds).round() as u64).max(1)
+}
+
+/// Where a reproduction keeps its parts.
+pub struct Layout(pub PathBuf);
+
+impl Layout {
+    fn data(&self, c: &Column) -> PathBuf {
+        self.0.join("data").join(c.key)
+    }
+    fn run(&self, run_key: &str, c: &Column) -> PathBuf {
+        self.0.join("runs").join(format!("{run_key}-{}", c.key))
+    }
+    fn eval(&self, r: &Row, c: &Column) -> PathBuf {
+        self.0.join("eval").join(format!("{}-{}", r.key, c.key))
+    }
+    fn times(&self) -> PathBuf {
+        self.0.join("wall_times.json")
+    }
+}
+
+/// Wall seconds spent per stage, kept across resumed sessions.
+#[derive(Default, serde::Serialize, serde::Deserialize)]
+struct Times(std::collections::BTreeMap<String, f64>);
+
+impl Times {
+    fn load(path: &Path) -> Times {
+        std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default()
+    }
+    fn add(&mut self, path: &Path, stage: &str, seconds: f64) {
+        *self.0.entry(stage.to_string()).or_default() += seconds;
+        let _ = crate::atomic_write(path, serde_json::to_string_pretty(self).unwrap_or_default().as_bytes());
+    }
+    fn total(&self) -> f64 {
+        self.0.values().sum()
+    }
+}
+
+/// Errors of a reproduction: any stage's, with the stage named.
+#[derive(Debug, thiserror::Error)]
+#[error("{stage}: {message}")]
+pub struct ReproduceError {
+    /// What was running.
+    pub stage: String,
+    /// What went wrong.
+    pub message: String,
+}
+
+fn stage_error(stage: &str) -> impl Fn(&dyn std::fmt::Display) -> ReproduceError + '_ {
+    move |e| ReproduceError { stage: stage.to_string(), message: e.to_string() }
+}
+
+/// Runs (or resumes) `plan` under `layout`, with local servers at `servers`; writes the table to
+/// `results` and returns it.
+pub fn reproduce(
+    plan: &Plan,
+    layout: &Layout,
+    servers: &[String],
+    results: &Path,
+    device: &burn::prelude::Device,
+) -> Result<String, ReproduceError> {
+    let mut times = Times::load(&layout.times());
+    let columns = plan.run_order();
+    let rows: Vec<&Row> = plan.rows().collect();
+    let trains = |r: &Row| matches!(r.actor, Actor::Net { te: false, .. });
+    // Column by column, each row trained and then evaluated: an interrupted reproduction
+    // leaves whole rows of the first settings.
+    let stages = columns.len() * (1 + rows.len() + rows.iter().filter(|r| trains(r)).count());
+    let mut stage = 0;
+    let mut announce = |what: String| {
+        stage += 1;
+        println!("[{stage}/{stages}] {what}");
+    };
+    for c in &columns {
+        let name = format!("collect {}", c.key);
+        announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
+        let start = Instant::now();
+        collect_column(plan, layout, c, &servers[0]).map_err(|e| stage_error(&name)(&e))?;
+        times.add(&layout.times(), &name, start.elapsed().as_secs_f64());
+        for r in &rows {
+            if let Actor::Net { t, depth, te: false, .. } = r.actor {
+                let run_key = r.run_key().expect("a network row");
+                let name = format!("train {run_key}-{}", c.key);
+                let steps = budget_steps(plan.preset, plan.budget_minutes, t, depth);
+                announce(format!("train {run_key} on {} ({steps} steps)", c.label));
+                let start = Instant::now();
+                train_row(plan, layout, r, c, steps, device).map_err(|e| stage_error(&name)(&e))?;
+                times.add(&layout.times(), &name, start.elapsed().as_secs_f64());
+            }
+            let name = format!("eval {}-{}", r.key, c.key);
+            announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
+            let start = Instant::now();
+            let report = eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
+            println!("  {}", report.headline());
+            times.add(&layout.times(), &name, start.elapsed().as_secs_f64());
+            // The table so far, after every evaluation.
+            write_results(results, &results_markdown(plan, layout, &times))?;
+        }
+    }
+    let table = results_markdown(plan, layout, &times);
+    write_results(results, &table)?;
+    Ok(table)
+}
+
+fn write_results(path: &Path, table: &str) -> Result<(), ReproduceError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| stage_error("write the results")(&e))?;
+    }
+    crate::atomic_write(path, table.as_bytes()).map_err(|e| stage_error("write the results")(&e))
+}
+
+fn collect_column(plan: &Plan, layout: &Layout, c: &Column, server: &str) -> Result<(), Box<dyn std::error::Error>> {
+    let task: tissue_scan_core::Task = c.task.parse()?;
+    let recording = Recording {
+        task: c.task.into(),
+        tissue: c.tissue.into(),
+        dynamic: false,
+        image_size: plan.image_size,
+        episode_steps: task.default_max_episode_steps(),
+        seed: 0,
+    };
+    let dir = layout.data(c);
+    if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {
+        println!("  kept {} (complete)", dir.display());
+        return Ok(());
+    }
+    let options = CollectOptions { recording, episodes: plan.demonstrations, workers: 2, progress: true };
+    collect(server, &dir, &options)?;
+    Ok(())
+}
+
+/// The training config of a network row (what `mact train` with the row's flags builds).
+pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
+    let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
+    let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
+    TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0).with_max_steps(steps)
+}
+
+fn train_row(
+    plan: &Plan,
+    layout: &Layout,
+    r: &Row,
+    c: &Column,
+    steps: u64,
+    device: &burn::prelude::Device,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let dir = layout.run(&r.run_key().expect("network row"), c);
+    let run = RunDir(dir.clone());
+    if run.state().is_some_and(|s| s.step >= steps) {
+        println!("  kept {} ({steps} steps done)", dir.display());
+        return Ok(());
+    }
+    let options = TrainOptions { resume: true, progress: true, device: device.clone() };
+    let summary = train(&dir, row_config(plan, layout, r, c, steps), &options)?;
+    println!(
+        "  {} steps, train L1 {:.4} -> {:.4}, validation L1 {}",
+        summary.steps,
+        summary.first_l1,
+        summary.last_l1,
+        summary.val_l1.map_or("-".into(), |v| format!("{v:.4}"))
+    );
+    Ok(())
+}
+
+fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec {
+    match r.actor {
+        Actor::Script => PolicySpec::Expert,
+        Actor::Still => PolicySpec::StayStill,
+        Actor::Net { te, .. } => PolicySpec::Run {
+            dir: layout.run(&r.run_key().expect("network row"), c),
+            execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::FirstAction },
+        },
+    }
+}
+
+fn row_job(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Result<Job, Box<dyn std::error::Error>> {
+    let image_size = matches!(r.actor, Actor::Script | Actor::Still).then_some(plan.image_size);
+    Ok(row_spec(plan, layout, r, c).job((c.task, c.tissue, false), image_size, plan.eval_episodes, plan.eval_seed)?)
+}
+
+fn eval_row(
+    plan: &Plan,
+    layout: &Layout,
+    r: &Row,
+    c: &Column,
+    servers: &[String],
+    device: &burn::prelude::Device,
+) -> Result<Report, Box<dyn std::error::Error>> {
+    let job = row_job(plan, layout, r, c)?;
+    let dir = layout.eval(r, c);
+    if let Ok(part) = crate::report::read_part(&dir)
+        && part.job == job
+        && part.missing.is_empty()
+    {
+        println!("  kept {} (same job, complete)", dir.display());
+        return Ok(Report::new(part)?);
+    }
+    let spec = row_spec(plan, layout, r, c);
+    let options = BatchOptions {
+        workers_per_server: 1,
+        client: ClientOptions { streaming: true, ..ClientOptions::default() },
+        progress: true,
+        pictures: 2,
+        pictures_dir: Some(dir.join("pictures")),
+    };
+    let part = crate::batch::run(&job, Shard::WHOLE, servers, &|| spec.agent(device), &options, &|_| ())?;
+    if !part.missing.is_empty() {
+        return Err(format!("episodes {:?} found no server", part.missing).into());
+    }
+    let report = Report::new(part)?;
+    report.write(&dir)?;
+    Ok(report)
+}
+
+/// Table I in the paper's layout from the reports present (missing cells: "pending"), with
+/// the aims checked, the training budgets, the commands, the machine and the wall time.
+fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
+    let columns: Vec<&Column> = plan.columns().collect();
+    let report = |r: &Row, c: &Column| -> Option<Report> {
+        let part = crate::report::read_part(&layout.eval(r, c)).ok()?;
+        let job = row_job(plan, layout, r, c).ok()?;
+        (part.job == job && part.missing.is_empty()).then(|| Report::new(part).ok()).flatten()
+    };
+    let mut out = format!(
+        "# Table I in our simulator ({} preset{})\n\n\
+         Scores (coverage minus penalty, 0-100) on {} held-out seeds ({}..{}), mean ± half the 95% \
+         confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
+         episodes per setting (seeds 0..{}), {} px wrist images. Every network trained for the same \
+         compute, {} minutes of 2 CPU cores, fixed as a step count (below).\n\n",
+        format!("{:?}", plan.preset).to_lowercase(),
+        if plan.rows.len() < ROWS.len() { ", quick subset" } else { "" },
+        plan.eval_episodes,
+        plan.eval_seed,
+        plan.eval_seed + plan.eval_episodes as u64 - 1,
+        plan.demonstrations,
+        plan.demonstrations - 1,
+        plan.image_size,
+        plan.budget_minutes,
+    );
+    out += "| Methods | T | K | Depth | TE |";
+    for c in &columns {
+        out += &format!(" {} |", c.label);
+    }
+    out += "\n|---|---|---|---|---|";
+    out += &"---|".repeat(columns.len());
+    out += "\n";
+    let mut scores: Vec<(&Row, Vec<Option<f64>>)> = Vec::new();
+    for r in plan.rows() {
+        let mark = |b: bool| if b { "✓" } else { "✗" };
+        let (t, k, d, te) = match r.actor {
+            Actor::Net { t, k, depth, te, .. } => (t.to_string(), k.to_string(), mark(depth), mark(te)),
+            _ => ("-".into(), "-".into(), "-", "-"),
+        };
+        out += &format!("| {} | {t} | {k} | {d} | {te} |", r.method);
+        let mut row_scores = Vec::new();
+        for c in &columns {
+            let i = COLUMNS.iter().position(|x| x.key == c.key).expect("known column");
+            let paper = r.paper[i].map_or("-".into(), |p| format!("{p:.1}"));
+            match report(r, c) {
+                Some(rep) => {
+                    out += &format!(" {:.1} ± {:.1} ({paper}) |", rep.summary.mean_score, rep.ci95.score.half_width());
+                    row_scores.push(Some(rep.summary.mean_score));
+                }
+                None => {
+                    out += &format!(" pending ({paper}) |");
+                    row_scores.push(None);
+                }
+            }
+        }
+        out += "\n";
+        scores.push((r, row_scores));
+    }
+    out += &aims(&columns, &scores);
+    out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | training wall time |\n|---|---|---:|---:|---:|---:|---:|\n";
+    for c in &columns {
+        for r in plan.rows().filter(|r| matches!(r.actor, Actor::Net { te: false, .. })) {
+            let key = r.run_key().expect("network row");
+            let run = RunDir(layout.run(&key, c));
+            let Actor::Net { t, depth, .. } = r.actor else { continue };
+            let steps = budget_steps(plan.preset, plan.budget_minutes, t, depth);
+            let done = run.state().map_or(0, |s| s.step);
+            let (l1, val) = last_losses(&run);
+            let wall = times.0.get(&format!("train {key}-{}", c.key)).copied().unwrap_or(0.0);
+            out += &format!(
+                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {:.1} min |\n",
+                c.key,
+                done * plan.preset.batch_size() as u64,
+                wall / 60.0
+            );
+        }
+    }
+    out += &format!(
+        "\n## How this was made\n\n```bash\nmact reproduce --preset {}{}   # resumes; the stages it runs are, per setting:\n",
+        format!("{:?}", plan.preset).to_lowercase(),
+        if plan.rows.len() < ROWS.len() { " --quick" } else { "" }
+    );
+    if let Some(c) = columns.first() {
+        out += &format!(
+            "mact collect --task {} --tissue {} --episodes {} --out {}\n",
+            c.task,
+            c.tissue,
+            plan.demonstrations,
+            layout.data(c).display()
+        );
+        if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
+            let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
+            out += &format!(
+                "mact train --preset {} --T {t} --K {k}{} --max-steps {} --data {} --out {}\n",
+                format!("{:?}", plan.preset).to_lowercase(),
+                if depth { " --depth" } else { "" },
+                budget_steps(plan.preset, plan.budget_minutes, t, depth),
+                layout.data(c).display(),
+                layout.run(&r.run_key().expect("network row"), c).display()
+            );
+            out += &format!(
+                "mact eval --policy {} --task {} --tissue {} --episodes {} --seed {} --out {}   # TE rows add --temporal-ensemble {}\n",
+                layout.run(&r.run_key().expect("network row"), c).display(),
+                c.task,
+                c.tissue,
+                plan.eval_episodes,
+                plan.eval_seed,
+                layout.eval(r, c).display(),
+                plan.te_alpha
+            );
+        }
+    }
+    out += "```\n\n";
+    out += &format!(
+        "Machine: {}, {} cores. Wall time of all stages so far: {:.1} min (collection {:.1}, training {:.1}, \
+         evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
+        cpu_model(),
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        times.total() / 60.0,
+        stage_minutes(times, "collect"),
+        stage_minutes(times, "train"),
+        stage_minutes(times, "eval"),
+        layout.0.display()
+    );
+    out
+}
+
+fn stage_minutes(times: &Times, prefix: &str) -> f64 {
+    times.0.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, v)| v).sum::<f64>() / 60.0
+}
+
+/// The paper's findings, checked on the cells present.
+fn aims(columns: &[&Column], scores: &[(&Row, Vec<Option<f64>>)]) -> String {
+    let cell = |key: &str, col: usize| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]);
+    let best_mact = |col: usize| {
+        scores
+            .iter()
+            .filter(|(r, _)| matches!(r.actor, Actor::Net { t, .. } if t > 1))
+            .filter_map(|(r, s)| s[col].map(|v| (v, r.key)))
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+    };
+    let mut out = String::from("\n## The paper's findings, checked\n\n");
+    for (i, c) in columns.iter().enumerate() {
+        let planned = |k: &str| scores.iter().any(|(r, _)| r.key == k);
+        let has_mact = scores.iter().any(|(r, _)| matches!(r.actor, Actor::Net { t, .. } if t > 1));
+        let (Some(act), Some((mact, key))) = (cell("act_t1_k5", i), best_mact(i)) else {
+            let why = if planned("act_t1_k5") && has_mact { "pending" } else { "needs ACT and MACT rows" };
+            out += &format!("- {}: {why}.\n", c.label);
+            continue;
+        };
+        let margin = mact - act;
+        let aim = if c.task == "raster" { 15.0 } else { 0.0 };
+        out += &format!(
+            "- {}: best MACT ({key}) {mact:.1} vs ACT {act:.1}: {margin:+.1} points (aim: > {aim:.0}) - {}.\n",
+            c.label,
+            if margin > aim { "met" } else { "not met" }
+        );
+        if c.task == "contour"
+            && let Some(script) = cell("script", i)
+        {
+            out += &format!(
+                "- {}: best MACT {:.1} points below the expert (aim: within 10) - {}.\n",
+                c.label,
+                script - mact,
+                if script - mact <= 10.0 { "met" } else { "not met" }
+            );
+        }
+    }
+    out
+}
+
+fn last_losses(run: &RunDir) -> (String, String) {
+    let text = std::fs::read_to_string(run.metrics()).unwrap_or_default();
+    let last = |col: usize| {
+        text.lines()
+            .skip(1)
+            .filter_map(|l| l.split(',').nth(col).and_then(|v| v.parse::<f64>().ok()))
+            .last()
+            .map_or("-".into(), |v| format!("{v:.4}"))
+    };
+    (last(3), last(5))
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}

@@ -1,0 +1,43 @@
+//! `mact reproduce` end to end on a miniature plan: collect, train, evaluate, write the table;
+//! a second call resumes and keeps every finished stage.
+
+use burn::prelude::Device;
+use mact::reproduce::{Layout, Plan, reproduce};
+use mact::training::{Preset, RunDir};
+mod common;
+
+use common::{server, temp_dir};
+
+#[test]
+fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
+    let root = temp_dir("reproduce");
+    let mut plan = Plan::new(Preset::Cpu, true);
+    plan.rows = vec!["script", "act_t1_k5", "still"];
+    (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
+    let results = root.join("RESULTS.md");
+    let servers = [server().to_string()];
+    let table = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
+    assert_eq!(std::fs::read_to_string(&results).unwrap(), table);
+    for row in ["| Script | - | - | - | - | 9", "| ACT | 1 | 5 | ✗ | ✗ | ", "| Stay still (floor) |"] {
+        assert!(table.contains(row), "{row:?} missing from\n{table}");
+    }
+    assert!(table.contains("(88.1)") && table.contains("(28.1)"), "the paper's figures beside ours:\n{table}");
+    assert!(!table.contains("pending"), "{table}");
+    assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
+    let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
+    let steps = run.state().unwrap().step;
+    assert_eq!(steps, mact::reproduce::budget_steps(Preset::Cpu, 0.02, 1, false));
+    let report = root.join("eval/act_t1_k5-raster_1/report.json");
+    let modified = std::fs::metadata(&report).unwrap().modified().unwrap();
+    assert!(root.join("eval/script-raster_1/pictures/episode_000_wrist.gif").exists());
+
+    // Rerun: nothing is redone, the table is the same but for the wall time it reports.
+    let again = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
+    assert_eq!(run.state().unwrap().step, steps);
+    assert_eq!(std::fs::metadata(&report).unwrap().modified().unwrap(), modified, "the report was kept");
+    let strip = |t: &str| {
+        t.lines().filter(|l| !l.starts_with("Machine:") && !l.contains(" min |")).collect::<Vec<_>>().join("\n")
+    };
+    assert_eq!(strip(&again), strip(&table));
+    std::fs::remove_dir_all(root).unwrap();
+}

@@ -1,0 +1,76 @@
+"""The deployment manifests are valid Kubernetes objects (checked offline against the API
+schemas) and agree with each other and with the binaries they run."""
+import pathlib
+import re
+import subprocess
+
+import kubernetes_validate
+import pytest
+import yaml
+
+from tissue_scan_gym.env import _find_server_binary
+
+DEPLOY = pathlib.Path(__file__).resolve().parents[2] / "deploy"
+K8S_VERSION = "1.31.0"
+
+
+def documents():
+    return [(path.name, doc) for path in sorted((DEPLOY / "k8s").glob("*.yaml")) for doc in yaml.safe_load_all(path.read_text()) if doc]
+
+
+def by_kind(kind):
+    return [doc for _, doc in documents() if doc["kind"] == kind]
+
+
+@pytest.mark.parametrize("name,doc", documents(), ids=lambda v: v if isinstance(v, str) else v["kind"])
+def test_manifests_validate_against_the_kubernetes_schemas(name, doc):
+    kubernetes_validate.validate(doc, K8S_VERSION, strict=True)
+
+
+def test_an_invalid_manifest_is_caught():
+    bad = by_kind("Deployment")[0] | {"spec": {"replicas": "four"}}
+    with pytest.raises(kubernetes_validate.ValidationError):
+        kubernetes_validate.validate(bad, K8S_VERSION, strict=True)
+
+
+def test_the_pieces_fit_together():
+    (deployment,), (service,) = by_kind("Deployment"), by_kind("Service")
+    pod = deployment["spec"]["template"]
+    assert service["spec"]["clusterIP"] == "None", "headless: the name resolves to every server pod"
+    assert service["spec"]["selector"].items() <= pod["metadata"]["labels"].items()
+    server = pod["spec"]["containers"][0]
+    port = server["ports"][0]["containerPort"]
+    assert f"0.0.0.0:{port}" in server["args"]
+    assert server["livenessProbe"]["grpc"]["port"] == port == server["readinessProbe"]["grpc"]["port"]
+    assert server["readinessProbe"]["grpc"]["service"] == "tissuescan.v1.TissueScan"
+    job = next(j for j in by_kind("Job") if j["spec"].get("completionMode") == "Indexed")
+    container = job["spec"]["template"]["spec"]["containers"][0]
+    count = {e["name"]: e["value"] for e in container["env"]}["JOB_COMPLETION_COUNT"]
+    assert int(count) == job["spec"]["completions"]
+    servers = container["args"][container["args"].index("--servers") + 1]
+    assert servers == f"{service['metadata']['name']}:{service['spec']['ports'][0]['port']}"
+    merge = next(j for j in by_kind("Job") if "completionMode" not in j["spec"])
+    out = container["args"][container["args"].index("--out") + 1]
+    assert f"{out}/shard-*-of-{count}" in merge["spec"]["template"]["spec"]["containers"][0]["args"][0]
+
+
+def flags(args):
+    return {a for a in args if a.startswith("--")}
+
+
+def help_flags(binary, *command):
+    text = subprocess.run([binary, *command, "--help"], check=True, capture_output=True, text=True).stdout
+    return set(re.findall(r"--[a-z][a-z-]*", text))
+
+
+def test_the_commands_in_the_manifests_exist():
+    tissue_scan = _find_server_binary()
+    mact = str(pathlib.Path(tissue_scan).with_name("mact"))
+    server = by_kind("Deployment")[0]["spec"]["template"]["spec"]["containers"][0]["args"]
+    assert server[:2] == ["tissue-scan", "serve"] and flags(server) <= help_flags(tissue_scan, "serve")
+    job = next(j for j in by_kind("Job") if j["spec"].get("completionMode") == "Indexed")
+    args = job["spec"]["template"]["spec"]["containers"][0]["args"]
+    assert args[:2] == ["mact", "eval"] and flags(args) <= help_flags(mact, "eval")
+    assert {"--out"} <= help_flags(mact, "eval", "merge")
+    sbatch = (DEPLOY / "slurm" / "eval-array.sbatch").read_text()
+    assert flags(re.findall(r"--[a-z-]+", sbatch.split("set -euo pipefail")[1])) <= help_flags(mact, "eval")
