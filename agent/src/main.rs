@@ -255,9 +255,9 @@ struct EvalArgs {
     #[arg(long)]
     image_size: Option<u32>,
     /// Report folder (report.json, report.csv, report.md, pictures/); a shard writes
-    /// OUT/shard-I-of-N.
-    #[arg(long, default_value = "out/eval")]
-    out: PathBuf,
+    /// OUT/shard-I-of-N. Default: out/eval/POLICY-TASK-TISSUE.
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Episodes (the first ones) to save pictures of: overview with the tip path, wrist GIF.
     #[arg(long, default_value_t = 3)]
     pictures: usize,
@@ -457,11 +457,11 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
         Some(text) => Shard::parse(text)?,
         None => Shard::from_env(|k| std::env::var(k).ok())?.unwrap_or(Shard::WHOLE),
     };
-    let out = if shard == Shard::WHOLE {
-        a.out.clone()
-    } else {
-        a.out.join(format!("shard-{}-of-{}", shard.index, shard.count))
-    };
+    let out = a.out.clone().unwrap_or_else(|| {
+        let policy = std::path::Path::new(&job.policy).file_name().map_or("policy".into(), |n| n.to_string_lossy());
+        PathBuf::from("out/eval").join(format!("{policy}-{}-{}", job.task, job.tissue))
+    });
+    let out = if shard == Shard::WHOLE { out } else { out.join(format!("shard-{}-of-{}", shard.index, shard.count)) };
     if !(a.timeout > 0.0 && a.timeout.is_finite()) {
         return Err(format!("invalid `--timeout` {}: a positive number of seconds", a.timeout).into());
     }
@@ -473,8 +473,9 @@ fn eval(a: EvalArgs) -> Result<(), Box<dyn std::error::Error>> {
         let (servers, unresolved) = mact::batch::resolve_servers(&a.servers);
         (Vec::new(), servers, unresolved)
     };
-    for f in &unresolved {
-        eprintln!("mact: server {}: {}", f.server, f.error);
+    if servers.is_empty() {
+        let why: Vec<String> = unresolved.iter().map(|f| format!("{}: {}", f.server, f.error)).collect();
+        return Err(format!("invalid `--servers`: no server to evaluate on ({})", why.join("; ")).into());
     }
     let options = BatchOptions {
         workers_per_server: a.workers_per_server,

@@ -108,6 +108,9 @@ impl Report {
     /// One line: policy, task, mean score with its interval, coverage, penalty, success.
     pub fn headline(&self) -> String {
         let (s, c) = (&self.summary, &self.ci95);
+        if s.episodes == 0 {
+            return format!("{}: {} {}: no episode finished", self.part.job.policy, s.task, s.tissue);
+        }
         format!(
             "{}: {} {} {} episodes: score {:.2} ± {:.2} (95% CI), coverage {:.2}, penalty {:.2}, success {:.0}%",
             self.part.job.policy,
