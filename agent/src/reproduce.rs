@@ -514,7 +514,8 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
             let steps = budget_steps(plan.preset, plan.budget_minutes, t, depth);
             let done = run.state().map_or(0, |s| s.step);
             let (l1, val) = last_losses(&run);
-            let wall = times.0.get(&format!("train {key}-{}", c.key)).copied().unwrap_or(0.0);
+            // The run's own clock: it counts every resumed session, also interrupted ones.
+            let wall = run.state().map_or(0.0, |s| s.seconds);
             out += &format!(
                 "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {:.1} min |\n",
                 c.key,
@@ -560,7 +561,7 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     }
     out += "```\n\n";
     out += &format!(
-        "Machine: {}, {} cores. Wall time of all stages so far: {:.1} min (collection {:.1}, training {:.1}, \
+        "Machine: {}, {} cores. Wall time of the finished stages: {:.1} min (collection {:.1}, training {:.1}, \
          evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
         cpu_model(),
         std::thread::available_parallelism().map_or(1, |n| n.get()),
