@@ -74,7 +74,7 @@ enum Command {
         #[arg(long, value_enum, default_value = "cpu")]
         preset: Preset,
         /// Raster on one tissue only, Script / ACT / MACT T=5 (first action and TE) / still,
-        /// 5-minute budgets, 20 held-out episodes: about 13 minutes on 2 cores.
+        /// 4.5-minute budgets, 20 held-out episodes: about 13 minutes on 2 cores.
         #[arg(long)]
         quick: bool,
         /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
@@ -83,7 +83,7 @@ enum Command {
         /// The table's Markdown file; default docs/RESULTS.md (full table) or OUT/RESULTS.md (--quick).
         #[arg(long)]
         results: Option<PathBuf>,
-        /// Training budget per network in minutes of 2 cores (default: 10 full, 5 quick).
+        /// Training budget per network in minutes of 2 cores (default: 10 full, 4.5 quick).
         #[arg(long)]
         budget_minutes: Option<f64>,
         /// Held-out episodes per evaluation (default: 50 full, 20 quick).

@@ -6,7 +6,7 @@
 //!
 //! Training budgets are step counts, not minutes, so that a rerun anywhere trains the same
 //! rows the same way. Every row gets the same compute: a budget in minutes of this machine
-//! (2 cores) converted into steps with the per-window cost measured by `mact bench`.
+//! (2 cores) converted into steps with the training rates measured here ([`measured_rate`]).
 
 use crate::batch::{BatchOptions, Job, PolicySpec, Shard};
 use crate::collect::{CollectOptions, collect};
@@ -170,7 +170,8 @@ pub struct Plan {
     pub eval_episodes: usize,
     /// Seed of the first held-out episode.
     pub eval_seed: u64,
-    /// Training budget per network, minutes of this machine's compute (turned into steps).
+    /// Training budget per network, minutes of this machine's compute (turned into steps with
+    /// [`measured_rate`]).
     pub budget_minutes: f64,
     /// Temporal-ensemble alpha of the TE rows.
     pub te_alpha: f64,
@@ -192,7 +193,7 @@ impl Plan {
                 demonstrations: 50,
                 eval_episodes: 20,
                 eval_seed: 1000,
-                budget_minutes: 5.0,
+                budget_minutes: 4.5,
                 te_alpha: 0.1,
                 image_size: 240,
             }
@@ -226,13 +227,41 @@ impl Plan {
     }
 }
 
-/// Optimizer steps that take `minutes` on 2 cores for a network with `t` frames (and depth).
-/// Measured with `mact bench` (cpu preset, batch 16, shared frames): about 6.5 ms per window
-/// plus 7.5 ms per frame through the RGB backbone, the depth backbone adding 80% of that.
-pub fn budget_steps(preset: Preset, minutes: f64, t: usize, depth: bool) -> u64 {
-    let per_window_ms = 6.5 + 7.5 * t as f64 * if depth { 1.8 } else { 1.0 };
-    let step_seconds = preset.batch_size() as f64 * per_window_ms / 1000.0;
-    ((minutes * 60.0 / step_seconds).round() as u64).max(1)
+/// Consecutive windows per batch group for networks with memory: overlapping windows share
+/// their frames through the backbone (2.2x the windows per second at T = 15), while 4
+/// independent places per batch of 16 keep the batches varied. ACT trains on independent
+/// windows (it has nothing to share).
+pub const MEMORY_WINDOW_GROUP: usize = 4;
+
+/// Training windows per second of the `cpu` preset on this 2-core machine (`mact train --json`,
+/// 64 px, batch 16, shared frames, groups of [`MEMORY_WINDOW_GROUP`] for T > 1), measured
+/// 2026-12-15; in between and beyond the measured T, interpolated linearly in the cost per
+/// window. Fixing budgets with these (rather than minutes) makes every rerun train the same.
+pub fn measured_rate(t: usize, k: usize, depth: bool) -> f64 {
+    // (T, windows/s) without depth, K = 5.
+    const RATES: [(usize, f64); 4] = [(1, 62.0), (5, 27.0), (15, 13.0), (30, 7.1)];
+    let cost = |t: usize| -> f64 {
+        let i = RATES.iter().position(|&(rt, _)| rt >= t).unwrap_or(RATES.len() - 1).max(1);
+        let ((t0, r0), (t1, r1)) = (RATES[i - 1], RATES[i]);
+        let f = (t as f64 - t0 as f64) / (t1 - t0) as f64;
+        (1.0 / r0) + f * (1.0 / r1 - 1.0 / r0)
+    };
+    // Depth: measured 6.6 windows/s at T = 15 (x1.97 the cost); K = 30: 5.9 at T = 15 with
+    // depth (x1.12); ACT with K = 20: 49 (x1.27).
+    let mut seconds = cost(t);
+    if depth {
+        seconds *= 13.0 / 6.6;
+    }
+    if k > 5 {
+        seconds *= if t == 1 { 62.0 / 49.0 } else { 6.6 / 5.9 };
+    }
+    1.0 / seconds
+}
+
+/// Optimizer steps that take `minutes` of this machine for a `cpu`-preset network.
+pub fn budget_steps(preset: Preset, minutes: f64, t: usize, k: usize, depth: bool) -> u64 {
+    let windows = minutes * 60.0 * measured_rate(t, k, depth);
+    ((windows / preset.batch_size() as f64).round() as u64).max(1)
 }
 
 /// Where a reproduction keeps its parts.
@@ -312,10 +341,10 @@ pub fn reproduce(
         collect_column(plan, layout, c, &servers[0]).map_err(|e| stage_error(&name)(&e))?;
         times.add(&layout.times(), &name, start.elapsed().as_secs_f64());
         for r in &rows {
-            if let Actor::Net { t, depth, te: false, .. } = r.actor {
+            if let Actor::Net { t, k, depth, te: false, .. } = r.actor {
                 let run_key = r.run_key().expect("a network row");
                 let name = format!("train {run_key}-{}", c.key);
-                let steps = budget_steps(plan.preset, plan.budget_minutes, t, depth);
+                let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
                 let start = Instant::now();
                 train_row(plan, layout, r, c, steps, device).map_err(|e| stage_error(&name)(&e))?;
@@ -460,7 +489,10 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
          Scores (coverage minus penalty, 0-100) on {} held-out seeds ({}..{}), mean ± half the 95% \
          confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
          episodes per setting (seeds 0..{}), {} px wrist images. Every network trained for the same \
-         compute, {} minutes of 2 CPU cores, fixed as a step count (below).\n\n",
+         compute, {} minutes of 2 CPU cores, fixed as a step count from measured rates (below); \
+         networks with memory train on groups of {MEMORY_WINDOW_GROUP} consecutive windows that share their frames, \
+         ACT on independent windows. FA: first action of the newest chunk; TE: temporal ensemble, \
+         alpha {}.\n\n",
         format!("{:?}", plan.preset).to_lowercase(),
         if plan.rows.len() < ROWS.len() { ", quick subset" } else { "" },
         plan.eval_episodes,
@@ -470,6 +502,7 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         plan.demonstrations - 1,
         plan.image_size,
         plan.budget_minutes,
+        plan.te_alpha,
     );
     out += "| Methods | T | K | Depth | TE |";
     for c in &columns {
@@ -510,8 +543,8 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         for r in plan.rows().filter(|r| matches!(r.actor, Actor::Net { te: false, .. })) {
             let key = r.run_key().expect("network row");
             let run = RunDir(layout.run(&key, c));
-            let Actor::Net { t, depth, .. } = r.actor else { continue };
-            let steps = budget_steps(plan.preset, plan.budget_minutes, t, depth);
+            let Actor::Net { t, k, depth, .. } = r.actor else { continue };
+            let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
             let done = run.state().map_or(0, |s| s.step);
             let (l1, val) = last_losses(&run);
             // The run's own clock: it counts every resumed session, also interrupted ones.
@@ -540,10 +573,10 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
             let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
             out += &format!(
-                "mact train --preset {} --T {t} --K {k}{} --max-steps {} --data {} --out {}\n",
+                "mact train --preset {} --T {t} --K {k}{} --window-group {MEMORY_WINDOW_GROUP} --max-steps {} --data {} --out {}\n",
                 format!("{:?}", plan.preset).to_lowercase(),
                 if depth { " --depth" } else { "" },
-                budget_steps(plan.preset, plan.budget_minutes, t, depth),
+                budget_steps(plan.preset, plan.budget_minutes, t, k, depth),
                 layout.data(c).display(),
                 layout.run(&r.run_key().expect("network row"), c).display()
             );
@@ -639,4 +672,21 @@ fn cpu_model() -> String {
                 .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
         })
         .unwrap_or_else(|| "unknown CPU".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn budgets_follow_the_measured_rates() {
+        assert!((measured_rate(15, 5, false) - 13.0).abs() < 1e-9);
+        assert!((measured_rate(15, 5, true) - 6.6).abs() < 1e-9);
+        assert!((measured_rate(15, 30, true) - 5.9).abs() < 1e-9);
+        let rates: Vec<f64> = (1..=40).map(|t| measured_rate(t, 5, false)).collect();
+        assert!(rates.windows(2).all(|w| w[1] < w[0]), "longer memories cost more: {rates:?}");
+        // 10 minutes: ACT 62 windows/s -> 37200 windows -> 2325 steps of 16.
+        assert_eq!(budget_steps(Preset::Cpu, 10.0, 1, 5, false), 2325);
+        assert_eq!(budget_steps(Preset::Cpu, 1e-6, 30, 30, true), 1, "at least one step");
+    }
 }

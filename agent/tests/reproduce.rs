@@ -26,7 +26,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
     let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
     let steps = run.state().unwrap().step;
-    assert_eq!(steps, mact::reproduce::budget_steps(Preset::Cpu, 0.02, 1, false));
+    assert_eq!(steps, mact::reproduce::budget_steps(Preset::Cpu, 0.02, 1, 5, false));
     let report = root.join("eval/act_t1_k5-raster_1/report.json");
     let modified = std::fs::metadata(&report).unwrap().modified().unwrap();
     assert!(root.join("eval/script-raster_1/pictures/episode_000_wrist.gif").exists());
