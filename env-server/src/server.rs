@@ -65,7 +65,7 @@ pub async fn serve(
         match &token {
             None => Ok(request),
             Some(expected) => match request.metadata().get("authorization") {
-                Some(v) if v.as_bytes() == expected.as_bytes() => Ok(request),
+                Some(v) if constant_time_eq(v.as_bytes(), expected.as_bytes()) => Ok(request),
                 Some(_) => Err(Status::unauthenticated("wrong bearer token")),
                 None => Err(Status::unauthenticated("missing `authorization: Bearer <token>` metadata")),
             },
@@ -78,10 +78,15 @@ pub async fn serve(
 
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_serving::<TissueScanServer<TissueScanService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(tissuescan_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Reflection in both versions: grpcio's Python client, older grpcurl and GUI clients speak
+    // only v1alpha.
+    let reflection_builder = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(tissuescan_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_builder().build_v1()?;
+    let reflection_v1alpha = reflection_builder().build_v1alpha()?;
 
     let reaper = {
         let sessions = sessions.clone();
@@ -123,6 +128,7 @@ pub async fn serve(
     let serving = builder
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(service)
         .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal);
     let grace = async {
@@ -141,11 +147,36 @@ pub async fn serve(
     Ok(result?)
 }
 
+/// Compares two byte strings in time that depends only on their lengths, not on where they
+/// first differ (a token check must not tell an attacker how much of a guess was right).
+pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    let mut diff = a.len() ^ b.len();
+    for i in 0..a.len().max(b.len()) {
+        diff |= usize::from(a.get(i).copied().unwrap_or(0) ^ b.get(i).copied().unwrap_or(0xff));
+    }
+    std::hint::black_box(diff) == 0
+}
+
 /// Resolves on SIGINT or SIGTERM.
 pub async fn termination_signal() {
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::constant_time_eq;
+
+    #[test]
+    fn token_comparison_is_exact() {
+        assert!(constant_time_eq(b"Bearer s3cret", b"Bearer s3cret"));
+        assert!(!constant_time_eq(b"Bearer s3cret", b"Bearer s3creT"));
+        assert!(!constant_time_eq(b"Bearer s3cret", b"Bearer s3cret!"));
+        assert!(!constant_time_eq(b"", b"x") && constant_time_eq(b"", b""));
+        // A prefix padded with what the missing bytes are compared against still differs.
+        assert!(!constant_time_eq(b"ab", &[b'a', b'b', 0xff]));
     }
 }

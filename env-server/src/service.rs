@@ -8,7 +8,6 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tissue_scan_core::rng::Rng;
 use tissue_scan_core::{EnvError, EnvSpec, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
 use tissuescan_proto::convert;
 use tissuescan_proto::v1 as pb;
@@ -142,9 +141,9 @@ impl Sessions {
                 .await
                 .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
                 .map_err(convert::status)?;
-        // Unguessable ids: a counter mixed with the clock through SplitMix64.
-        let salt = Rng::new(n ^ self.started.elapsed().as_nanos() as u64).next_u64();
-        let env_id = format!("env-{n}-{salt:016x}");
+        // Unguessable ids: 128 bits from the OS random source; the counter keeps them readable.
+        let env_id =
+            format!("env-{n}-{}", random_hex128().map_err(|e| Status::internal(format!("no randomness: {e}")))?);
         let spec = convert::pb_spec(&env_id, &EnvSpec::new(env.config(), &env.workspace()));
         let slot = Slot { env: Mutex::new(env), spec: spec.clone(), last_used: AtomicU64::new(self.now_ms()) };
         let mut table = self.table();
@@ -239,6 +238,14 @@ impl Sessions {
             Request::ListTissues(r) => Response::ListTissues(self.list_tissues(r)),
         })
     }
+}
+
+/// 128 bits from the OS random source (`/dev/urandom`), as 32 hex digits.
+fn random_hex128() -> std::io::Result<String> {
+    use std::io::Read;
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
 fn too_many(max: usize) -> Status {

@@ -5,6 +5,7 @@ import pathlib
 import subprocess
 import sys
 import tempfile
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +27,11 @@ def server_processes() -> int:
 @pytest.mark.parametrize("task", ["contour", "raster"])
 def test_check_env_passes(task):
     env = gym.make("TissueScan-v0", task=task, render_mode="rgb_array", **SMALL)
-    check_env(env.unwrapped, skip_render_check=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=False)
+    # Tight bounds: depth is 0 or within the sensor's 7-30 cm, not [0, inf).
+    assert not [w for w in caught if "infinity" in str(w.message)], [str(w.message) for w in caught]
     frame = env.unwrapped.render()
     assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
     env.close()
@@ -38,7 +43,7 @@ def test_both_ids_make_the_env_with_spaces_from_the_spec():
         assert env.spec.max_episode_steps == 150
         space = env.observation_space
         assert space["rgb"].shape == (48, 48, 3) and space["rgb"].dtype == np.uint8
-        assert space["depth"].shape == (48, 48, 1) and space["depth"].high.max() == np.inf
+        assert space["depth"].shape == (48, 48, 1) and space["depth"].high.max() == np.float32(0.3)
         assert space["position"].shape == (3,) and env.action_space.shape == (3,)
         obs, info = env.reset(seed=3)
         assert space.contains(obs)

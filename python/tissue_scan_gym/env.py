@@ -109,7 +109,7 @@ class TissueScanEnv(gymnasium.Env):
     box, and reports it in ``info["clamped"]``.
 
     ## Observation Space
-    ``Dict(rgb=Box(0, 255, (H, W, 3), uint8), depth=Box(0, inf, (H, W, 1), float32),
+    ``Dict(rgb=Box(0, 255, (H, W, 3), uint8), depth=Box(0, 0.3, (H, W, 1), float32),
     position=Box(low, high, (3,), float32))``: the wrist camera image, its depth along the
     optical axis in metres (0 where invalid, valid 7-30 cm like a RealSense D405), and the tip
     position. ``depth`` is absent with ``depth=False``. Spaces are built from the server's spec.

@@ -224,28 +224,35 @@ fn health_and_reflection_answer_stock_clients() {
                 .into_inner();
             assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32, "{service:?}");
         }
-        use tonic_reflection::pb::v1::{
-            ServerReflectionRequest, server_reflection_client::ServerReflectionClient,
-            server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
-        };
-        let mut reflection = ServerReflectionClient::new(channel);
-        let request = ServerReflectionRequest {
-            host: String::new(),
-            message_request: Some(MessageRequest::ListServices(String::new())),
-        };
-        let mut responses =
-            reflection.server_reflection_info(tokio_stream::iter([request])).await.unwrap().into_inner();
-        let Some(MessageResponse::ListServicesResponse(list)) =
-            responses.message().await.unwrap().unwrap().message_response
-        else {
-            panic!("no service list")
-        };
-        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
-        assert!(
-            names.contains(&"tissuescan.v1.TissueScan".to_string())
-                && names.contains(&"grpc.health.v1.Health".to_string()),
-            "{names:?}"
-        );
+        // Both reflection versions list the services (v1alpha: grpcio's client, older grpcurl).
+        macro_rules! list_services {
+            ($version:ident) => {{
+                use tonic_reflection::pb::$version::{
+                    ServerReflectionRequest, server_reflection_client::ServerReflectionClient,
+                    server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+                };
+                let mut reflection = ServerReflectionClient::new(channel.clone());
+                let request = ServerReflectionRequest {
+                    host: String::new(),
+                    message_request: Some(MessageRequest::ListServices(String::new())),
+                };
+                let mut responses =
+                    reflection.server_reflection_info(tokio_stream::iter([request])).await.unwrap().into_inner();
+                let Some(MessageResponse::ListServicesResponse(list)) =
+                    responses.message().await.unwrap().unwrap().message_response
+                else {
+                    panic!("no service list ({})", stringify!($version))
+                };
+                list.service.into_iter().map(|s| s.name).collect::<Vec<String>>()
+            }};
+        }
+        for names in [list_services!(v1), list_services!(v1alpha)] {
+            assert!(
+                names.contains(&"tissuescan.v1.TissueScan".to_string())
+                    && names.contains(&"grpc.health.v1.Health".to_string()),
+                "{names:?}"
+            );
+        }
     });
 }
 

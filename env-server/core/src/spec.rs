@@ -81,7 +81,8 @@ impl EnvSpec {
                 Dtype::Float32,
                 &[n, n, 1],
                 vec![0.0],
-                vec![f64::INFINITY],
+                // 0 or within the sensor's range: the tightest true bound.
+                vec![f64::from(crate::camera::DEPTH_RANGE.1)],
                 about,
             ));
         }
