@@ -20,7 +20,11 @@ spec:
       containers:
         - name: server
           image: ghcr.io/tissuescan/tissuescan:latest
-          args: ["tissue-scan", "serve", "--addr", "0.0.0.0:50051", "--log-format", "json"]
+          # --insecure: plaintext without tokens, acceptable only where the pod network is
+          # private to the job (see docs/security.md). For a cluster shared between people, mount
+          # a token file and TLS from Secrets instead: --token-file /secrets/tokens
+          # --tls-cert /secrets/tls.crt --tls-key /secrets/tls.key (and drop --insecure).
+          args: ["tissue-scan", "serve", "--addr", "0.0.0.0:50051", "--insecure", "--log-format", "json"]
           env:
             - name: TISSUE_SCAN_MAX_SESSIONS
               value: "16"

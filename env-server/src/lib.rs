@@ -3,10 +3,12 @@
 //!
 //! The generated protobuf types stop at `tissuescan_proto::convert`; [`service`] holds the
 //! sessions (one `TissueScanEnv` each), one typed method per RPC, and maps every domain error to
-//! one status code; [`logging`] sets up `tracing` for the binary. The Rust client is the
+//! one status code; [`auth`] maps bearer tokens to tenants; [`logging`] sets up `tracing` for
+//! the binary. The Rust client is the
 //! `tissue-scan-client` crate, which never depends on this one.
 #![warn(missing_docs)]
 
+pub mod auth;
 pub mod logging;
 pub mod server;
 pub mod service;

@@ -1,6 +1,7 @@
 //! Running the service: TCP (optionally TLS) on an address, bearer-token check, message size
 //! limits, health and reflection, idle-session reaping and graceful shutdown.
 
+use crate::auth::Tokens;
 use crate::service::{ServiceOptions, Sessions, TissueScanService};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -28,8 +29,10 @@ pub struct ServerConfig {
     pub backend: Option<String>,
     /// PEM certificate chain and private key: serve TLS.
     pub tls: Option<(PathBuf, PathBuf)>,
-    /// Required bearer token (`authorization: Bearer TOKEN`) for the TissueScan service.
-    pub token: Option<String>,
+    /// Bearer tokens and their tenants (`--token`, `--token-file`); none: no authentication.
+    pub tokens: Arc<Tokens>,
+    /// Allow a non-loopback address without TLS and tokens.
+    pub insecure: bool,
 }
 
 impl ServerConfig {
@@ -38,10 +41,16 @@ impl ServerConfig {
     pub fn loopback(max_sessions: usize) -> Self {
         ServerConfig {
             address: SocketAddr::from(([127, 0, 0, 1], 0)),
-            service: ServiceOptions { max_sessions, idle_timeout: Duration::from_secs(24 * 3600), panic_on_seed: None },
+            service: ServiceOptions {
+                max_sessions,
+                max_sessions_per_tenant: None,
+                idle_timeout: Duration::from_secs(24 * 3600),
+                panic_on_seed: None,
+            },
             backend: None,
             tls: None,
-            token: None,
+            tokens: Arc::new(Tokens::none()),
+            insecure: false,
         }
     }
 }
@@ -54,22 +63,26 @@ pub async fn serve(
     shutdown: impl std::future::Future<Output = ()> + Send,
     on_bound: impl FnOnce(SocketAddr),
 ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    if !config.address.ip().is_loopback() && (config.tls.is_none() || config.tokens.is_empty()) && !config.insecure {
+        return Err(format!(
+            "refusing to serve {} without TLS and a token: anyone who can reach it could run and read every \
+             session. Give --tls-cert/--tls-key and --token or --token-file, bind a loopback address, or pass \
+             --insecure on a network you trust",
+            config.address
+        )
+        .into());
+    }
     let library = Arc::new(TissueLibrary::load_default()?);
     let gpus = GpuContext::per_core(&library, config.backend.as_deref())?;
     let adapter = gpus[0].adapter();
     info!(adapter = %adapter.name, backend = ?adapter.backend, devices = gpus.len(), "renderer ready");
     let sessions = Sessions::new(library, gpus, config.service.clone());
 
-    let token = config.token.clone().map(|t| format!("Bearer {t}"));
-    let check_token = move |request: Request<()>| -> Result<Request<()>, Status> {
-        match &token {
-            None => Ok(request),
-            Some(expected) => match request.metadata().get("authorization") {
-                Some(v) if constant_time_eq(v.as_bytes(), expected.as_bytes()) => Ok(request),
-                Some(_) => Err(Status::unauthenticated("wrong bearer token")),
-                None => Err(Status::unauthenticated("missing `authorization: Bearer <token>` metadata")),
-            },
-        }
+    let tokens = config.tokens.clone();
+    let check_token = move |mut request: Request<()>| -> Result<Request<()>, Status> {
+        let tenant = tokens.check(request.metadata().get("authorization").map(|v| v.as_bytes()))?;
+        request.extensions_mut().insert(tenant);
+        Ok(request)
     };
     let service = TissueScanServer::new(TissueScanService::new(sessions.clone()))
         .max_decoding_message_size(MAX_REQUEST_BYTES)
@@ -88,6 +101,18 @@ pub async fn serve(
     let reflection = reflection_builder().build_v1()?;
     let reflection_v1alpha = reflection_builder().build_v1alpha()?;
 
+    if config.tokens.has_file() {
+        let tokens = config.tokens.clone();
+        let mut hangup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup())?;
+        tokio::spawn(async move {
+            while hangup.recv().await.is_some() {
+                match tokens.reload() {
+                    Ok(tenants) => info!(tenants, "token file reloaded"),
+                    Err(e) => warn!(error = %e, "token file not reloaded; the tenants loaded before stay"),
+                }
+            }
+        });
+    }
     let reaper = {
         let sessions = sessions.clone();
         let period = (config.service.idle_timeout / 4).clamp(Duration::from_millis(100), Duration::from_secs(10));
@@ -95,9 +120,8 @@ pub async fn serve(
             let mut tick = tokio::time::interval(period);
             loop {
                 tick.tick().await;
-                let closed = sessions.reap_idle();
-                if closed > 0 {
-                    info!(closed, "closed idle sessions");
+                for (tenant, closed) in sessions.reap_idle() {
+                    info!(%tenant, closed, "closed idle sessions");
                 }
             }
         })
@@ -147,36 +171,11 @@ pub async fn serve(
     Ok(result?)
 }
 
-/// Compares two byte strings in time that depends only on their lengths, not on where they
-/// first differ (a token check must not tell an attacker how much of a guess was right).
-pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    let mut diff = a.len() ^ b.len();
-    for i in 0..a.len().max(b.len()) {
-        diff |= usize::from(a.get(i).copied().unwrap_or(0) ^ b.get(i).copied().unwrap_or(0xff));
-    }
-    std::hint::black_box(diff) == 0
-}
-
 /// Resolves on SIGINT or SIGTERM.
 pub async fn termination_signal() {
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::constant_time_eq;
-
-    #[test]
-    fn token_comparison_is_exact() {
-        assert!(constant_time_eq(b"Bearer s3cret", b"Bearer s3cret"));
-        assert!(!constant_time_eq(b"Bearer s3cret", b"Bearer s3creT"));
-        assert!(!constant_time_eq(b"Bearer s3cret", b"Bearer s3cret!"));
-        assert!(!constant_time_eq(b"", b"x") && constant_time_eq(b"", b""));
-        // A prefix padded with what the missing bytes are compared against still differs.
-        assert!(!constant_time_eq(b"ab", &[b'a', b'b', 0xff]));
     }
 }

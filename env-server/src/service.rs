@@ -4,6 +4,7 @@
 //! [`Sessions`] has one typed method per RPC; the unary RPCs call them directly and the `Session`
 //! stream maps each request onto them ([`Sessions::dispatch`]).
 
+use crate::auth::Tenant;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -22,6 +23,8 @@ use tracing::{debug, warn};
 pub struct ServiceOptions {
     /// Most environments alive at once.
     pub max_sessions: usize,
+    /// Most environments one tenant may have alive at once (`None`: only `max_sessions`).
+    pub max_sessions_per_tenant: Option<usize>,
     /// Sessions unused this long are closed.
     pub idle_timeout: Duration,
     /// Test hook: a reset with this seed panics inside the session (proves isolation).
@@ -29,6 +32,8 @@ pub struct ServiceOptions {
 }
 
 struct Slot {
+    /// The tenant that created it: the only one that sees it.
+    owner: Tenant,
     env: Mutex<TissueScanEnv>,
     spec: pb::EnvSpec,
     /// Milliseconds since the service started, at the last request.
@@ -77,25 +82,31 @@ impl Sessions {
         self.len() == 0
     }
 
-    fn slot(&self, env_id: &str) -> Result<Arc<Slot>, Status> {
-        let slot =
-            self.table().get(env_id).cloned().ok_or_else(|| Status::not_found(format!("unknown env_id {env_id:?}")))?;
+    /// The session `env_id` of `tenant`; another tenant's session is as unknown as a missing one.
+    fn slot(&self, env_id: &str, tenant: &Tenant) -> Result<Arc<Slot>, Status> {
+        let slot = self.table().get(env_id).filter(|s| s.owner == *tenant).cloned().ok_or_else(|| unknown(env_id))?;
         slot.last_used.store(self.now_ms(), Ordering::Relaxed);
         Ok(slot)
     }
 
-    fn remove(&self, env_id: &str) -> bool {
-        self.table().remove(env_id).is_some()
+    fn remove(&self, env_id: &str, tenant: &Tenant) -> bool {
+        let mut table = self.table();
+        if table.get(env_id).is_some_and(|s| s.owner == *tenant) { table.remove(env_id).is_some() } else { false }
     }
 
-    /// Closes sessions idle for longer than the timeout; returns how many.
-    pub fn reap_idle(&self) -> usize {
+    /// Closes sessions idle for longer than the timeout; returns how many per tenant.
+    pub fn reap_idle(&self) -> Vec<(Tenant, usize)> {
         let limit = self.options.idle_timeout.as_millis() as u64;
         let now = self.now_ms();
-        let mut table = self.table();
-        let before = table.len();
-        table.retain(|_, s| now.saturating_sub(s.last_used.load(Ordering::Relaxed)) <= limit);
-        before - table.len()
+        let mut closed: HashMap<Tenant, usize> = HashMap::new();
+        self.table().retain(|_, s| {
+            let keep = now.saturating_sub(s.last_used.load(Ordering::Relaxed)) <= limit;
+            if !keep {
+                *closed.entry(s.owner.clone()).or_default() += 1;
+            }
+            keep
+        });
+        closed.into_iter().collect()
     }
 
     /// Runs `f` on the session's environment. A panic inside closes that session and answers
@@ -103,9 +114,10 @@ impl Sessions {
     async fn with_env<T: Send + 'static>(
         self: &Arc<Self>,
         env_id: &str,
+        tenant: &Tenant,
         f: impl FnOnce(&mut TissueScanEnv) -> Result<T, EnvError> + Send + 'static,
     ) -> Result<T, Status> {
-        let slot = self.slot(env_id)?;
+        let slot = self.slot(env_id, tenant)?;
         // Run in place on this worker (no hand-off to another thread: a step is a few ms and
         // hand-offs showed up in the wire overhead); tokio moves the worker's other tasks away.
         let run = || {
@@ -116,24 +128,26 @@ impl Sessions {
         match tokio::task::block_in_place(run) {
             Ok(result) => result.map_err(convert::status),
             Err(panic) => {
-                self.remove(env_id);
+                self.remove(env_id, tenant);
                 let what = panic
                     .downcast_ref::<&str>()
                     .map(|s| s.to_string())
                     .or_else(|| panic.downcast_ref::<String>().cloned())
                     .unwrap_or_default();
-                warn!(env_id, panic = what, "session failed and was closed");
+                warn!(%tenant, env_id, panic = what, "session failed and was closed");
                 Err(Status::internal(format!("session {env_id} failed and was closed: {what}")))
             }
         }
     }
 
     /// `CreateEnv`: a new session, if the table has room.
-    pub async fn create_env(self: &Arc<Self>, req: pb::CreateEnvRequest) -> Result<pb::CreateEnvResponse, Status> {
+    pub async fn create_env(
+        self: &Arc<Self>,
+        req: pb::CreateEnvRequest,
+        tenant: &Tenant,
+    ) -> Result<pb::CreateEnvResponse, Status> {
         let config = convert::env_config(&req.config.unwrap_or_default())?;
-        if self.len() >= self.options.max_sessions {
-            return Err(too_many(self.options.max_sessions));
-        }
+        self.check_room(tenant)?;
         let n = self.next_id.fetch_add(1, Ordering::Relaxed);
         let (library, gpu) = (self.library.clone(), self.gpus[n as usize % self.gpus.len()].clone());
         let env =
@@ -145,22 +159,25 @@ impl Sessions {
         let env_id =
             format!("env-{n}-{}", random_hex128().map_err(|e| Status::internal(format!("no randomness: {e}")))?);
         let spec = convert::pb_spec(&env_id, &EnvSpec::new(env.config(), &env.workspace()));
-        let slot = Slot { env: Mutex::new(env), spec: spec.clone(), last_used: AtomicU64::new(self.now_ms()) };
+        let slot = Slot {
+            owner: tenant.clone(),
+            env: Mutex::new(env),
+            spec: spec.clone(),
+            last_used: AtomicU64::new(self.now_ms()),
+        };
         let mut table = self.table();
-        if table.len() >= self.options.max_sessions {
-            return Err(too_many(self.options.max_sessions));
-        }
+        room(&table, &self.options, tenant)?;
         table.insert(env_id.clone(), Arc::new(slot));
-        debug!(env_id, "session created");
+        debug!(%tenant, env_id, "session created");
         Ok(pb::CreateEnvResponse { env_id, spec: Some(spec) })
     }
 
     /// `Reset`: starts an episode.
-    pub async fn reset(self: &Arc<Self>, r: pb::ResetRequest) -> Result<pb::ResetResponse, Status> {
+    pub async fn reset(self: &Arc<Self>, r: pb::ResetRequest, tenant: &Tenant) -> Result<pb::ResetResponse, Status> {
         let tissue = convert::reset_tissue(r.options.as_ref())?;
         let panic_seed = self.options.panic_on_seed;
         let (observation, info, seed) = self
-            .with_env(&r.env_id, move |env| {
+            .with_env(&r.env_id, tenant, move |env| {
                 if r.seed.is_some() && r.seed == panic_seed {
                     panic!("injected failure (--panic-on-seed)");
                 }
@@ -175,9 +192,10 @@ impl Sessions {
     }
 
     /// `Step`: one step towards the action.
-    pub async fn step(self: &Arc<Self>, r: pb::StepRequest) -> Result<pb::StepResponse, Status> {
+    pub async fn step(self: &Arc<Self>, r: pb::StepRequest, tenant: &Tenant) -> Result<pb::StepResponse, Status> {
         let action = convert::action(r.action.as_ref())?;
-        let (result, seed) = self.with_env(&r.env_id, move |env| Ok((env.step(&action)?, env.episode_seed()?))).await?;
+        let (result, seed) =
+            self.with_env(&r.env_id, tenant, move |env| Ok((env.step(&action)?, env.episode_seed()?))).await?;
         Ok(convert::pb_step(result, seed))
     }
 
@@ -185,27 +203,29 @@ impl Sessions {
     pub async fn expert_action(
         self: &Arc<Self>,
         r: pb::ExpertActionRequest,
+        tenant: &Tenant,
     ) -> Result<pb::ExpertActionResponse, Status> {
-        let action = self.with_env(&r.env_id, |env| env.expert_action()).await?;
+        let action = self.with_env(&r.env_id, tenant, |env| env.expert_action()).await?;
         Ok(pb::ExpertActionResponse { action: Some(convert::f32_tensor(&[3], &action)) })
     }
 
     /// `Render`: the overview image.
-    pub async fn render(self: &Arc<Self>, r: pb::RenderRequest) -> Result<pb::RenderResponse, Status> {
-        let image = self.with_env(&r.env_id, |env| env.render_overview()).await?;
+    pub async fn render(self: &Arc<Self>, r: pb::RenderRequest, tenant: &Tenant) -> Result<pb::RenderResponse, Status> {
+        let image = self.with_env(&r.env_id, tenant, |env| env.render_overview()).await?;
         Ok(pb::RenderResponse { image: Some(convert::pb_image(image)) })
     }
 
     /// `GetSpec`: the spec the environment was created with.
-    pub fn get_spec(&self, r: pb::GetSpecRequest) -> Result<pb::EnvSpec, Status> {
-        Ok(self.slot(&r.env_id)?.spec.clone())
+    pub fn get_spec(&self, r: pb::GetSpecRequest, tenant: &Tenant) -> Result<pb::EnvSpec, Status> {
+        Ok(self.slot(&r.env_id, tenant)?.spec.clone())
     }
 
     /// `CloseEnv`: ends the session.
-    pub fn close_env(&self, r: pb::CloseEnvRequest) -> Result<pb::CloseEnvResponse, Status> {
-        if !self.remove(&r.env_id) {
-            return Err(Status::not_found(format!("unknown env_id {:?}", r.env_id)));
+    pub fn close_env(&self, r: pb::CloseEnvRequest, tenant: &Tenant) -> Result<pb::CloseEnvResponse, Status> {
+        if !self.remove(&r.env_id, tenant) {
+            return Err(unknown(&r.env_id));
         }
+        debug!(%tenant, env_id = r.env_id, "session closed");
         Ok(pb::CloseEnvResponse {})
     }
 
@@ -226,15 +246,15 @@ impl Sessions {
     }
 
     /// The stream's dispatcher: each request of a `Session` onto its typed method above.
-    pub async fn dispatch(self: &Arc<Self>, request: Request) -> Result<Response, Status> {
+    pub async fn dispatch(self: &Arc<Self>, request: Request, tenant: &Tenant) -> Result<Response, Status> {
         Ok(match request {
-            Request::CreateEnv(r) => Response::CreateEnv(self.create_env(r).await?),
-            Request::Reset(r) => Response::Reset(self.reset(r).await?),
-            Request::Step(r) => Response::Step(self.step(r).await?),
-            Request::ExpertAction(r) => Response::ExpertAction(self.expert_action(r).await?),
-            Request::Render(r) => Response::Render(self.render(r).await?),
-            Request::GetSpec(r) => Response::GetSpec(self.get_spec(r)?),
-            Request::CloseEnv(r) => Response::CloseEnv(self.close_env(r)?),
+            Request::CreateEnv(r) => Response::CreateEnv(self.create_env(r, tenant).await?),
+            Request::Reset(r) => Response::Reset(self.reset(r, tenant).await?),
+            Request::Step(r) => Response::Step(self.step(r, tenant).await?),
+            Request::ExpertAction(r) => Response::ExpertAction(self.expert_action(r, tenant).await?),
+            Request::Render(r) => Response::Render(self.render(r, tenant).await?),
+            Request::GetSpec(r) => Response::GetSpec(self.get_spec(r, tenant)?),
+            Request::CloseEnv(r) => Response::CloseEnv(self.close_env(r, tenant)?),
             Request::ListTissues(r) => Response::ListTissues(self.list_tissues(r)),
         })
     }
@@ -248,8 +268,32 @@ fn random_hex128() -> std::io::Result<String> {
     Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
-fn too_many(max: usize) -> Status {
-    Status::resource_exhausted(format!("{max} sessions are open, the server's maximum"))
+impl Sessions {
+    fn check_room(&self, tenant: &Tenant) -> Result<(), Status> {
+        room(&self.table(), &self.options, tenant)
+    }
+}
+
+/// Whether the table has room for one more session of `tenant`.
+fn room(table: &HashMap<String, Arc<Slot>>, options: &ServiceOptions, tenant: &Tenant) -> Result<(), Status> {
+    if table.len() >= options.max_sessions {
+        return Err(Status::resource_exhausted(format!(
+            "{} sessions are open, the server's maximum",
+            options.max_sessions
+        )));
+    }
+    if let Some(quota) = options.max_sessions_per_tenant
+        && table.values().filter(|s| s.owner == *tenant).count() >= quota
+    {
+        return Err(Status::resource_exhausted(format!(
+            "tenant {tenant} has {quota} sessions open, its maximum (--max-sessions-per-tenant)"
+        )));
+    }
+    Ok(())
+}
+
+fn unknown(env_id: &str) -> Status {
+    Status::not_found(format!("unknown env_id {env_id:?}"))
 }
 
 /// The tonic service over [`Sessions`].
@@ -267,38 +311,50 @@ impl TissueScanService {
 
 type Answer<T> = Result<tonic::Response<T>, Status>;
 
+/// The tenant the token interceptor found (anonymous where the server has no tokens).
+fn tenant_of<T>(request: &tonic::Request<T>) -> Tenant {
+    request.extensions().get::<Tenant>().cloned().unwrap_or_default()
+}
+
 // Each unary RPC is its typed method of `Sessions`.
 #[tonic::async_trait]
 impl pb::tissue_scan_server::TissueScan for TissueScanService {
     async fn create_env(&self, request: tonic::Request<pb::CreateEnvRequest>) -> Answer<pb::CreateEnvResponse> {
-        self.sessions.create_env(request.into_inner()).await.map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.create_env(request.into_inner(), &tenant).await.map(tonic::Response::new)
     }
 
     async fn reset(&self, request: tonic::Request<pb::ResetRequest>) -> Answer<pb::ResetResponse> {
-        self.sessions.reset(request.into_inner()).await.map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.reset(request.into_inner(), &tenant).await.map(tonic::Response::new)
     }
 
     async fn step(&self, request: tonic::Request<pb::StepRequest>) -> Answer<pb::StepResponse> {
-        self.sessions.step(request.into_inner()).await.map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.step(request.into_inner(), &tenant).await.map(tonic::Response::new)
     }
 
     async fn expert_action(
         &self,
         request: tonic::Request<pb::ExpertActionRequest>,
     ) -> Answer<pb::ExpertActionResponse> {
-        self.sessions.expert_action(request.into_inner()).await.map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.expert_action(request.into_inner(), &tenant).await.map(tonic::Response::new)
     }
 
     async fn render(&self, request: tonic::Request<pb::RenderRequest>) -> Answer<pb::RenderResponse> {
-        self.sessions.render(request.into_inner()).await.map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.render(request.into_inner(), &tenant).await.map(tonic::Response::new)
     }
 
     async fn get_spec(&self, request: tonic::Request<pb::GetSpecRequest>) -> Answer<pb::EnvSpec> {
-        self.sessions.get_spec(request.into_inner()).map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.get_spec(request.into_inner(), &tenant).map(tonic::Response::new)
     }
 
     async fn close_env(&self, request: tonic::Request<pb::CloseEnvRequest>) -> Answer<pb::CloseEnvResponse> {
-        self.sessions.close_env(request.into_inner()).map(tonic::Response::new)
+        let tenant = tenant_of(&request);
+        self.sessions.close_env(request.into_inner(), &tenant).map(tonic::Response::new)
     }
 
     async fn list_tissues(&self, request: tonic::Request<pb::ListTissuesRequest>) -> Answer<pb::ListTissuesResponse> {
@@ -312,6 +368,7 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
         &self,
         request: tonic::Request<tonic::Streaming<pb::SessionRequest>>,
     ) -> Answer<Self::SessionStream> {
+        let tenant = tenant_of(&request);
         let mut inbound = request.into_inner();
         let sessions = self.sessions.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -319,7 +376,7 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
             let mut created = Vec::new();
             while let Ok(Some(message)) = inbound.message().await {
                 let response = match message.request {
-                    Some(request) => match sessions.dispatch(request).await {
+                    Some(request) => match sessions.dispatch(request, &tenant).await {
                         Ok(response) => response,
                         Err(s) => Response::Error(pb::Error { code: s.code() as i32, message: s.message().into() }),
                     },
@@ -336,7 +393,7 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
                 }
             }
             for id in created {
-                sessions.remove(&id);
+                sessions.remove(&id, &tenant);
             }
         });
         Ok(tonic::Response::new(ReceiverStream::new(rx)))

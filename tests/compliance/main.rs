@@ -369,3 +369,80 @@ fn sigterm_shuts_down_gracefully() {
         None => panic!("server did not stop on SIGTERM"),
     }
 }
+
+#[test]
+fn tenants_see_only_their_own_sessions_and_keep_to_their_quota() {
+    let dir = std::env::temp_dir().join(format!("tissue-scan-tenants-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("tokens");
+    std::fs::write(&file, "# name token\nalice alice-token-1\nbob bob-token-22\n").unwrap();
+    let mut server = start(&["--token-file", file.to_str().unwrap(), "--max-sessions-per-tenant", "2"]);
+    let as_tenant = |token: &str| {
+        EnvClient::connect(server.address(), ClientOptions { token: Some(token.into()), ..ClientOptions::default() })
+            .unwrap()
+    };
+    let (mut alice, mut bob) = (as_tenant("alice-token-1"), as_tenant("bob-token-22"));
+    let env = alice.create_env(&config("contour", "liver", 32)).unwrap().env_id;
+    alice.reset(&env, Some(1), None).unwrap();
+    // To bob, alice's session does not exist: the same answer as for an id nobody has.
+    let theirs = code(bob.step(&env, [0.0, 0.0, 0.1]));
+    let nobodys = code(bob.step("env-9-00", [0.0, 0.0, 0.1]));
+    assert_eq!((theirs.0, nobodys.0), (Code::NotFound, Code::NotFound));
+    assert_eq!(theirs.1.replace(&env, "ID"), nobodys.1.replace("env-9-00", "ID"));
+    assert_eq!(code(bob.spec(&env)).0, Code::NotFound);
+    assert_eq!(code(bob.close_env(&env)).0, Code::NotFound);
+    alice.step(&env, [0.0, 0.0, 0.1]).unwrap();
+    // Ids: the counter, then 128 random bits.
+    let hex = env.rsplit('-').next().unwrap();
+    assert!(hex.len() == 32 && hex.chars().all(|c| c.is_ascii_hexdigit()), "{env}");
+    // Quota: two sessions per tenant; bob's quota is his own.
+    alice.create_env(&config("contour", "liver", 32)).unwrap();
+    let (c, message) = code(alice.create_env(&config("contour", "liver", 32)));
+    assert!(c == Code::ResourceExhausted && message.contains("alice"), "{c:?} {message}");
+    bob.create_env(&config("contour", "liver", 32)).unwrap();
+    // SIGHUP re-reads the file: bob is gone, carol is in; alice's sessions stay hers.
+    std::fs::write(&file, "alice alice-token-1\ncarol carol-token-333\n").unwrap();
+    unsafe { libc::kill(server.pid() as i32, libc::SIGHUP) };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while code(as_tenant("bob-token-22").list_tissues()).0 != Code::Unauthenticated {
+        assert!(Instant::now() < deadline, "the token file was not reloaded");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    as_tenant("carol-token-333").list_tissues().unwrap();
+    alice.step(&env, [0.0, 0.0, 0.1]).unwrap();
+    // A broken file keeps the tenants loaded before.
+    std::fs::write(&file, "just-a-name\n").unwrap();
+    unsafe { libc::kill(server.pid() as i32, libc::SIGHUP) };
+    std::thread::sleep(Duration::from_millis(300));
+    alice.step(&env, [0.0, 0.0, 0.1]).unwrap();
+    drop(server.wait_exit(Duration::ZERO));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn binding_beyond_loopback_needs_tls_and_a_token_or_insecure() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
+        .args(["serve", "--addr", "0.0.0.0:0", "--log-level", "warn"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--insecure") && err.contains("TLS"), "{err}");
+    // A token alone is not enough either (it would cross the network in clear text).
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
+        .args(["serve", "--addr", "0.0.0.0:0", "--token", "s3cret-token"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let mut insecure = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
+        .args(["serve", "--addr", "0.0.0.0:0", "--insecure", "--log-level", "warn"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(insecure.stdout.take().unwrap()), &mut line).unwrap();
+    let port = line.trim().rsplit(':').next().unwrap().to_string();
+    assert!(line.starts_with("listening on 0.0.0.0:"), "{line}");
+    client(&format!("127.0.0.1:{port}")).list_tissues().unwrap();
+    insecure.kill().unwrap();
+    insecure.wait().unwrap();
+}

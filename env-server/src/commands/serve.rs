@@ -1,7 +1,9 @@
 //! `tissue-scan serve`: the gRPC server.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
+use tissue_scan_server::auth::Tokens;
 use tissue_scan_server::logging::{LogFormat, LogLevel};
 use tissue_scan_server::server::{ServerConfig, serve, termination_signal};
 use tissue_scan_server::service::ServiceOptions;
@@ -35,26 +37,57 @@ pub struct Args {
     /// PEM private key for --tls-cert.
     #[arg(long, env = "TISSUE_SCAN_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
-    /// Require `authorization: Bearer TOKEN` on every TissueScan call.
-    #[arg(long, env = "TISSUE_SCAN_TOKEN", hide_env_values = true)]
+    /// Require `authorization: Bearer TOKEN` on every TissueScan call (one tenant, `default`).
+    #[arg(long, env = "TISSUE_SCAN_TOKEN", hide_env_values = true, conflicts_with = "token_file")]
     token: Option<String>,
+    /// Tenants: one `NAME TOKEN` per line (re-read on SIGHUP); each tenant sees only its own
+    /// sessions.
+    #[arg(long, env = "TISSUE_SCAN_TOKEN_FILE")]
+    token_file: Option<PathBuf>,
+    /// Most sessions one tenant may have open at once (default: only --max-sessions).
+    #[arg(long, env = "TISSUE_SCAN_MAX_SESSIONS_PER_TENANT")]
+    max_sessions_per_tenant: Option<usize>,
+    /// Serve a non-loopback address without TLS and a token (a network you trust).
+    #[arg(long, env = "TISSUE_SCAN_INSECURE")]
+    insecure: bool,
     /// Testing aid: a reset with this seed panics inside its session.
     #[arg(long, hide = true)]
     panic_on_seed: Option<u64>,
 }
 
 pub fn run(args: Args) -> super::Result {
-    let Args { addr, max_sessions, idle_timeout, workers, backend, tls_cert, tls_key, token, panic_on_seed, .. } = args;
+    let Args {
+        addr,
+        max_sessions,
+        idle_timeout,
+        workers,
+        backend,
+        tls_cert,
+        tls_key,
+        token,
+        token_file,
+        max_sessions_per_tenant,
+        insecure,
+        panic_on_seed,
+        ..
+    } = args;
+    let tokens = match (token, token_file) {
+        (Some(token), _) => Tokens::single(&token),
+        (None, Some(path)) => Tokens::from_file(&path)?,
+        (None, None) => Tokens::none(),
+    };
     let config = ServerConfig {
         address: addr,
         service: ServiceOptions {
             max_sessions,
+            max_sessions_per_tenant,
             idle_timeout: Duration::from_secs_f64(idle_timeout.max(0.001)),
             panic_on_seed,
         },
         backend,
         tls: tls_cert.zip(tls_key),
-        token,
+        tokens: Arc::new(tokens),
+        insecure,
     };
     let mut runtime = tokio::runtime::Builder::new_multi_thread();
     if let Some(n) = workers {
