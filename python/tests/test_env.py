@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tissue_scan_gym
-from tissue_scan_gym.env import TissueScanConnectionError, TissueScanEnv, _find_server_binary
+from tissue_scan_gym.env import TissueScanConnectionError, TissueScanEnv, TissueScanError, _find_server_binary
 
 SMALL = dict(image_size=32)
 
@@ -147,3 +147,14 @@ def test_committed_stubs_match_the_proto():
         generate_stubs.generate(pathlib.Path(tmp))
         for name in ["env_pb2.py", "env_pb2_grpc.py"]:
             assert (pathlib.Path(tmp) / name).read_text() == (package / name).read_text(), f"{name} is stale: run python/generate_stubs.py"
+
+
+def test_a_server_killed_mid_episode_is_a_clear_error_naming_it():
+    env = TissueScanEnv(**SMALL)
+    env.reset(seed=4)
+    env.step(env.action_space.sample())
+    env._server.process.kill()
+    env._server.process.wait()
+    with pytest.raises(TissueScanError, match=env.address.replace(".", r"\.")):
+        env.step(env.action_space.sample())
+    env.close()

@@ -194,13 +194,19 @@ impl EnvClient {
         let timeout = self.timeout;
         let EnvClient { runtime, client, stream, address, .. } = self;
         let gone = |what: &str| ClientError::Unreachable { address: address.clone(), reason: what.into() };
+        // tonic reports a lost connection as a status (UNKNOWN "h2 protocol error", UNAVAILABLE);
+        // the server itself never answers with those, so they become `Unreachable`, naming it.
+        let failed = |s: tonic::Status| match s.code() {
+            tonic::Code::Unknown | tonic::Code::Unavailable => gone(s.message()),
+            _ => from_status(s),
+        };
         runtime.block_on(async {
             let call = async {
-                let Some(s) = stream else { return request.unary(client).await.map_err(from_status) };
+                let Some(s) = stream else { return request.unary(client).await.map_err(failed) };
                 let message = pb::SessionRequest { request: Some(request.wrap()) };
                 s.requests.send(message).await.map_err(|_| gone("session stream closed"))?;
                 let answer =
-                    s.responses.message().await.map_err(from_status)?.ok_or_else(|| gone("session stream ended"))?;
+                    s.responses.message().await.map_err(failed)?.ok_or_else(|| gone("session stream ended"))?;
                 match answer.response {
                     Some(Response::Error(e)) => {
                         Err(ClientError::Status { code: Code::from_i32(e.code), message: e.message })
