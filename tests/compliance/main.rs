@@ -512,3 +512,33 @@ fn soak_sessions_churn_without_errors_or_memory_growth() {
     assert!(sessions.load(Ordering::Relaxed) >= 8, "the soak ran");
     assert!(growth < 16.0, "RSS grew {growth:.1} MiB over the second half");
 }
+
+#[test]
+fn the_tenant_is_in_the_session_log_lines() {
+    let dir = std::env::temp_dir().join(format!("tissue-scan-tenant-logs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("tokens");
+    std::fs::write(&file, "alice alice-token-1\n").unwrap();
+    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
+        .args(["serve", "--addr", "127.0.0.1:0", "--log-level", "debug", "--token-file", file.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(server.stdout.take().unwrap()), &mut line).unwrap();
+    let address = line.trim().strip_prefix("listening on ").unwrap().to_string();
+    let mut alice =
+        EnvClient::connect(&address, ClientOptions { token: Some("alice-token-1".into()), ..ClientOptions::default() })
+            .unwrap();
+    let env = alice.create_env(&config("contour", "liver", 32)).unwrap().env_id;
+    alice.close_env(&env).unwrap();
+    drop(alice);
+    unsafe { libc::kill(server.id() as i32, libc::SIGTERM) };
+    let out = server.wait_with_output().unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = log.lines().filter(|l| l.contains(&env)).collect();
+    assert!(lines.len() >= 2, "created and closed: {log}");
+    assert!(lines.iter().all(|l| l.contains("tenant") && l.contains("alice")), "{lines:?}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
