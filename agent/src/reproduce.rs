@@ -396,7 +396,9 @@ fn collect_column(plan: &Plan, layout: &Layout, c: &Column, server: &str) -> Res
 pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
     let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
     let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
-    TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0).with_max_steps(steps)
+    TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
+        .with_max_steps(steps)
+        .with_window_group(if t > 1 { MEMORY_WINDOW_GROUP } else { 1 })
 }
 
 fn train_row(
@@ -536,6 +538,14 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         }
         out += "\n";
         scores.push((r, row_scores));
+    }
+    let cells = scores.iter().map(|(_, s)| s.len()).sum::<usize>();
+    let done = scores.iter().flat_map(|(_, s)| s.iter()).filter(|v| v.is_some()).count();
+    if done < cells {
+        out += &format!(
+            "\n**In progress: {done} of {cells} cells.** `mact reproduce` resumes where it stopped and \
+             rewrites this file after every evaluation.\n"
+        );
     }
     out += &aims(&columns, &scores);
     out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | training wall time |\n|---|---|---:|---:|---:|---:|---:|\n";

@@ -24,6 +24,12 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert!(table.contains("(88.1)") && table.contains("(28.1)"), "the paper's figures beside ours:\n{table}");
     assert!(!table.contains("pending"), "{table}");
     assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
+    // Networks with memory train on groups of consecutive windows, ACT on independent ones.
+    let row = |key: &str| mact::reproduce::ROWS.iter().find(|r| r.key == key).unwrap();
+    let column = &mact::reproduce::COLUMNS[1];
+    let layout = Layout(root.clone());
+    assert_eq!(mact::reproduce::row_config(&plan, &layout, row("mact_t5_k5"), column, 10).window_group, 4);
+    assert_eq!(mact::reproduce::row_config(&plan, &layout, row("act_t1_k5"), column, 10).window_group, 1);
     let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
     let steps = run.state().unwrap().step;
     assert_eq!(steps, mact::reproduce::budget_steps(Preset::Cpu, 0.02, 1, 5, false));
