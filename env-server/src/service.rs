@@ -9,7 +9,9 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tissue_scan_core::{EnvError, EnvSpec, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::{
+    EnvError, EnvSpec, GpuContext, ResetOptions, TISSUE_NAMES, TissueLibrary, TissueScanEnv, VectorEnv, vector,
+};
 use tissuescan_proto::convert;
 use tissuescan_proto::v1 as pb;
 use tissuescan_proto::v1::session_request::Request;
@@ -31,10 +33,18 @@ pub struct ServiceOptions {
     pub panic_on_seed: Option<u64>,
 }
 
+/// What a session holds: one environment, or a vector of them.
+enum Session {
+    Single(Box<TissueScanEnv>),
+    Vector(VectorEnv),
+}
+
 struct Slot {
     /// The tenant that created it: the only one that sees it.
     owner: Tenant,
-    env: Mutex<TissueScanEnv>,
+    env: Mutex<Session>,
+    /// Environments in it (what it counts against the limits).
+    size: usize,
     spec: pb::EnvSpec,
     /// Milliseconds since the service started, at the last request.
     last_used: AtomicU64,
@@ -109,13 +119,48 @@ impl Sessions {
         closed.into_iter().collect()
     }
 
-    /// Runs `f` on the session's environment. A panic inside closes that session and answers
-    /// INTERNAL; the server and other sessions carry on.
+    /// Runs `f` on the session's single environment.
     async fn with_env<T: Send + 'static>(
         self: &Arc<Self>,
         env_id: &str,
         tenant: &Tenant,
         f: impl FnOnce(&mut TissueScanEnv) -> Result<T, EnvError> + Send + 'static,
+    ) -> Result<T, Status> {
+        let id = env_id.to_string();
+        self.with_session(env_id, tenant, move |session| match session {
+            Session::Single(env) => f(env).map_err(convert::status),
+            Session::Vector(v) => Err(Status::failed_precondition(format!(
+                "env_id {id:?} is a vector environment of {}: use VectorReset and VectorStep",
+                v.len()
+            ))),
+        })
+        .await
+    }
+
+    /// Runs `f` on the session's vector environment.
+    async fn with_vector<T: Send + 'static>(
+        self: &Arc<Self>,
+        env_id: &str,
+        tenant: &Tenant,
+        f: impl FnOnce(&mut VectorEnv) -> Result<T, Status> + Send + 'static,
+    ) -> Result<T, Status> {
+        let id = env_id.to_string();
+        self.with_session(env_id, tenant, move |session| match session {
+            Session::Vector(v) => f(v),
+            Session::Single(_) => {
+                Err(Status::failed_precondition(format!("env_id {id:?} is a single environment: use Reset and Step")))
+            }
+        })
+        .await
+    }
+
+    /// Runs `f` on the session. A panic inside closes that session and answers INTERNAL; the
+    /// server and other sessions carry on.
+    async fn with_session<T: Send + 'static>(
+        self: &Arc<Self>,
+        env_id: &str,
+        tenant: &Tenant,
+        f: impl FnOnce(&mut Session) -> Result<T, Status> + Send + 'static,
     ) -> Result<T, Status> {
         let slot = self.slot(env_id, tenant)?;
         // Run in place on this worker (no hand-off to another thread: a step is a few ms and
@@ -126,7 +171,7 @@ impl Sessions {
             }))
         };
         match tokio::task::block_in_place(run) {
-            Ok(result) => result.map_err(convert::status),
+            Ok(result) => result,
             Err(panic) => {
                 self.remove(env_id, tenant);
                 let what = panic
@@ -146,30 +191,67 @@ impl Sessions {
         req: pb::CreateEnvRequest,
         tenant: &Tenant,
     ) -> Result<pb::CreateEnvResponse, Status> {
-        let config = convert::env_config(&req.config.unwrap_or_default())?;
-        self.check_room(tenant)?;
+        let config = req.config.unwrap_or_default();
+        let (env_id, spec, _) = self.open(&config, 1, false, tenant).await?;
+        Ok(pb::CreateEnvResponse { env_id, spec: Some(spec) })
+    }
+
+    /// `CreateVectorEnv`: a new session of `num_envs` environments, if the table has room.
+    pub async fn create_vector_env(
+        self: &Arc<Self>,
+        req: pb::CreateVectorEnvRequest,
+        tenant: &Tenant,
+    ) -> Result<pb::CreateVectorEnvResponse, Status> {
+        vector::check_count(req.num_envs as usize).map_err(convert::status)?;
+        let config = req.config.unwrap_or_default();
+        let (env_id, spec, num_envs) = self.open(&config, req.num_envs as usize, true, tenant).await?;
+        Ok(pb::CreateVectorEnvResponse { env_id, spec: Some(spec), num_envs: num_envs as u32 })
+    }
+
+    /// Opens a session of `count` environments (`vector`: as a vector environment, else a single
+    /// one): its id, spec and size.
+    async fn open(
+        self: &Arc<Self>,
+        config: &pb::EnvConfig,
+        count: usize,
+        vector: bool,
+        tenant: &Tenant,
+    ) -> Result<(String, pb::EnvSpec, usize), Status> {
+        let config = convert::env_config(config)?;
+        self.check_room(tenant, count)?;
         let n = self.next_id.fetch_add(1, Ordering::Relaxed);
-        let (library, gpu) = (self.library.clone(), self.gpus[n as usize % self.gpus.len()].clone());
-        let env =
-            tokio::task::spawn_blocking(move || TissueScanEnv::new(config, library).map(|e| e.with_renderer(gpu)))
-                .await
-                .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
-                .map_err(convert::status)?;
+        let (library, gpus) = (self.library.clone(), self.gpus.clone());
+        let mut envs = tokio::task::spawn_blocking(move || {
+            (0..count)
+                .map(|i| {
+                    let gpu = gpus[(n as usize + i) % gpus.len()].clone();
+                    TissueScanEnv::new(config.clone(), library.clone()).map(|e| e.with_renderer(gpu))
+                })
+                .collect::<Result<Vec<_>, _>>()
+        })
+        .await
+        .map_err(|e| Status::internal(format!("creating the environment failed: {e}")))?
+        .map_err(convert::status)?;
         // Unguessable ids: 128 bits from the OS random source; the counter keeps them readable.
         let env_id =
             format!("env-{n}-{}", random_hex128().map_err(|e| Status::internal(format!("no randomness: {e}")))?);
-        let spec = convert::pb_spec(&env_id, &EnvSpec::new(env.config(), &env.workspace()));
+        let spec = convert::pb_spec(&env_id, &EnvSpec::new(envs[0].config(), &envs[0].workspace()));
+        let session = match vector {
+            false => Session::Single(Box::new(envs.remove(0))),
+            true => Session::Vector(VectorEnv::new(envs).map_err(convert::status)?),
+        };
         let slot = Slot {
             owner: tenant.clone(),
-            env: Mutex::new(env),
+            env: Mutex::new(session),
+            size: count,
             spec: spec.clone(),
             last_used: AtomicU64::new(self.now_ms()),
         };
         let mut table = self.table();
-        room(&table, &self.options, tenant)?;
+        room(&table, &self.options, tenant, count)?;
         table.insert(env_id.clone(), Arc::new(slot));
-        debug!(%tenant, env_id, "session created");
-        Ok(pb::CreateEnvResponse { env_id, spec: Some(spec) })
+        debug!(%tenant, env_id, environments = count, "session created");
+        Ok((env_id, spec, count))
     }
 
     /// `Reset`: starts an episode.
@@ -197,6 +279,41 @@ impl Sessions {
         let (result, seed) =
             self.with_env(&r.env_id, tenant, move |env| Ok((env.step(&action)?, env.episode_seed()?))).await?;
         Ok(convert::pb_step(result, seed))
+    }
+
+    /// `VectorReset`: starts an episode in every environment of a vector environment.
+    pub async fn vector_reset(
+        self: &Arc<Self>,
+        r: pb::VectorResetRequest,
+        tenant: &Tenant,
+    ) -> Result<pb::VectorResetResponse, Status> {
+        let tissue = convert::reset_tissue(r.options.as_ref())?;
+        let seeds = r.seeds;
+        let results = self
+            .with_vector(&r.env_id, tenant, move |v| {
+                v.reset((!seeds.is_empty()).then_some(&seeds[..]), &ResetOptions { tissue }).map_err(convert::status)
+            })
+            .await?;
+        let infos = results.iter().map(|(_, info, seed)| convert::pb_info(info, *seed)).collect();
+        let observation = convert::pb_batched_observation(results.into_iter().map(|(o, _, _)| o).collect());
+        Ok(pb::VectorResetResponse { observation, infos })
+    }
+
+    /// `VectorStep`: one step of every environment of a vector environment (autoreset where an
+    /// episode ended).
+    pub async fn vector_step(
+        self: &Arc<Self>,
+        r: pb::VectorStepRequest,
+        tenant: &Tenant,
+    ) -> Result<pb::VectorStepResponse, Status> {
+        let (actions, seeds) = (r.actions, r.reset_seeds);
+        let steps = self
+            .with_vector(&r.env_id, tenant, move |v| {
+                let actions = convert::actions(actions.as_ref(), v.len())?;
+                v.step(&actions, (!seeds.is_empty()).then_some(&seeds[..])).map_err(convert::status)
+            })
+            .await?;
+        Ok(convert::pb_vector_step(steps))
     }
 
     /// `ExpertAction`: the scripted expert's next action.
@@ -256,6 +373,9 @@ impl Sessions {
             Request::GetSpec(r) => Response::GetSpec(self.get_spec(r, tenant)?),
             Request::CloseEnv(r) => Response::CloseEnv(self.close_env(r, tenant)?),
             Request::ListTissues(r) => Response::ListTissues(self.list_tissues(r)),
+            Request::CreateVectorEnv(r) => Response::CreateVectorEnv(self.create_vector_env(r, tenant).await?),
+            Request::VectorReset(r) => Response::VectorReset(self.vector_reset(r, tenant).await?),
+            Request::VectorStep(r) => Response::VectorStep(self.vector_step(r, tenant).await?),
         })
     }
 }
@@ -269,24 +389,33 @@ fn random_hex128() -> std::io::Result<String> {
 }
 
 impl Sessions {
-    fn check_room(&self, tenant: &Tenant) -> Result<(), Status> {
-        room(&self.table(), &self.options, tenant)
+    fn check_room(&self, tenant: &Tenant, count: usize) -> Result<(), Status> {
+        room(&self.table(), &self.options, tenant, count)
     }
 }
 
-/// Whether the table has room for one more session of `tenant`.
-fn room(table: &HashMap<String, Arc<Slot>>, options: &ServiceOptions, tenant: &Tenant) -> Result<(), Status> {
-    if table.len() >= options.max_sessions {
+/// Whether the table has room for `count` more environments of `tenant` (a vector environment
+/// counts as its environments).
+fn room(
+    table: &HashMap<String, Arc<Slot>>,
+    options: &ServiceOptions,
+    tenant: &Tenant,
+    count: usize,
+) -> Result<(), Status> {
+    let open: usize = table.values().map(|s| s.size).sum();
+    if open + count > options.max_sessions {
         return Err(Status::resource_exhausted(format!(
-            "{} sessions are open, the server's maximum",
+            "{open} sessions are open and {count} more asked for; the server's maximum is {}",
             options.max_sessions
         )));
     }
+    let theirs: usize = table.values().filter(|s| s.owner == *tenant).map(|s| s.size).sum();
     if let Some(quota) = options.max_sessions_per_tenant
-        && table.values().filter(|s| s.owner == *tenant).count() >= quota
+        && theirs + count > quota
     {
         return Err(Status::resource_exhausted(format!(
-            "tenant {tenant} has {quota} sessions open, its maximum (--max-sessions-per-tenant)"
+            "tenant {tenant} has {theirs} sessions open and asks for {count} more; its maximum is {quota} \
+             (--max-sessions-per-tenant)"
         )));
     }
     Ok(())
@@ -361,6 +490,24 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
         Ok(tonic::Response::new(self.sessions.list_tissues(request.into_inner())))
     }
 
+    async fn create_vector_env(
+        &self,
+        request: tonic::Request<pb::CreateVectorEnvRequest>,
+    ) -> Answer<pb::CreateVectorEnvResponse> {
+        let tenant = tenant_of(&request);
+        self.sessions.create_vector_env(request.into_inner(), &tenant).await.map(tonic::Response::new)
+    }
+
+    async fn vector_reset(&self, request: tonic::Request<pb::VectorResetRequest>) -> Answer<pb::VectorResetResponse> {
+        let tenant = tenant_of(&request);
+        self.sessions.vector_reset(request.into_inner(), &tenant).await.map(tonic::Response::new)
+    }
+
+    async fn vector_step(&self, request: tonic::Request<pb::VectorStepRequest>) -> Answer<pb::VectorStepResponse> {
+        let tenant = tenant_of(&request);
+        self.sessions.vector_step(request.into_inner(), &tenant).await.map(tonic::Response::new)
+    }
+
     type SessionStream = ReceiverStream<Result<pb::SessionResponse, Status>>;
 
     /// Requests answered in order; environments created on the stream close with it.
@@ -385,8 +532,10 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
                         message: "invalid `request`: empty".into(),
                     }),
                 };
-                if let Response::CreateEnv(c) = &response {
-                    created.push(c.env_id.clone());
+                match &response {
+                    Response::CreateEnv(c) => created.push(c.env_id.clone()),
+                    Response::CreateVectorEnv(c) => created.push(c.env_id.clone()),
+                    _ => {}
                 }
                 if tx.send(Ok(pb::SessionResponse { response: Some(response) })).await.is_err() {
                     break;

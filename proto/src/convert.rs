@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use tissue_scan_core::spec::{DEPTH, POSITION, RGB};
 use tissue_scan_core::{
     Dtype, EnvConfig, EnvError, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TISSUE_NAMES, TensorSpec,
-    TissueChoice, WristImages,
+    TissueChoice, VectorStep, WristImages,
 };
 use tonic::{Code, Status};
 
@@ -155,6 +155,39 @@ pub fn pb_step(r: StepResult, episode_seed: u64) -> pb::StepResponse {
     }
 }
 
+/// Observations of a vector environment: each field's tensors stacked along a new first axis.
+pub fn pb_batched_observation(observations: Vec<Observation>) -> HashMap<String, pb::Tensor> {
+    let n = observations.len() as i64;
+    let mut out: HashMap<String, pb::Tensor> = HashMap::new();
+    for observation in observations {
+        for (name, t) in pb_observation(observation) {
+            let batched = out.entry(name).or_insert_with(|| pb::Tensor {
+                dtype: t.dtype,
+                shape: [n].into_iter().chain(t.shape.iter().copied()).collect(),
+                data: Vec::with_capacity(t.data.len() * n as usize),
+            });
+            batched.data.extend_from_slice(&t.data);
+        }
+    }
+    out
+}
+
+/// The wire form of a vector step.
+pub fn pb_vector_step(steps: Vec<VectorStep>) -> pb::VectorStepResponse {
+    let mut r = pb::VectorStepResponse::default();
+    let mut observations = Vec::with_capacity(steps.len());
+    for s in steps {
+        r.rewards.push(s.result.reward);
+        r.terminated.push(s.result.terminated);
+        r.truncated.push(s.result.truncated);
+        r.infos.push(pb_info(&s.result.info, s.episode_seed));
+        r.reset.push(s.reset);
+        observations.push(s.result.observation);
+    }
+    r.observation = pb_batched_observation(observations);
+    r
+}
+
 // ---------------------------------------------------------------------------------------------
 // Wire to domain.
 
@@ -181,6 +214,16 @@ pub fn action(t: Option<&pb::Tensor>) -> Result<Vec<f32>, Status> {
         return Err(Status::invalid_argument(format!("invalid `action`: shape {:?}, expected [3]", t.shape)));
     }
     Ok(values)
+}
+
+/// The actions of a vector step: `[n, 3]` finite values (the core checks the values).
+pub fn actions(t: Option<&pb::Tensor>, n: usize) -> Result<Vec<[f32; 3]>, Status> {
+    let t = t.ok_or_else(|| Status::invalid_argument("invalid `actions`: missing"))?;
+    let values = floats(t, "actions")?;
+    if t.shape != [n as i64, 3] {
+        return Err(Status::invalid_argument(format!("invalid `actions`: shape {:?}, expected [{n}, 3]", t.shape)));
+    }
+    Ok(values.chunks_exact(3).map(|a| [a[0], a[1], a[2]]).collect())
 }
 
 /// An expert action from the wire: exactly three values.
@@ -289,4 +332,43 @@ pub fn spec(s: pb::EnvSpec) -> Result<(String, EnvSpec), Status> {
         render_height: s.render_height,
     };
     Ok((s.env_id, spec))
+}
+
+/// The observations of a vector environment, one per environment, from batched tensors.
+pub fn batched_observation(m: HashMap<String, pb::Tensor>, n: usize) -> Result<Vec<Observation>, Status> {
+    let mut split: Vec<HashMap<String, pb::Tensor>> = vec![HashMap::new(); n];
+    for (name, t) in m {
+        let chunk = t.data.len() / n.max(1);
+        if t.shape.first() != Some(&(n as i64)) || chunk * n != t.data.len() {
+            return Err(Status::internal(format!("observation `{name}` of shape {:?} is not batched by {n}", t.shape)));
+        }
+        for (one, data) in split.iter_mut().zip(t.data.chunks_exact(chunk.max(1))) {
+            one.insert(name.clone(), pb::Tensor { dtype: t.dtype, shape: t.shape[1..].to_vec(), data: data.to_vec() });
+        }
+    }
+    split.into_iter().map(observation).collect()
+}
+
+/// A vector step from the wire.
+pub fn vector_steps(r: pb::VectorStepResponse, n: usize) -> Result<Vec<VectorStep>, Status> {
+    let lengths = [r.rewards.len(), r.terminated.len(), r.truncated.len(), r.infos.len(), r.reset.len()];
+    if lengths.iter().any(|&l| l != n) {
+        return Err(Status::internal(format!("vector step answers {lengths:?} values for {n} environments")));
+    }
+    let observations = batched_observation(r.observation, n)?;
+    Ok(observations
+        .into_iter()
+        .enumerate()
+        .map(|(i, observation)| VectorStep {
+            result: StepResult {
+                observation,
+                reward: r.rewards[i],
+                terminated: r.terminated[i],
+                truncated: r.truncated[i],
+                info: step_info(&r.infos[i]),
+            },
+            reset: r.reset[i],
+            episode_seed: r.infos[i].episode_seed,
+        })
+        .collect())
 }

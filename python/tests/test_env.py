@@ -54,7 +54,7 @@ def test_both_ids_make_the_env_with_spaces_from_the_spec():
     env.close()
 
 
-@pytest.mark.parametrize("mode", ["sync", "async"])
+@pytest.mark.parametrize("mode", ["sync", "async", "vector_entry_point"])
 def test_vector_envs_autoreset(mode):
     envs = gym.make_vec("TissueScan-v0", num_envs=4, vectorization_mode=mode, task="contour", **SMALL)
     envs.reset(seed=0)
@@ -65,6 +65,54 @@ def test_vector_envs_autoreset(mode):
         truncations += int(truncated.sum())
     assert truncations >= 4, "contour episodes (100 steps) must have been truncated and auto-reset"
     envs.close()
+
+
+def assert_same_step(native, sync, what):
+    """Two (obs, ...) tuples of a vector step or reset are identical, infos and masks included."""
+    for k, (a, b) in enumerate(zip(native, sync, strict=True)):
+        if isinstance(a, dict):
+            assert a.keys() == b.keys(), (what, k, a.keys() ^ b.keys())
+            for key in a:
+                if isinstance(a[key], np.ndarray):
+                    assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, (what, key)
+                np.testing.assert_array_equal(a[key], b[key], err_msg=f"{what}: {key}")
+        else:
+            assert a.dtype == b.dtype, (what, k)
+            np.testing.assert_array_equal(a, b, err_msg=f"{what}: item {k}")
+
+
+def test_native_vector_env_matches_sync_vector_env():
+    # A 4-step limit (passed like gym.make's: the TimeLimit of sync, the server's for the native
+    # one) so that 10 steps cross two automatic resets, the second one unseeded.
+    kwargs = dict(num_envs=3, task="raster", tissue="all", max_episode_steps=4, **SMALL)
+    native = gym.make_vec("TissueScan-v0", vectorization_mode="vector_entry_point", **kwargs)
+    sync = gym.make_vec("TissueScan-v0", vectorization_mode="sync", **kwargs)
+    assert isinstance(native.unwrapped, tissue_scan_gym.TissueScanVectorEnv)
+    assert native.observation_space == sync.observation_space and native.action_space == sync.action_space
+    assert native.single_observation_space == sync.single_observation_space
+    assert native.single_action_space == sync.single_action_space
+    assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"]
+    obs, _ = native.reset(seed=21)
+    assert_same_step((obs, _), sync.reset(seed=21), "reset")
+    rng = np.random.default_rng(0)
+    resets = 0
+    for t in range(10):
+        actions = (obs["position"] + rng.uniform(-0.01, 0.01, (3, 3)) - [0, 0, 0.01]).astype(np.float32)
+        step = native.step(actions)
+        assert_same_step(step, sync.step(actions), f"step {t}")
+        obs = step[0]
+        resets += int((step[1] == 0).all() and (step[4]["step"] == 0).all())
+    assert resets == 2
+    # An unseeded reset continues each environment's generator, as the single ones do.
+    assert_same_step(native.reset(), sync.reset(), "unseeded reset")
+    assert_same_step(native.reset(seed=[5, None, 7]), sync.reset(seed=[5, None, 7]), "per-env seeds")
+    with pytest.raises(ValueError, match="actions"):
+        native.step(np.zeros((2, 3), np.float32))
+    with pytest.raises(ValueError, match="actions.*environment 1"):
+        native.step(np.array([[0, 0, 0.1], [np.nan, 0, 0], [0, 0, 0.1]], np.float32))
+    native.close()
+    sync.close()
+    assert server_processes() == 0
 
 
 def test_same_seed_same_first_observation_and_rewards():
@@ -153,8 +201,8 @@ def test_a_server_killed_mid_episode_is_a_clear_error_naming_it():
     env = TissueScanEnv(**SMALL)
     env.reset(seed=4)
     env.step(env.action_space.sample())
-    env._server.process.kill()
-    env._server.process.wait()
+    env._connection.server.process.kill()
+    env._connection.server.process.wait()
     with pytest.raises(TissueScanError, match=env.address.replace(".", r"\.")):
         env.step(env.action_space.sample())
     env.close()

@@ -5,13 +5,23 @@ Importing the package registers the environment (gymnasium 1.x has no plugin ent
     import gymnasium as gym
     import tissue_scan_gym
     env = gym.make("TissueScan-v0", task="raster")
+    envs = gym.make_vec("TissueScan-v0", num_envs=8, vectorization_mode="vector_entry_point")
+
+The vector entry point is the native vector environment (``TissueScanVectorEnv``): one RPC
+steps all environments, in parallel on the server.
 """
 import gymnasium
 
 from .env import TissueScanConnectionError, TissueScanEnv, TissueScanError
+from .vector import TissueScanVectorEnv
 
-__all__ = ["TissueScanEnv", "TissueScanError", "TissueScanConnectionError"]
+__all__ = ["TissueScanEnv", "TissueScanVectorEnv", "TissueScanError", "TissueScanConnectionError"]
 
 # 150 steps is the longest default episode (raster); the server itself truncates contour
 # episodes at 100, so the time limit never cuts an episode short.
-gymnasium.register(id="TissueScan-v0", entry_point="tissue_scan_gym.env:TissueScanEnv", max_episode_steps=150)
+gymnasium.register(
+    id="TissueScan-v0",
+    entry_point="tissue_scan_gym.env:TissueScanEnv",
+    vector_entry_point="tissue_scan_gym.vector:TissueScanVectorEnv",
+    max_episode_steps=150,
+)

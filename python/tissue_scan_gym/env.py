@@ -78,6 +78,81 @@ def _stop_process(process: subprocess.Popen) -> None:
             process.wait()
 
 
+class _Connection:
+    """A channel to a server (a private embedded one unless `address` is given), with the error
+    mapping every call goes through: bad input raises ValueError, a lost server
+    TissueScanConnectionError, anything else TissueScanError."""
+
+    def __init__(self, address: str | None, token: str | None, tls_ca: str | None, server_binary: str | None, timeout: float):
+        self.server = None if address else _EmbeddedServer(server_binary)
+        self.address = address or self.server.address
+        self.timeout = timeout
+        self.metadata = (("authorization", f"Bearer {token}"),) if token else ()
+        options = [("grpc.max_receive_message_length", _MAX_MESSAGE), ("grpc.max_send_message_length", 1 << 20)]
+        if tls_ca:
+            credentials = grpc.ssl_channel_credentials(root_certificates=pathlib.Path(tls_ca).read_bytes())
+            self.channel = grpc.secure_channel(self.address, credentials, options=options)
+        else:
+            self.channel = grpc.insecure_channel(self.address, options=options)
+        self.stub = pb_grpc.TissueScanStub(self.channel)
+
+    def call(self, method: str, request, wait: bool = False):
+        try:
+            return getattr(self.stub, method)(request, timeout=self.timeout, metadata=self.metadata, wait_for_ready=wait)
+        except grpc.RpcError as e:
+            code, details = e.code(), e.details()
+            if code == grpc.StatusCode.INVALID_ARGUMENT:
+                raise ValueError(details) from None
+            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+                raise TissueScanConnectionError(f"TissueScan server at {self.address}: {details}") from None
+            raise TissueScanError(f"TissueScan server at {self.address}: {code.name}: {details}") from None
+
+    def close(self, env_id: str | None) -> None:
+        """Closes `env_id` (if any) best-effort, then the channel and the embedded server."""
+        if env_id is not None:
+            try:
+                self.stub.CloseEnv(pb.CloseEnvRequest(env_id=env_id), timeout=5, metadata=self.metadata)
+            except grpc.RpcError:
+                pass
+        self.channel.close()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+
+def _env_config(task, tissue, image_size, depth, dynamic, max_step, seed, augmentation) -> pb.EnvConfig:
+    config = pb.EnvConfig(
+        task=task,
+        tissue=tissue,
+        image_size=image_size,
+        depth=depth,
+        dynamic=dynamic,
+        max_step=max_step,
+        augmentation=pb.Augmentation(strength=augmentation),
+    )
+    if seed is not None:
+        config.seed = seed
+    return config
+
+
+def _reset_request_options(options: dict | None) -> pb.ResetOptions:
+    options = options or {}
+    unknown = set(options) - {"tissue"}
+    if unknown:
+        raise ValueError(f"invalid `options`: unknown keys {sorted(unknown)} (supported: tissue)")
+    return pb.ResetOptions(tissue=options.get("tissue", ""))
+
+
+def _info(info: pb.Info) -> dict[str, Any]:
+    return {f.name: getattr(info, f.name) for f in pb.Info.DESCRIPTOR.fields}
+
+
+def _unseeded(rng: np.random.Generator) -> int:
+    """The seed of an unseeded reset, drawn from the env's seeded generator so that
+    reset(seed=s) followed by reset() repeats exactly (gymnasium's contract)."""
+    return int(rng.integers(0, 2**63 - 1))
+
+
 def _tensor(t: pb.Tensor) -> np.ndarray:
     return np.frombuffer(t.data, dtype=_DTYPES[t.dtype]).reshape(tuple(t.shape)).copy()
 
@@ -166,31 +241,12 @@ class TissueScanEnv(gymnasium.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"invalid `render_mode` {render_mode!r}: expected one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
-        self._server = None if address else _EmbeddedServer(server_binary)
-        self.address = address or self._server.address
-        self._timeout = timeout
-        self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
-        options = [("grpc.max_receive_message_length", _MAX_MESSAGE), ("grpc.max_send_message_length", 1 << 20)]
-        if tls_ca:
-            credentials = grpc.ssl_channel_credentials(root_certificates=pathlib.Path(tls_ca).read_bytes())
-            self._channel = grpc.secure_channel(self.address, credentials, options=options)
-        else:
-            self._channel = grpc.insecure_channel(self.address, options=options)
-        self._stub = pb_grpc.TissueScanStub(self._channel)
         self._env_id = None
-        config = pb.EnvConfig(
-            task=task,
-            tissue=tissue,
-            image_size=image_size,
-            depth=depth,
-            dynamic=dynamic,
-            max_step=max_step,
-            augmentation=pb.Augmentation(strength=augmentation),
-        )
-        if seed is not None:
-            config.seed = seed
+        self._connection = _Connection(address, token, tls_ca, server_binary, timeout)
+        self.address = self._connection.address
+        config = _env_config(task, tissue, image_size, depth, dynamic, max_step, seed, augmentation)
         try:
-            spec = self._call(self._stub.CreateEnv, pb.CreateEnvRequest(config=config), wait=True).spec
+            spec = self._call("CreateEnv", pb.CreateEnvRequest(config=config), wait=True).spec
         except BaseException:
             self.close()
             raise
@@ -204,57 +260,40 @@ class TissueScanEnv(gymnasium.Env):
 
     # -- plumbing -------------------------------------------------------------------------------
 
-    def _call(self, method, request, wait: bool = False):
-        try:
-            return method(request, timeout=self._timeout, metadata=self._metadata, wait_for_ready=wait)
-        except grpc.RpcError as e:
-            code, details = e.code(), e.details()
-            if code == grpc.StatusCode.INVALID_ARGUMENT:
-                raise ValueError(details) from None
-            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
-                raise TissueScanConnectionError(f"TissueScan server at {self.address}: {details}") from None
-            raise TissueScanError(f"TissueScan server at {self.address}: {code.name}: {details}") from None
+    def _call(self, method: str, request, wait: bool = False):
+        return self._connection.call(method, request, wait)
 
     def _observation(self, tensors) -> dict[str, np.ndarray]:
         obs = {name: _tensor(t) for name, t in tensors.items()}
         self._last_obs = obs
         return {name: obs[name] for name in self.observation_space.spaces}
 
-    @staticmethod
-    def _info(info: pb.Info) -> dict[str, Any]:
-        return {f.name: getattr(info, f.name) for f in pb.Info.DESCRIPTOR.fields}
-
     # -- gymnasium API --------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
-        unknown = set(options) - {"tissue"}
-        if unknown:
-            raise ValueError(f"invalid `options`: unknown keys {sorted(unknown)} (supported: tissue)")
-        # Unseeded resets draw their seed from the env's seeded generator, so that
-        # reset(seed=s) followed by reset() repeats exactly (gymnasium's contract).
+        request_options = _reset_request_options(options)
         if seed is None:
-            seed = int(self.np_random.integers(0, 2**63 - 1))
-        request = pb.ResetRequest(env_id=self._env_id, seed=seed, options=pb.ResetOptions(tissue=options.get("tissue", "")))
-        response = self._call(self._stub.Reset, request)
-        return self._observation(response.observation), self._info(response.info)
+            seed = _unseeded(self.np_random)
+        request = pb.ResetRequest(env_id=self._env_id, seed=seed, options=request_options)
+        response = self._call("Reset", request)
+        return self._observation(response.observation), _info(response.info)
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float32)
         if action.shape != (3,):
             raise ValueError(f"invalid `action`: shape {action.shape}, expected (3,)")
         tensor = pb.Tensor(dtype=pb.DTYPE_FLOAT32, shape=[3], data=action.astype("<f4").tobytes())
-        r = self._call(self._stub.Step, pb.StepRequest(env_id=self._env_id, action=tensor))
-        return self._observation(r.observation), r.reward, r.terminated, r.truncated, self._info(r.info)
+        r = self._call("Step", pb.StepRequest(env_id=self._env_id, action=tensor))
+        return self._observation(r.observation), r.reward, r.terminated, r.truncated, _info(r.info)
 
     def expert_action(self) -> np.ndarray:
         """The scripted expert's next action for the current state (the server's geometry)."""
-        return _tensor(self._call(self._stub.ExpertAction, pb.ExpertActionRequest(env_id=self._env_id)).action)
+        return _tensor(self._call("ExpertAction", pb.ExpertActionRequest(env_id=self._env_id)).action)
 
     def render(self):
         if self.render_mode == "rgb_array":
-            return _tensor(self._call(self._stub.Render, pb.RenderRequest(env_id=self._env_id)).image)
+            return _tensor(self._call("Render", pb.RenderRequest(env_id=self._env_id)).image)
         if self._last_obs is None:
             return None
         # Gymnasium's depth frames are (H, W).
@@ -267,16 +306,7 @@ class TissueScanEnv(gymnasium.Env):
         return None
 
     def close(self):
-        if getattr(self, "_env_id", None) is not None:
-            try:
-                self._stub.CloseEnv(pb.CloseEnvRequest(env_id=self._env_id), timeout=5, metadata=self._metadata)
-            except grpc.RpcError:
-                pass
-            self._env_id = None
-        if getattr(self, "_channel", None) is not None:
-            self._channel.close()
-            self._channel = None
-        if getattr(self, "_server", None) is not None:
-            self._server.stop()
-            self._server = None
+        if getattr(self, "_connection", None) is not None:
+            self._connection.close(self._env_id)
+            self._connection = self._env_id = None
         super().close()

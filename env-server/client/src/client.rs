@@ -5,7 +5,7 @@
 use crate::error::{ClientError, Code, from_status};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use tissue_scan_core::{EnvConfig, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TissueChoice};
+use tissue_scan_core::{EnvConfig, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TissueChoice, VectorStep};
 use tissuescan_proto::convert;
 use tissuescan_proto::limits::{HTTP2_MAX_FRAME, HTTP2_WINDOW, MAX_REQUEST_BYTES, MAX_RESPONSE_BYTES};
 use tissuescan_proto::v1 as pb;
@@ -51,6 +51,17 @@ pub struct RemoteEnv {
     pub env_id: String,
     /// Its observation and action fields.
     pub spec: EnvSpec,
+}
+
+/// A vector environment created on the server: `num_envs` environments stepped together.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RemoteVectorEnv {
+    /// The server's id of the vector environment.
+    pub env_id: String,
+    /// The spec of one of its environments.
+    pub spec: EnvSpec,
+    /// How many environments it holds.
+    pub num_envs: usize,
 }
 
 /// One of the server's tissue models.
@@ -120,6 +131,9 @@ rpc! {
     GetSpecRequest => EnvSpec, GetSpec, get_spec;
     CloseEnvRequest => CloseEnvResponse, CloseEnv, close_env;
     ListTissuesRequest => ListTissuesResponse, ListTissues, list_tissues;
+    CreateVectorEnvRequest => CreateVectorEnvResponse, CreateVectorEnv, create_vector_env;
+    VectorResetRequest => VectorResetResponse, VectorReset, vector_reset;
+    VectorStepRequest => VectorStepResponse, VectorStep, vector_step;
 }
 
 /// A connection to a TissueScan server.
@@ -248,6 +262,54 @@ impl EnvClient {
         let action = Some(convert::f32_tensor(&[3], &action));
         let r = self.call(pb::StepRequest { env_id: env_id.into(), action })?;
         convert::step_result(r).map_err(protocol)
+    }
+
+    /// Creates a vector environment of `num_envs` environments with `config`.
+    pub fn create_vector_env(&mut self, config: &EnvConfig, num_envs: usize) -> Result<RemoteVectorEnv, ClientError> {
+        let request =
+            pb::CreateVectorEnvRequest { config: Some(convert::pb_config(config)), num_envs: num_envs as u32 };
+        let r = self.call(request)?;
+        let spec = r.spec.ok_or_else(|| ClientError::Protocol("no spec".into()))?;
+        let (env_id, spec) = convert::spec(spec).map_err(protocol)?;
+        Ok(RemoteVectorEnv { env_id, spec, num_envs: r.num_envs as usize })
+    }
+
+    /// Resets every environment of `env` (environment `i` with `seeds[i]`; `None`: each its own
+    /// unseeded stream): each observation, info and episode seed.
+    pub fn vector_reset(
+        &mut self,
+        env: &RemoteVectorEnv,
+        seeds: Option<&[u64]>,
+        tissue: Option<TissueChoice>,
+    ) -> Result<Vec<(Observation, StepInfo, u64)>, ClientError> {
+        let request = pb::VectorResetRequest {
+            env_id: env.env_id.clone(),
+            seeds: seeds.map(<[u64]>::to_vec).unwrap_or_default(),
+            options: Some(convert::pb_reset_options(tissue)),
+        };
+        let r = self.call(request)?;
+        if r.infos.len() != env.num_envs {
+            return Err(ClientError::Protocol(format!("{} infos for {} environments", r.infos.len(), env.num_envs)));
+        }
+        let observations = convert::batched_observation(r.observation, env.num_envs).map_err(protocol)?;
+        Ok(observations.into_iter().zip(&r.infos).map(|(o, i)| (o, convert::step_info(i), i.episode_seed)).collect())
+    }
+
+    /// One step of every environment of `env` (`actions[i]` for environment `i`); an environment
+    /// whose episode ended on the previous step is reset instead (with `reset_seeds[i]` if given).
+    pub fn vector_step(
+        &mut self,
+        env: &RemoteVectorEnv,
+        actions: &[[f32; 3]],
+        reset_seeds: Option<&[u64]>,
+    ) -> Result<Vec<VectorStep>, ClientError> {
+        let values: Vec<f32> = actions.iter().flatten().copied().collect();
+        let request = pb::VectorStepRequest {
+            env_id: env.env_id.clone(),
+            actions: Some(convert::f32_tensor(&[actions.len() as i64, 3], &values)),
+            reset_seeds: reset_seeds.map(<[u64]>::to_vec).unwrap_or_default(),
+        };
+        convert::vector_steps(self.call(request)?, env.num_envs).map_err(protocol)
     }
 
     /// The scripted expert's next action.

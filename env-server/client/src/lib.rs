@@ -20,6 +20,6 @@ mod client;
 mod error;
 mod local;
 
-pub use client::{ClientOptions, EnvClient, RemoteEnv, TissueInfo};
+pub use client::{ClientOptions, EnvClient, RemoteEnv, RemoteVectorEnv, TissueInfo};
 pub use error::{ClientError, Code};
 pub use local::{LocalServer, LocalServerOptions};

@@ -74,12 +74,12 @@ impl LocalServer {
         self.child.id()
     }
 
-    /// Waits for the process to exit (after a signal), up to `timeout`; `Some(success)` if it did.
-    pub fn wait_exit(&mut self, timeout: std::time::Duration) -> Result<Option<bool>, ClientError> {
+    /// Waits for the process to exit (after a signal), up to `timeout`; `Some(status)` if it did.
+    pub fn wait_exit(&mut self, timeout: std::time::Duration) -> Result<Option<std::process::ExitStatus>, ClientError> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
             match self.child.try_wait() {
-                Ok(Some(status)) => return Ok(Some(status.success())),
+                Ok(Some(status)) => return Ok(Some(status)),
                 Ok(None) if std::time::Instant::now() >= deadline => return Ok(None),
                 Ok(None) => std::thread::sleep(std::time::Duration::from_millis(50)),
                 Err(e) => return Err(ClientError::Launch { binary: "server".into(), reason: e.to_string() }),

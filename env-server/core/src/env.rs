@@ -408,7 +408,7 @@ fn observe(episode: &Episode, renderer: Option<&mut EnvRenderer>, config: &EnvCo
 }
 
 /// A three-element, finite action.
-fn parse_action(action: &[f32]) -> Result<Vec3, EnvError> {
+pub(crate) fn parse_action(action: &[f32]) -> Result<Vec3, EnvError> {
     if action.len() != 3 {
         return Err(EnvError::InvalidAction(format!("expected 3 values (x, y, z in metres), got {}", action.len())));
     }

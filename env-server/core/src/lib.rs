@@ -13,7 +13,7 @@
 //! Modules import each other in one direction only (`scripts/check-module-cycles.py` checks it):
 //! leaves (`error`, `rng`, `geom2d`, `camera`, `metric`, `image_io`, `observation`, `augment`) <-
 //! `tissue` <- `scene` <- `region` <- `task`, `expert`, `render` <- `env` <- `rollout`, `plot`,
-//! `spec`. This root module only re-exports; no module imports through it.
+//! `spec`, `vector`. This root module only re-exports; no module imports through it.
 //!
 //! Cargo feature `render` (default): the wgpu renderer ([`GpuContext`],
 //! `TissueScanEnv::with_renderer`). Without it the crate has no GPU dependency and environments
@@ -42,6 +42,7 @@ pub mod scene;
 pub mod spec;
 pub mod task;
 pub mod tissue;
+pub mod vector;
 
 pub use camera::PinholeCamera;
 pub use env::{EnvConfig, ResetOptions, TissueScanEnv, Workspace};
@@ -55,6 +56,7 @@ pub use render::GpuContext;
 pub use spec::{Dtype, EnvSpec, TensorSpec};
 pub use task::{Task, TissueChoice};
 pub use tissue::{TISSUE_NAMES, TissueLibrary, TissueMesh};
+pub use vector::{VectorEnv, VectorStep};
 
 /// Re-exported vector type used across the API (metres, world frame, z up).
 pub use rapier3d::math::Vec3;

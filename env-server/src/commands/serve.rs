@@ -94,7 +94,11 @@ pub fn run(args: Args) -> super::Result {
         runtime.worker_threads(n.max(1));
     }
     let runtime = runtime.max_blocking_threads(max_sessions.max(1) + 4).enable_all().build()?;
-    runtime.block_on(serve(config, termination_signal(), |a| {
+    let signal = {
+        let _inside = runtime.enter();
+        termination_signal()?
+    };
+    runtime.block_on(serve(config, signal, |a| {
         // One machine-readable line on stdout, for launchers that asked for port 0.
         println!("listening on {a}");
     }))?;

@@ -74,6 +74,21 @@ class TissueScanStub:
                 request_serializer=tissuescan_dot_v1_dot_env__pb2.ListTissuesRequest.SerializeToString,
                 response_deserializer=tissuescan_dot_v1_dot_env__pb2.ListTissuesResponse.FromString,
                 _registered_method=True)
+        self.CreateVectorEnv = channel.unary_unary(
+                '/tissuescan.v1.TissueScan/CreateVectorEnv',
+                request_serializer=tissuescan_dot_v1_dot_env__pb2.CreateVectorEnvRequest.SerializeToString,
+                response_deserializer=tissuescan_dot_v1_dot_env__pb2.CreateVectorEnvResponse.FromString,
+                _registered_method=True)
+        self.VectorReset = channel.unary_unary(
+                '/tissuescan.v1.TissueScan/VectorReset',
+                request_serializer=tissuescan_dot_v1_dot_env__pb2.VectorResetRequest.SerializeToString,
+                response_deserializer=tissuescan_dot_v1_dot_env__pb2.VectorResetResponse.FromString,
+                _registered_method=True)
+        self.VectorStep = channel.unary_unary(
+                '/tissuescan.v1.TissueScan/VectorStep',
+                request_serializer=tissuescan_dot_v1_dot_env__pb2.VectorStepRequest.SerializeToString,
+                response_deserializer=tissuescan_dot_v1_dot_env__pb2.VectorStepResponse.FromString,
+                _registered_method=True)
         self.Session = channel.stream_stream(
                 '/tissuescan.v1.TissueScan/Session',
                 request_serializer=tissuescan_dot_v1_dot_env__pb2.SessionRequest.SerializeToString,
@@ -137,6 +152,30 @@ class TissueScanServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def CreateVectorEnv(self, request, context):
+        """A vector environment: `num_envs` environments of one config in one session, stepped
+        together in parallel on the server (gymnasium's vector API). GetSpec (the spec of one of
+        them) and CloseEnv take its id too; it counts as `num_envs` sessions.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def VectorReset(self, request, context):
+        """Resets every environment of a vector environment.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def VectorStep(self, request, context):
+        """Steps every environment; one whose episode ended on the previous step is reset instead
+        (its action ignored, reward 0): gymnasium's NEXT_STEP autoreset.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def Session(self, request_iterator, context):
         """The same requests and responses, in order, on one stream (low per-step overhead). An error
         answers that one request (`error` set) and the stream goes on.
@@ -187,6 +226,21 @@ def add_TissueScanServicer_to_server(servicer, server):
                     servicer.ListTissues,
                     request_deserializer=tissuescan_dot_v1_dot_env__pb2.ListTissuesRequest.FromString,
                     response_serializer=tissuescan_dot_v1_dot_env__pb2.ListTissuesResponse.SerializeToString,
+            ),
+            'CreateVectorEnv': grpc.unary_unary_rpc_method_handler(
+                    servicer.CreateVectorEnv,
+                    request_deserializer=tissuescan_dot_v1_dot_env__pb2.CreateVectorEnvRequest.FromString,
+                    response_serializer=tissuescan_dot_v1_dot_env__pb2.CreateVectorEnvResponse.SerializeToString,
+            ),
+            'VectorReset': grpc.unary_unary_rpc_method_handler(
+                    servicer.VectorReset,
+                    request_deserializer=tissuescan_dot_v1_dot_env__pb2.VectorResetRequest.FromString,
+                    response_serializer=tissuescan_dot_v1_dot_env__pb2.VectorResetResponse.SerializeToString,
+            ),
+            'VectorStep': grpc.unary_unary_rpc_method_handler(
+                    servicer.VectorStep,
+                    request_deserializer=tissuescan_dot_v1_dot_env__pb2.VectorStepRequest.FromString,
+                    response_serializer=tissuescan_dot_v1_dot_env__pb2.VectorStepResponse.SerializeToString,
             ),
             'Session': grpc.stream_stream_rpc_method_handler(
                     servicer.Session,
@@ -410,6 +464,87 @@ class TissueScan:
             '/tissuescan.v1.TissueScan/ListTissues',
             tissuescan_dot_v1_dot_env__pb2.ListTissuesRequest.SerializeToString,
             tissuescan_dot_v1_dot_env__pb2.ListTissuesResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def CreateVectorEnv(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/tissuescan.v1.TissueScan/CreateVectorEnv',
+            tissuescan_dot_v1_dot_env__pb2.CreateVectorEnvRequest.SerializeToString,
+            tissuescan_dot_v1_dot_env__pb2.CreateVectorEnvResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def VectorReset(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/tissuescan.v1.TissueScan/VectorReset',
+            tissuescan_dot_v1_dot_env__pb2.VectorResetRequest.SerializeToString,
+            tissuescan_dot_v1_dot_env__pb2.VectorResetResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def VectorStep(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/tissuescan.v1.TissueScan/VectorStep',
+            tissuescan_dot_v1_dot_env__pb2.VectorStepRequest.SerializeToString,
+            tissuescan_dot_v1_dot_env__pb2.VectorStepResponse.FromString,
             options,
             channel_credentials,
             insecure,
