@@ -206,3 +206,15 @@ def test_a_server_killed_mid_episode_is_a_clear_error_naming_it():
     with pytest.raises(TissueScanError, match=env.address.replace(".", r"\.")):
         env.step(env.action_space.sample())
     env.close()
+
+
+@pytest.mark.parametrize("mode", ["single", "sync", "vector"])
+def test_the_bench_module_measures_each_python_path(mode):
+    out = subprocess.run(
+        [sys.executable, "-m", "tissue_scan_gym.bench", mode, "--size", "16", "--steps", "160", "--envs", "2"],
+        capture_output=True, text=True, timeout=300, cwd=pathlib.Path(tissue_scan_gym.__file__).parents[1],
+    )
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.splitlines()[-1])
+    # 160 steps cross a raster episode's end (150): the resets are part of the timed loop.
+    assert r["mode"] == mode and r["steps"] == 160 * (1 if mode == "single" else 2) and r["steps_per_s"] > 0

@@ -1,6 +1,8 @@
-//! `tissue-scan bench`: step throughput with RGB-D rendering, in-process or over gRPC (unary or
-//! streaming) against a `tissue-scan serve` it starts on loopback, for one or several concurrent
-//! sessions.
+//! `tissue-scan bench`: step throughput with RGB-D rendering, in-process or over gRPC (unary,
+//! streaming, the vector RPC) against a `tissue-scan serve` it starts on loopback, through the
+//! Python gymnasium package (`python -m tissue_scan_gym.bench`: one env, SyncVectorEnv, the native
+//! vector env), and of the PyBullet peer; `--wire all` measures every path and prints the table
+//! of docs/performance.md.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -17,12 +19,16 @@ pub struct Args {
     /// Steps to time per session.
     #[arg(long, default_value_t = 1000)]
     steps: usize,
-    /// inproc, or over gRPC to a server started on loopback: unary or stream.
+    /// How the environments are reached (see the values); `all`: every path, as a table.
     #[arg(long, value_enum, default_value = "inproc")]
     wire: Wire,
-    /// Concurrent sessions.
+    /// Concurrent sessions (environments of the vector paths).
     #[arg(long, default_value_t = 1)]
     sessions: usize,
+    /// Python with the tissue_scan_gym package, for the python paths; default:
+    /// $TISSUE_SCAN_PYTHON, else .venv/bin/python if it exists, else python3.
+    #[arg(long)]
+    python: Option<std::path::PathBuf>,
     /// One JSON object per line instead of a table.
     #[arg(long)]
     json: bool,
@@ -33,14 +39,42 @@ pub struct Args {
 
 /// How the benchmark reaches the environment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Wire {
-    /// `TissueScanEnv` in this process.
+    /// `TissueScanEnv` in this process (one thread per session).
     Inproc,
-    /// One unary RPC per step.
+    /// Rust client, one unary RPC per step (one thread per session).
     Unary,
-    /// The bidirectional `Session` stream.
+    /// Rust client, the bidirectional `Session` stream (one thread per session).
     Stream,
+    /// Rust client, one vector environment of `--sessions` environments (`VectorStep`).
+    Vector,
+    /// Python, `gym.make("TissueScan-v0")`: one environment.
+    Python,
+    /// Python, `gym.make_vec` with SyncVectorEnv over `--sessions` environments.
+    PythonSync,
+    /// Python, the native vector environment of `--sessions` environments.
+    PythonVector,
+    /// The PyBullet peer (python -m tissue_scan_gym.bench pybullet; needs pybullet).
+    Pybullet,
+    /// Every path above, and the table of their ratios.
+    All,
+}
+
+impl Wire {
+    fn label(self) -> &'static str {
+        match self {
+            Wire::Inproc => "in-process `TissueScanEnv`",
+            Wire::Unary => "Rust client, unary",
+            Wire::Stream => "Rust client, stream",
+            Wire::Vector => "Rust client, vector env (`VectorStep`)",
+            Wire::Python => "Python `gym.make`, one env",
+            Wire::PythonSync => "Python `SyncVectorEnv`",
+            Wire::PythonVector => "Python native vector env",
+            Wire::Pybullet => "PyBullet peer (TinyRenderer + closest point)",
+            Wire::All => "all",
+        }
+    }
 }
 
 /// One benchmark figure.
@@ -58,9 +92,13 @@ struct BenchResult {
     sessions: usize,
 }
 
-pub fn run(Args { size, steps, wire, sessions, json, backend }: Args) -> super::Result {
+pub fn run(Args { size, steps, wire, sessions, json, backend, python }: Args) -> super::Result {
+    let python = python.unwrap_or_else(default_python);
+    if wire == Wire::All {
+        return table(steps, backend, &python, json);
+    }
     for size in size.map_or(vec![96, 240], |s| vec![s]) {
-        let r = measure(wire, sessions, size, steps, backend.clone())?;
+        let r = measure(wire, sessions, size, steps, backend.clone(), &python)?;
         if json {
             println!("{}", serde_json::to_string(&r)?);
         } else {
@@ -83,6 +121,88 @@ fn config(size: u32) -> EnvConfig {
     EnvConfig { task: Task::Raster, tissue: TissueChoice::All, image_size: size, ..EnvConfig::default() }
 }
 
+/// `--wire all`: every path at 240 and 96 px with one environment, and at 96 px with eight, each
+/// with its ratio to in-process at the same size and count (one run, so the ratios share the
+/// machine's state).
+fn table(steps: usize, backend: Option<String>, python: &std::path::Path, json: bool) -> super::Result {
+    let singles = [Wire::Inproc, Wire::Unary, Wire::Stream, Wire::Python, Wire::Pybullet];
+    let eights = [Wire::Inproc, Wire::Unary, Wire::Vector, Wire::PythonSync, Wire::PythonVector];
+    let plan = [(240, 1, &singles[..]), (96, 1, &singles[..]), (96, 8, &eights[..])];
+    if !json {
+        println!("| path | px | envs | steps/s | x in-process |\n|---|---|---|---|---|");
+    }
+    for (size, sessions, wires) in plan {
+        let mut baseline = None;
+        for &wire in wires {
+            let r = match measure(wire, sessions, size, steps, backend.clone(), python) {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("{} at {size} px: {e}", wire.label());
+                    continue;
+                }
+            };
+            let base = *baseline.get_or_insert(r.steps_per_s);
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                let ratio = r.steps_per_s / base;
+                println!("| {} | {size} | {sessions} | {:.0} | {ratio:.2} |", wire.label(), r.steps_per_s);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `$TISSUE_SCAN_PYTHON`, else the workspace venv's python (from the working directory), else
+/// `python3`.
+fn default_python() -> std::path::PathBuf {
+    std::env::var_os("TISSUE_SCAN_PYTHON").map(Into::into).unwrap_or_else(|| {
+        let venv = std::path::PathBuf::from(".venv/bin/python");
+        if venv.exists() { venv } else { "python3".into() }
+    })
+}
+
+/// A server on loopback for the gRPC paths, with room for `sessions`.
+fn local_server(sessions: usize, backend: Option<String>) -> Result<LocalServer, BoxError> {
+    let mut args = vec!["--max-sessions".to_string(), (sessions + 4).to_string()];
+    args.extend(backend.map(|b| ["--backend".to_string(), b]).into_iter().flatten());
+    Ok(LocalServer::start_with(LocalServerOptions {
+        binary: Some(std::env::current_exe()?),
+        args,
+        log_level: None,
+        die_with_parent: true,
+    })?)
+}
+
+/// `python -m tissue_scan_gym.bench MODE ...`: the total steps and their steps/s.
+fn python_bench(
+    python: &std::path::Path,
+    mode: &str,
+    address: Option<&str>,
+    size: u32,
+    steps: usize,
+    envs: usize,
+) -> Result<(usize, f64), BoxError> {
+    let mut command = std::process::Command::new(python);
+    command.args(["-m", "tissue_scan_gym.bench", mode, "--size", &size.to_string()]);
+    command.args(["--steps", &steps.to_string(), "--envs", &envs.to_string()]);
+    command.args(address.map(|a| ["--address", a]).into_iter().flatten());
+    let out = command.output().map_err(|e| format!("{}: {e}", python.display()))?;
+    if !out.status.success() {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let last = stderr.lines().last().unwrap_or_default();
+        return Err(format!("python -m tissue_scan_gym.bench {mode}: {} ({last})", out.status).into());
+    }
+    #[derive(serde::Deserialize)]
+    struct Answer {
+        steps: usize,
+        steps_per_s: f64,
+    }
+    let line = String::from_utf8_lossy(&out.stdout);
+    let answer: Answer = serde_json::from_str(line.lines().last().unwrap_or_default())?;
+    Ok((answer.steps, answer.steps_per_s))
+}
+
 /// Runs `steps` steps in each of `sessions` concurrent sessions.
 fn measure(
     wire: Wire,
@@ -90,8 +210,23 @@ fn measure(
     size: u32,
     steps: usize,
     backend: Option<String>,
+    python: &std::path::Path,
 ) -> Result<BenchResult, BoxError> {
     let sessions = sessions.max(1);
+    let result = |steps: usize, steps_per_s: f64| BenchResult { size, steps, steps_per_s, wire, sessions };
+    let python_mode = match wire {
+        Wire::Python => Some("single"),
+        Wire::PythonSync => Some("sync"),
+        Wire::PythonVector => Some("vector"),
+        Wire::Pybullet => Some("pybullet"),
+        _ => None,
+    };
+    if let Some(mode) = python_mode {
+        let server = (wire != Wire::Pybullet).then(|| local_server(sessions, backend)).transpose()?;
+        let envs = if wire == Wire::Python { 1 } else { sessions };
+        let (steps, steps_per_s) = python_bench(python, mode, server.as_ref().map(|s| s.address()), size, steps, envs)?;
+        return Ok(result(steps, steps_per_s));
+    }
     let elapsed = match wire {
         Wire::Inproc => {
             let library = Arc::new(TissueLibrary::load_default()?);
@@ -113,15 +248,29 @@ fn measure(
                 Ok(start_all.elapsed())
             })?
         }
+        Wire::Vector => {
+            let server = local_server(sessions, backend)?;
+            let mut client = EnvClient::connect(server.address(), ClientOptions::default())?;
+            let env = client.create_vector_env(&config(size), sessions)?;
+            let start_all = Instant::now();
+            let seeds: Vec<u64> = (0..sessions as u64).collect();
+            let reset = client.vector_reset(&env, Some(&seeds), None)?;
+            let mut starts: Vec<[f32; 3]> = reset.iter().map(|(o, _, _)| o.position).collect();
+            let mut t = vec![0usize; sessions];
+            for _ in 0..steps {
+                let actions: Vec<[f32; 3]> = (0..sessions).map(|i| motion(starts[i], t[i])).collect();
+                for (i, s) in client.vector_step(&env, &actions, None)?.into_iter().enumerate() {
+                    // NEXT_STEP autoreset: a reset step starts the motion again from its position.
+                    (starts[i], t[i]) =
+                        if s.reset { (s.result.observation.position, 0) } else { (starts[i], t[i] + 1) };
+                }
+            }
+            let elapsed = start_all.elapsed();
+            client.close_env(&env.env_id)?;
+            elapsed
+        }
         Wire::Unary | Wire::Stream => {
-            let mut args = vec!["--max-sessions".to_string(), (sessions + 4).to_string()];
-            args.extend(backend.map(|b| ["--backend".to_string(), b]).into_iter().flatten());
-            let server = LocalServer::start_with(LocalServerOptions {
-                binary: Some(std::env::current_exe()?),
-                args,
-                log_level: None,
-                die_with_parent: true,
-            })?;
+            let server = local_server(sessions, backend)?;
             let address = server.address().to_string();
             timed(sessions, |session| {
                 let options = ClientOptions { streaming: wire == Wire::Stream, ..ClientOptions::default() };
@@ -143,9 +292,10 @@ fn measure(
                 Ok(elapsed)
             })?
         }
+        _ => unreachable!("python paths are measured above"),
     };
     let total = steps * sessions;
-    Ok(BenchResult { size, steps: total, steps_per_s: total as f64 / elapsed.as_secs_f64(), wire, sessions })
+    Ok(result(total, total as f64 / elapsed.as_secs_f64()))
 }
 
 type SessionResult = Result<Duration, BoxError>;
