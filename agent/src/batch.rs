@@ -320,8 +320,8 @@ pub fn resolve_servers(addresses: &[String]) -> (Vec<String>, Vec<ServerFailure>
     let (mut servers, mut failures) = (Vec::new(), Vec::new());
     for address in addresses {
         let bare = address.trim_start_matches("http://").trim_start_matches("https://");
-        // IP literals stay as given; names are looked up.
-        if bare.parse::<std::net::SocketAddr>().is_ok() {
+        // IP literals and Unix sockets stay as given; names are looked up.
+        if bare.parse::<std::net::SocketAddr>().is_ok() || bare.starts_with("unix:") {
             servers.push(bare.to_string());
             continue;
         }

@@ -1,5 +1,5 @@
-//! Running the service: TCP (optionally TLS) on an address, bearer-token check, message size
-//! limits, health and reflection, idle-session reaping and graceful shutdown.
+//! Running the service: TCP (optionally TLS) on an address or a Unix domain socket, bearer-token
+//! check, message size limits, health and reflection, idle-session reaping and graceful shutdown.
 
 use crate::auth::Tokens;
 use crate::service::{ServiceOptions, Sessions, TissueScanService};
@@ -10,10 +10,51 @@ use std::time::Duration;
 use tissue_scan_core::{GpuContext, TissueLibrary};
 use tissuescan_proto::limits::{HTTP2_MAX_FRAME, HTTP2_WINDOW, MAX_REQUEST_BYTES, MAX_RESPONSE_BYTES};
 use tissuescan_proto::v1::tissue_scan_server::TissueScanServer;
+use tokio_stream::wrappers::UnixListenerStream;
 use tonic::transport::server::TcpIncoming;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic::{Request, Status};
 use tracing::{info, warn};
+
+/// Where a server listens: `HOST:PORT`, or `unix:PATH` (a Unix domain socket: local clients
+/// only, no TCP stack on the way; what the Python package's embedded server uses).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ListenAddress {
+    /// A TCP address; port 0 picks a free one.
+    Tcp(SocketAddr),
+    /// A socket file (created; refused if something exists there).
+    Unix(PathBuf),
+}
+
+impl std::str::FromStr for ListenAddress {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.strip_prefix("unix:") {
+            Some("") => Err("unix: needs a socket path (unix:/path/to/socket)".into()),
+            Some(path) => Ok(ListenAddress::Unix(path.into())),
+            None => s.parse().map(ListenAddress::Tcp).map_err(|e| format!("{s:?} is not HOST:PORT or unix:PATH: {e}")),
+        }
+    }
+}
+
+impl std::fmt::Display for ListenAddress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ListenAddress::Tcp(a) => write!(f, "{a}"),
+            ListenAddress::Unix(p) => write!(f, "unix:{}", p.display()),
+        }
+    }
+}
+
+impl ListenAddress {
+    /// Only this machine can connect (loopback TCP or a socket file).
+    pub fn is_local(&self) -> bool {
+        match self {
+            ListenAddress::Tcp(a) => a.ip().is_loopback(),
+            ListenAddress::Unix(_) => true,
+        }
+    }
+}
 
 /// How long a shutdown waits for open connections to finish.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
@@ -21,8 +62,8 @@ pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
 /// Everything `tissue-scan serve` configures.
 #[derive(Clone, Debug)]
 pub struct ServerConfig {
-    /// Address to listen on; port 0 picks a free one (the bound address is reported).
-    pub address: SocketAddr,
+    /// Address to listen on; TCP port 0 picks a free one (the bound address is reported).
+    pub address: ListenAddress,
     /// Limits of the session table.
     pub service: ServiceOptions,
     /// wgpu backend list, or `None` for `$WGPU_BACKEND` / any.
@@ -40,7 +81,7 @@ impl ServerConfig {
     /// reaping them: what tests and tools run in-process.
     pub fn loopback(max_sessions: usize) -> Self {
         ServerConfig {
-            address: SocketAddr::from(([127, 0, 0, 1], 0)),
+            address: ListenAddress::Tcp(SocketAddr::from(([127, 0, 0, 1], 0))),
             service: ServiceOptions {
                 max_sessions,
                 max_sessions_per_tenant: None,
@@ -61,9 +102,9 @@ impl ServerConfig {
 pub async fn serve(
     config: ServerConfig,
     shutdown: impl std::future::Future<Output = ()> + Send,
-    on_bound: impl FnOnce(SocketAddr),
+    on_bound: impl FnOnce(&ListenAddress),
 ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    if !config.address.ip().is_loopback() && (config.tls.is_none() || config.tokens.is_empty()) && !config.insecure {
+    if !config.address.is_local() && (config.tls.is_none() || config.tokens.is_empty()) && !config.insecure {
         return Err(format!(
             "refusing to serve {} without TLS and a token: anyone who can reach it could run and read every \
              session. Give --tls-cert/--tls-key and --token or --token-file, bind a loopback address, or pass \
@@ -137,10 +178,18 @@ pub async fn serve(
         let identity = Identity::from_pem(std::fs::read(cert)?, std::fs::read(key)?);
         builder = builder.tls_config(ServerTlsConfig::new().identity(identity))?;
     }
-    let listener = tokio::net::TcpListener::bind(config.address).await?;
-    let bound = listener.local_addr()?;
+    let listener = match &config.address {
+        ListenAddress::Tcp(address) => Listener::Tcp(tokio::net::TcpListener::bind(address).await?),
+        ListenAddress::Unix(path) => Listener::Unix(
+            tokio::net::UnixListener::bind(path).map_err(|e| format!("cannot listen on {}: {e}", config.address))?,
+        ),
+    };
+    let bound = match &listener {
+        Listener::Tcp(l) => ListenAddress::Tcp(l.local_addr()?),
+        Listener::Unix(_) => config.address.clone(),
+    };
     info!(address = %bound, tls = config.tls.is_some(), "listening");
-    on_bound(bound);
+    on_bound(&bound);
     let stopping = Arc::new(tokio::sync::Notify::new());
     let signal = {
         let stopping = stopping.clone();
@@ -149,12 +198,17 @@ pub async fn serve(
             stopping.notify_waiters();
         }
     };
-    let serving = builder
+    let router = builder
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
-        .add_service(service)
-        .serve_with_incoming_shutdown(TcpIncoming::from(listener).with_nodelay(Some(true)), signal);
+        .add_service(service);
+    let serving: std::pin::Pin<Box<dyn Future<Output = Result<(), tonic::transport::Error>> + Send>> = match listener {
+        Listener::Tcp(l) => {
+            Box::pin(router.serve_with_incoming_shutdown(TcpIncoming::from(l).with_nodelay(Some(true)), signal))
+        }
+        Listener::Unix(l) => Box::pin(router.serve_with_incoming_shutdown(UnixListenerStream::new(l), signal)),
+    };
     let grace = async {
         stopping.notified().await;
         tokio::time::sleep(SHUTDOWN_GRACE).await;
@@ -167,8 +221,16 @@ pub async fn serve(
         }
     };
     reaper.abort();
+    if let ListenAddress::Unix(path) = &bound {
+        let _ = std::fs::remove_file(path);
+    }
     info!("shut down");
     Ok(result?)
+}
+
+enum Listener {
+    Tcp(tokio::net::TcpListener),
+    Unix(tokio::net::UnixListener),
 }
 
 /// Resolves on SIGINT or SIGTERM. The handlers are installed at the call, not at the first poll:

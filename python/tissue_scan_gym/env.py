@@ -6,6 +6,7 @@ import os
 import pathlib
 import shutil
 import subprocess
+import tempfile
 import weakref
 from typing import Any
 
@@ -46,12 +47,15 @@ def _find_server_binary() -> str:
 
 
 class _EmbeddedServer:
-    """A private `tissue-scan serve` on a free loopback port, stopped on close and at exit."""
+    """A private `tissue-scan serve` on a Unix domain socket in a fresh private directory (no TCP
+    stack between this process and the server; no port to pick), stopped on close and at exit."""
 
     def __init__(self, binary: str | None):
         binary = binary or _find_server_binary()
+        self.directory = tempfile.mkdtemp(prefix="tissue-scan-")
+        socket = os.path.join(self.directory, "grpc.sock")
         self.process = subprocess.Popen(
-            [binary, "serve", "--addr", "127.0.0.1:0", "--log-level", "warn"],
+            [binary, "serve", "--addr", f"unix:{socket}", "--log-level", "warn"],
             stdout=subprocess.PIPE,
             stdin=subprocess.DEVNULL,
             text=True,
@@ -61,14 +65,14 @@ class _EmbeddedServer:
             self.stop()
             raise TissueScanConnectionError(f"{binary} serve did not start (said {line!r})")
         self.address = line.removeprefix("listening on ")
-        self._finalizer = weakref.finalize(self, _stop_process, self.process)
+        self._finalizer = weakref.finalize(self, _stop_process, self.process, self.directory)
         atexit.register(self._finalizer)
 
     def stop(self) -> None:
-        _stop_process(self.process)
+        _stop_process(self.process, self.directory)
 
 
-def _stop_process(process: subprocess.Popen) -> None:
+def _stop_process(process: subprocess.Popen, directory: str) -> None:
     if process.poll() is None:
         process.terminate()
         try:
@@ -76,6 +80,7 @@ def _stop_process(process: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
+    shutil.rmtree(directory, ignore_errors=True)
 
 
 class _Connection:
@@ -89,6 +94,10 @@ class _Connection:
         self.timeout = timeout
         self.metadata = (("authorization", f"Bearer {token}"),) if token else ()
         options = [("grpc.max_receive_message_length", _MAX_MESSAGE), ("grpc.max_send_message_length", 1 << 20)]
+        if self.address.startswith("unix:"):
+            # grpc's default authority for a socket is the escaped path, which the server's HTTP/2
+            # stack refuses as malformed (RST_STREAM PROTOCOL_ERROR).
+            options.append(("grpc.default_authority", "localhost"))
         if tls_ca:
             credentials = grpc.ssl_channel_credentials(root_certificates=pathlib.Path(tls_ca).read_bytes())
             self.channel = grpc.secure_channel(self.address, credentials, options=options)

@@ -20,6 +20,7 @@ fn start(extra: &[&str]) -> LocalServer {
         args: extra.iter().map(|a| a.to_string()).collect(),
         log_level: None,
         die_with_parent: true,
+        ..LocalServerOptions::default()
     })
     .expect("start tissue-scan serve")
 }
@@ -618,4 +619,45 @@ fn a_vector_env_counts_as_its_environments_against_the_limits() {
     assert_eq!(code(c.create_env(&config)).0, Code::ResourceExhausted);
     c.close_env(&v.env_id).unwrap();
     c.create_vector_env(&config, 3).unwrap();
+}
+
+#[test]
+fn a_unix_socket_serves_local_clients_like_tcp() {
+    let dir = std::env::temp_dir().join(format!("tissue-scan-unix-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let socket = format!("unix:{}", dir.join("grpc.sock").display());
+    let mut server = LocalServer::start_with(LocalServerOptions {
+        binary: Some(env!("CARGO_BIN_EXE_tissue-scan").into()),
+        address: Some(socket.clone()),
+        die_with_parent: true,
+        ..LocalServerOptions::default()
+    })
+    .unwrap();
+    assert_eq!(server.address(), socket);
+    let (mut local, mut tcp) = (client(&socket), client(shared()));
+    let (a, b) = (
+        local.create_env(&config("raster", "all", 32)).unwrap(),
+        tcp.create_env(&config("raster", "all", 32)).unwrap(),
+    );
+    assert_eq!(local.reset(&a.env_id, Some(8), None).unwrap(), tcp.reset(&b.env_id, Some(8), None).unwrap());
+    assert_eq!(local.step(&a.env_id, [0.0, 0.0, 0.05]).unwrap(), tcp.step(&b.env_id, [0.0, 0.0, 0.05]).unwrap());
+    tcp.close_env(&b.env_id).unwrap();
+    // The path is taken: a second server refuses it, naming it.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
+        .args(["serve", "--addr", &socket, "--log-level", "warn"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains(&socket), "{err}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
+        .args(["serve", "--addr", "unix:"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("socket path"));
+    // A clean shutdown removes the socket file.
+    unsafe { libc::kill(server.pid() as i32, libc::SIGTERM) };
+    drop(local);
+    assert!(server.wait_exit(Duration::from_secs(10)).unwrap().is_some_and(|s| s.success()));
+    assert!(!dir.join("grpc.sock").exists());
+    std::fs::remove_dir_all(dir).unwrap();
 }

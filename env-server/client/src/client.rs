@@ -146,12 +146,16 @@ pub struct EnvClient {
 }
 
 impl EnvClient {
-    /// Connects to `address` (`host:port`), retrying until `connect_timeout`.
+    /// Connects to `address` (`host:port`, or `unix:PATH` for a server's Unix socket), retrying
+    /// until `connect_timeout`.
     pub fn connect(address: &str, options: ClientOptions) -> Result<Self, ClientError> {
         let runtime =
             tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(ClientError::Runtime)?;
         let scheme = if options.tls_ca.is_some() { "https" } else { "http" };
-        let mut endpoint = Endpoint::from_shared(format!("{scheme}://{address}"))
+        // A socket path has no authority: any placeholder does for the URI.
+        let socket = address.strip_prefix("unix:").map(PathBuf::from);
+        let authority = if socket.is_some() { "localhost" } else { address };
+        let mut endpoint = Endpoint::from_shared(format!("{scheme}://{authority}"))
             .map_err(|e| ClientError::InvalidOption { field: "address", reason: format!("{address:?}: {e}") })?
             .timeout(options.timeout)
             .connect_timeout(options.connect_timeout)
@@ -182,7 +186,18 @@ impl EnvClient {
             .transpose()?;
         let deadline = Instant::now() + options.connect_timeout;
         let channel = loop {
-            match runtime.block_on(endpoint.connect()) {
+            let connected = match &socket {
+                None => runtime.block_on(endpoint.connect()),
+                Some(path) => {
+                    let path = path.clone();
+                    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
+                        let path = path.clone();
+                        async move { tokio::net::UnixStream::connect(path).await.map(hyper_util::rt::TokioIo::new) }
+                    });
+                    runtime.block_on(endpoint.connect_with_connector(connector))
+                }
+            };
+            match connected {
                 Ok(channel) => break channel,
                 Err(e) if Instant::now() >= deadline => {
                     return Err(ClientError::Unreachable { address: address.into(), reason: e.to_string() });

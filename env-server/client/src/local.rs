@@ -12,6 +12,8 @@ pub struct LocalServerOptions {
     /// The `tissue-scan` binary; `None`: `$TISSUE_SCAN_BIN`, else `tissue-scan` next to this
     /// program (or one folder up, for test binaries in `deps/`), else on `PATH`.
     pub binary: Option<PathBuf>,
+    /// Where it listens (`--addr`); `None`: a free loopback port.
+    pub address: Option<String>,
     /// Extra `serve` arguments (e.g. `["--max-sessions", "2"]`).
     pub args: Vec<String>,
     /// Log level of the server (`--log-level`); `None`: warn.
@@ -39,7 +41,8 @@ impl LocalServer {
         let launch = |reason: String| ClientError::Launch { binary: binary.display().to_string(), reason };
         let mut command = Command::new(&binary);
         command
-            .args(["serve", "--addr", "127.0.0.1:0", "--log-level", options.log_level.as_deref().unwrap_or("warn")])
+            .args(["serve", "--addr", options.address.as_deref().unwrap_or("127.0.0.1:0")])
+            .args(["--log-level", options.log_level.as_deref().unwrap_or("warn")])
             .args(&options.args)
             .stdout(Stdio::piped())
             .stdin(Stdio::null());
@@ -64,7 +67,7 @@ impl LocalServer {
         Ok(LocalServer { child, address })
     }
 
-    /// Its address, `127.0.0.1:PORT`.
+    /// Its address, `127.0.0.1:PORT` (or the `unix:PATH` it was given).
     pub fn address(&self) -> &str {
         &self.address
     }

@@ -29,6 +29,10 @@ pub struct Args {
     /// $TISSUE_SCAN_PYTHON, else .venv/bin/python if it exists, else python3.
     #[arg(long)]
     python: Option<std::path::PathBuf>,
+    /// `--wire all`: rounds over every path (each figure is the median of its rounds; rounds
+    /// interleave the paths, so a slow spell of the machine spreads over all of them).
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
     /// One JSON object per line instead of a table.
     #[arg(long)]
     json: bool,
@@ -92,10 +96,10 @@ struct BenchResult {
     sessions: usize,
 }
 
-pub fn run(Args { size, steps, wire, sessions, json, backend, python }: Args) -> super::Result {
+pub fn run(Args { size, steps, wire, sessions, rounds, json, backend, python }: Args) -> super::Result {
     let python = python.unwrap_or_else(default_python);
     if wire == Wire::All {
-        return table(steps, backend, &python, json);
+        return table(steps, rounds.max(1), backend, &python, json);
     }
     for size in size.map_or(vec![96, 240], |s| vec![s]) {
         let r = measure(wire, sessions, size, steps, backend.clone(), &python)?;
@@ -122,31 +126,45 @@ fn config(size: u32) -> EnvConfig {
 }
 
 /// `--wire all`: every path at 240 and 96 px with one environment, and at 96 px with eight, each
-/// with its ratio to in-process at the same size and count (one run, so the ratios share the
-/// machine's state).
-fn table(steps: usize, backend: Option<String>, python: &std::path::Path, json: bool) -> super::Result {
+/// the median of `rounds` interleaved runs, with its ratio to in-process at the same size and
+/// count.
+fn table(steps: usize, rounds: usize, backend: Option<String>, python: &std::path::Path, json: bool) -> super::Result {
     let singles = [Wire::Inproc, Wire::Unary, Wire::Stream, Wire::Python, Wire::Pybullet];
     let eights = [Wire::Inproc, Wire::Unary, Wire::Vector, Wire::PythonSync, Wire::PythonVector];
     let plan = [(240, 1, &singles[..]), (96, 1, &singles[..]), (96, 8, &eights[..])];
     if !json {
-        println!("| path | px | envs | steps/s | x in-process |\n|---|---|---|---|---|");
+        println!(
+            "| path | px | envs | steps/s (median of {rounds}) | range | x in-process |\n|---|---|---|---|---|---|"
+        );
     }
     for (size, sessions, wires) in plan {
-        let mut baseline = None;
-        for &wire in wires {
-            let r = match measure(wire, sessions, size, steps, backend.clone(), python) {
-                Ok(r) => r,
-                Err(e) => {
-                    eprintln!("{} at {size} px: {e}", wire.label());
-                    continue;
+        let mut figures: Vec<Vec<BenchResult>> = vec![Vec::new(); wires.len()];
+        for _ in 0..rounds {
+            for (i, &wire) in wires.iter().enumerate() {
+                match measure(wire, sessions, size, steps, backend.clone(), python) {
+                    Ok(r) => figures[i].push(r),
+                    Err(e) => eprintln!("{} at {size} px: {e}", wire.label()),
                 }
-            };
+            }
+        }
+        let median = |rs: &mut Vec<BenchResult>| {
+            rs.sort_by(|a, b| a.steps_per_s.total_cmp(&b.steps_per_s));
+            rs.get(rs.len() / 2).cloned()
+        };
+        let mut baseline = None;
+        for (rs, &wire) in figures.iter_mut().zip(wires) {
+            let Some(r) = median(rs) else { continue };
             let base = *baseline.get_or_insert(r.steps_per_s);
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
+                let (low, high) = (rs[0].steps_per_s, rs[rs.len() - 1].steps_per_s);
                 let ratio = r.steps_per_s / base;
-                println!("| {} | {size} | {sessions} | {:.0} | {ratio:.2} |", wire.label(), r.steps_per_s);
+                println!(
+                    "| {} | {size} | {sessions} | {:.0} | {low:.0}-{high:.0} | {ratio:.2} |",
+                    wire.label(),
+                    r.steps_per_s
+                );
             }
         }
     }
@@ -171,22 +189,27 @@ fn local_server(sessions: usize, backend: Option<String>) -> Result<LocalServer,
         args,
         log_level: None,
         die_with_parent: true,
+        ..LocalServerOptions::default()
     })?)
 }
 
-/// `python -m tissue_scan_gym.bench MODE ...`: the total steps and their steps/s.
+/// `python -m tissue_scan_gym.bench MODE ...`: the total steps and their steps/s. The package
+/// starts its own embedded server (this binary), as a user's `gym.make` does.
 fn python_bench(
     python: &std::path::Path,
     mode: &str,
-    address: Option<&str>,
     size: u32,
     steps: usize,
     envs: usize,
+    backend: Option<String>,
 ) -> Result<(usize, f64), BoxError> {
     let mut command = std::process::Command::new(python);
     command.args(["-m", "tissue_scan_gym.bench", mode, "--size", &size.to_string()]);
     command.args(["--steps", &steps.to_string(), "--envs", &envs.to_string()]);
-    command.args(address.map(|a| ["--address", a]).into_iter().flatten());
+    command.env("TISSUE_SCAN_BIN", std::env::current_exe()?);
+    if let Some(backend) = backend {
+        command.env("TISSUE_SCAN_BACKEND", backend);
+    }
     let out = command.output().map_err(|e| format!("{}: {e}", python.display()))?;
     if !out.status.success() {
         let stderr = String::from_utf8_lossy(&out.stderr);
@@ -222,9 +245,8 @@ fn measure(
         _ => None,
     };
     if let Some(mode) = python_mode {
-        let server = (wire != Wire::Pybullet).then(|| local_server(sessions, backend)).transpose()?;
         let envs = if wire == Wire::Python { 1 } else { sessions };
-        let (steps, steps_per_s) = python_bench(python, mode, server.as_ref().map(|s| s.address()), size, steps, envs)?;
+        let (steps, steps_per_s) = python_bench(python, mode, size, steps, envs, backend)?;
         return Ok(result(steps, steps_per_s));
     }
     let elapsed = match wire {

@@ -10,9 +10,10 @@ use tissue_scan_server::service::ServiceOptions;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Address to listen on (port 0: any free port; the bound address is printed).
+    /// Address to listen on: HOST:PORT (port 0: any free port; the bound address is printed), or
+    /// unix:PATH for a Unix domain socket.
     #[arg(long, env = "TISSUE_SCAN_ADDR", default_value = "127.0.0.1:50051")]
-    addr: std::net::SocketAddr,
+    addr: tissue_scan_server::server::ListenAddress,
     /// Most environments open at once.
     #[arg(long, env = "TISSUE_SCAN_MAX_SESSIONS", default_value_t = 64)]
     max_sessions: usize,
