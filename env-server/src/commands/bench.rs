@@ -7,7 +7,9 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tissue_scan_client::{ClientOptions, EnvClient, LocalServer, LocalServerOptions};
-use tissue_scan_core::{EnvConfig, GpuContext, ResetOptions, Task, TissueChoice, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::{
+    EnvConfig, GpuContext, ResetOptions, Task, TissueChoice, TissueLibrary, TissueScanEnv, VectorEnv, VectorStep,
+};
 
 type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
@@ -51,6 +53,9 @@ pub enum Wire {
     Unary,
     /// Rust client, the bidirectional `Session` stream (one thread per session).
     Stream,
+    /// `VectorEnv` of `--sessions` environments in this process (the server's vector step,
+    /// without the wire).
+    InprocVector,
     /// Rust client, one vector environment of `--sessions` environments (`VectorStep`).
     Vector,
     /// Python, `gym.make("TissueScan-v0")`: one environment.
@@ -71,6 +76,7 @@ impl Wire {
             Wire::Inproc => "in-process `TissueScanEnv`",
             Wire::Unary => "Rust client, unary",
             Wire::Stream => "Rust client, stream",
+            Wire::InprocVector => "in-process `VectorEnv`",
             Wire::Vector => "Rust client, vector env (`VectorStep`)",
             Wire::Python => "Python `gym.make`, one env",
             Wire::PythonSync => "Python `SyncVectorEnv`",
@@ -130,7 +136,7 @@ fn config(size: u32) -> EnvConfig {
 /// count.
 fn table(steps: usize, rounds: usize, backend: Option<String>, python: &std::path::Path, json: bool) -> super::Result {
     let singles = [Wire::Inproc, Wire::Unary, Wire::Stream, Wire::Python, Wire::Pybullet];
-    let eights = [Wire::Inproc, Wire::Unary, Wire::Vector, Wire::PythonSync, Wire::PythonVector];
+    let eights = [Wire::Inproc, Wire::InprocVector, Wire::Unary, Wire::Vector, Wire::PythonSync, Wire::PythonVector];
     let plan = [(240, 1, &singles[..]), (96, 1, &singles[..]), (96, 8, &eights[..])];
     if !json {
         println!(
@@ -270,23 +276,28 @@ fn measure(
                 Ok(start_all.elapsed())
             })?
         }
+        Wire::InprocVector => {
+            let library = Arc::new(TissueLibrary::load_default()?);
+            let gpus = GpuContext::per_core(&library, backend.as_deref())?;
+            let envs = (0..sessions)
+                .map(|i| {
+                    Ok(TissueScanEnv::new(config(size), library.clone())?.with_renderer(gpus[i % gpus.len()].clone()))
+                })
+                .collect::<Result<Vec<_>, tissue_scan_core::EnvError>>()?;
+            let mut env = VectorEnv::new(envs)?;
+            let start_all = Instant::now();
+            let reset = env.reset(Some(&(0..sessions as u64).collect::<Vec<_>>()), &ResetOptions::default())?;
+            vector_loop(steps, reset.iter().map(|(o, _, _)| o.position).collect(), |a| Ok(env.step(a, None)?))?;
+            start_all.elapsed()
+        }
         Wire::Vector => {
             let server = local_server(sessions, backend)?;
             let mut client = EnvClient::connect(server.address(), ClientOptions::default())?;
             let env = client.create_vector_env(&config(size), sessions)?;
             let start_all = Instant::now();
-            let seeds: Vec<u64> = (0..sessions as u64).collect();
-            let reset = client.vector_reset(&env, Some(&seeds), None)?;
-            let mut starts: Vec<[f32; 3]> = reset.iter().map(|(o, _, _)| o.position).collect();
-            let mut t = vec![0usize; sessions];
-            for _ in 0..steps {
-                let actions: Vec<[f32; 3]> = (0..sessions).map(|i| motion(starts[i], t[i])).collect();
-                for (i, s) in client.vector_step(&env, &actions, None)?.into_iter().enumerate() {
-                    // NEXT_STEP autoreset: a reset step starts the motion again from its position.
-                    (starts[i], t[i]) =
-                        if s.reset { (s.result.observation.position, 0) } else { (starts[i], t[i] + 1) };
-                }
-            }
+            let reset = client.vector_reset(&env, Some(&(0..sessions as u64).collect::<Vec<_>>()), None)?;
+            let starts = reset.iter().map(|(o, _, _)| o.position).collect();
+            vector_loop(steps, starts, |a| Ok(client.vector_step(&env, a, None)?))?;
             let elapsed = start_all.elapsed();
             client.close_env(&env.env_id)?;
             elapsed
@@ -318,6 +329,23 @@ fn measure(
     };
     let total = steps * sessions;
     Ok(result(total, total as f64 / elapsed.as_secs_f64()))
+}
+
+/// `steps` vector steps of the scripted motion from `starts`; NEXT_STEP autoreset: an
+/// environment's reset step starts its motion again.
+fn vector_loop(
+    steps: usize,
+    mut starts: Vec<[f32; 3]>,
+    mut step: impl FnMut(&[[f32; 3]]) -> Result<Vec<VectorStep>, BoxError>,
+) -> Result<(), BoxError> {
+    let mut t = vec![0usize; starts.len()];
+    for _ in 0..steps {
+        let actions: Vec<[f32; 3]> = starts.iter().zip(&t).map(|(s, &t)| motion(*s, t)).collect();
+        for (i, s) in step(&actions)?.into_iter().enumerate() {
+            (starts[i], t[i]) = if s.reset { (s.result.observation.position, 0) } else { (starts[i], t[i] + 1) };
+        }
+    }
+    Ok(())
 }
 
 type SessionResult = Result<Duration, BoxError>;
