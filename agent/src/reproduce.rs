@@ -640,12 +640,18 @@ fn aims(columns: &[&Column], scores: &[(&Row, Vec<Option<f64>>)]) -> String {
             out += &format!("- {}: {why}.\n", c.label);
             continue;
         };
+        // While MACT rows of this column are pending, the best one may still change.
+        let pending = scores.iter().filter(|(r, s)| matches!(r.actor, Actor::Net { t, .. } if t > 1) && s[i].is_none()).count();
+        let verdict = |met: bool| {
+            let v = if met { "met" } else { "not met" };
+            if pending == 0 { v.to_string() } else { format!("{v} so far ({pending} MACT rows pending)") }
+        };
         let margin = mact - act;
         let aim = if c.task == "raster" { 15.0 } else { 0.0 };
         out += &format!(
             "- {}: best MACT ({key}) {mact:.1} vs ACT {act:.1}: {margin:+.1} points (aim: > {aim:.0}) - {}.\n",
             c.label,
-            if margin > aim { "met" } else { "not met" }
+            verdict(margin > aim)
         );
         if c.task == "contour"
             && let Some(script) = cell("script", i)
@@ -654,7 +660,7 @@ fn aims(columns: &[&Column], scores: &[(&Row, Vec<Option<f64>>)]) -> String {
                 "- {}: best MACT {:.1} points below the expert (aim: within 10) - {}.\n",
                 c.label,
                 script - mact,
-                if script - mact <= 10.0 { "met" } else { "not met" }
+                verdict(script - mact <= 10.0)
             );
         }
     }

@@ -2,9 +2,11 @@
 import json
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 
 import gymnasium as gym
@@ -218,3 +220,20 @@ def test_the_bench_module_measures_each_python_path(mode):
     r = json.loads(out.stdout.splitlines()[-1])
     # 160 steps cross a raster episode's end (150): the resets are part of the timed loop.
     assert r["mode"] == mode and r["steps"] == 160 * (1 if mode == "single" else 2) and r["steps_per_s"] > 0
+
+
+def test_a_hung_server_times_out_with_a_clear_error():
+    env = TissueScanEnv(timeout=1.5, **SMALL)
+    env.reset(seed=4)
+    process = env._connection.server.process
+    process.send_signal(signal.SIGSTOP)
+    try:
+        begin = time.monotonic()
+        with pytest.raises(TissueScanConnectionError, match="(?i)deadline"):
+            env.step(env.action_space.sample())
+        assert time.monotonic() - begin < 5
+    finally:
+        process.send_signal(signal.SIGCONT)
+    # The server answers again: the episode goes on.
+    env.step(env.action_space.sample())
+    env.close()
