@@ -641,7 +641,8 @@ fn aims(columns: &[&Column], scores: &[(&Row, Vec<Option<f64>>)]) -> String {
             continue;
         };
         // While MACT rows of this column are pending, the best one may still change.
-        let pending = scores.iter().filter(|(r, s)| matches!(r.actor, Actor::Net { t, .. } if t > 1) && s[i].is_none()).count();
+        let pending =
+            scores.iter().filter(|(r, s)| matches!(r.actor, Actor::Net { t, .. } if t > 1) && s[i].is_none()).count();
         let verdict = |met: bool| {
             let v = if met { "met" } else { "not met" };
             if pending == 0 { v.to_string() } else { format!("{v} so far ({pending} MACT rows pending)") }
