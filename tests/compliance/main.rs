@@ -437,18 +437,16 @@ fn binding_beyond_loopback_needs_tls_and_a_token_or_insecure() {
         .output()
         .unwrap();
     assert!(!out.status.success());
-    let mut insecure = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
-        .args(["serve", "--addr", "0.0.0.0:0", "--insecure", "--log-level", "warn"])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(insecure.stdout.take().unwrap()), &mut line).unwrap();
-    let port = line.trim().rsplit(':').next().unwrap().to_string();
-    assert!(line.starts_with("listening on 0.0.0.0:"), "{line}");
+    let insecure = LocalServer::start_with(LocalServerOptions {
+        binary: Some(env!("CARGO_BIN_EXE_tissue-scan").into()),
+        address: Some("0.0.0.0:0".into()),
+        args: vec!["--insecure".into()],
+        die_with_parent: true,
+        ..LocalServerOptions::default()
+    })
+    .unwrap();
+    let port = insecure.address().strip_prefix("0.0.0.0:").expect("bound on every interface");
     client(&format!("127.0.0.1:{port}")).list_tissues().unwrap();
-    insecure.kill().unwrap();
-    insecure.wait().unwrap();
 }
 
 /// Soak: clients create, step and close sessions for `TISSUE_SCAN_SOAK_SECONDS` (default 20;
@@ -522,24 +520,27 @@ fn the_tenant_is_in_the_session_log_lines() {
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("tokens");
     std::fs::write(&file, "alice alice-token-1\n").unwrap();
-    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_tissue-scan"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--log-level", "debug", "--token-file", file.to_str().unwrap()])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(server.stdout.take().unwrap()), &mut line).unwrap();
-    let address = line.trim().strip_prefix("listening on ").unwrap().to_string();
-    let mut alice =
-        EnvClient::connect(&address, ClientOptions { token: Some("alice-token-1".into()), ..ClientOptions::default() })
-            .unwrap();
+    let log_file = dir.join("server.log");
+    let mut server = LocalServer::start_with(LocalServerOptions {
+        binary: Some(env!("CARGO_BIN_EXE_tissue-scan").into()),
+        args: vec!["--token-file".into(), file.to_str().unwrap().into()],
+        log_level: Some("debug".into()),
+        log_file: Some(log_file.clone()),
+        die_with_parent: true,
+        ..LocalServerOptions::default()
+    })
+    .unwrap();
+    let mut alice = EnvClient::connect(
+        server.address(),
+        ClientOptions { token: Some("alice-token-1".into()), ..ClientOptions::default() },
+    )
+    .unwrap();
     let env = alice.create_env(&config("contour", "liver", 32)).unwrap().env_id;
     alice.close_env(&env).unwrap();
     drop(alice);
-    unsafe { libc::kill(server.id() as i32, libc::SIGTERM) };
-    let out = server.wait_with_output().unwrap();
-    let log = String::from_utf8_lossy(&out.stderr);
+    unsafe { libc::kill(server.pid() as i32, libc::SIGTERM) };
+    server.wait_exit(Duration::from_secs(10)).unwrap();
+    let log = std::fs::read_to_string(&log_file).unwrap();
     let lines: Vec<&str> = log.lines().filter(|l| l.contains(&env)).collect();
     assert!(lines.len() >= 2, "created and closed: {log}");
     assert!(lines.iter().all(|l| l.contains("tenant") && l.contains("alice")), "{lines:?}");

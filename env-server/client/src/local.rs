@@ -18,6 +18,8 @@ pub struct LocalServerOptions {
     pub args: Vec<String>,
     /// Log level of the server (`--log-level`); `None`: warn.
     pub log_level: Option<String>,
+    /// Append the server's log (stderr) to this file instead of inheriting this process's.
+    pub log_file: Option<PathBuf>,
     /// Have the kernel kill the server when the thread that started it exits (Linux), so that a
     /// server started for a process never outlives it, even when the process is killed.
     pub die_with_parent: bool,
@@ -46,6 +48,14 @@ impl LocalServer {
             .args(&options.args)
             .stdout(Stdio::piped())
             .stdin(Stdio::null());
+        if let Some(path) = &options.log_file {
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(path)
+                .map_err(|e| launch(format!("log file {}: {e}", path.display())))?;
+            command.stderr(file);
+        }
         if options.die_with_parent {
             die_with_parent(&mut command);
         }
