@@ -95,6 +95,7 @@ def test_native_vector_env_matches_sync_vector_env():
     assert native.single_action_space == sync.single_action_space
     assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"]
     obs, _ = native.reset(seed=21)
+    assert native.observation_space.contains(obs)
     assert_same_step((obs, _), sync.reset(seed=21), "reset")
     rng = np.random.default_rng(0)
     resets = 0
