@@ -216,6 +216,14 @@ impl Plan {
         ROWS.iter().filter(|r| self.rows.contains(&r.key))
     }
 
+    /// The rows that train a network: the first row of each network. A TE row trains its own
+    /// when no first-action row of the same network comes before it (T = 15, K = 30 has only
+    /// the TE row in the paper).
+    fn training_rows(&self) -> Vec<&'static Row> {
+        let mut seen = std::collections::HashSet::new();
+        self.rows().filter(|r| r.run_key().is_some_and(|key| seen.insert(key))).collect()
+    }
+
     /// The columns in the table's order.
     fn columns(&self) -> impl Iterator<Item = &'static Column> + '_ {
         COLUMNS.iter().filter(|c| self.columns.contains(&c.key))
@@ -325,7 +333,8 @@ pub fn reproduce(
     let mut times = Times::load(&layout.times());
     let columns = plan.run_order();
     let rows: Vec<&Row> = plan.rows().collect();
-    let trains = |r: &Row| matches!(r.actor, Actor::Net { te: false, .. });
+    let training_rows = plan.training_rows();
+    let trains = |r: &Row| training_rows.iter().any(|t| t.key == r.key);
     // Column by column, each row trained and then evaluated: an interrupted reproduction
     // leaves whole rows of the first settings.
     let stages = columns.len() * (1 + rows.len() + rows.iter().filter(|r| trains(r)).count());
@@ -341,7 +350,9 @@ pub fn reproduce(
         collect_column(plan, layout, c, &servers[0]).map_err(|e| stage_error(&name)(&e))?;
         times.add(&layout.times(), &name, start.elapsed().as_secs_f64());
         for r in &rows {
-            if let Actor::Net { t, k, depth, te: false, .. } = r.actor {
+            if let Actor::Net { t, k, depth, .. } = r.actor
+                && trains(r)
+            {
                 let run_key = r.run_key().expect("a network row");
                 let name = format!("train {run_key}-{}", c.key);
                 let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
@@ -550,7 +561,7 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     out += &aims(&columns, &scores);
     out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | training wall time |\n|---|---|---:|---:|---:|---:|---:|\n";
     for c in &columns {
-        for r in plan.rows().filter(|r| matches!(r.actor, Actor::Net { te: false, .. })) {
+        for r in plan.training_rows() {
             let key = r.run_key().expect("network row");
             let run = RunDir(layout.run(&key, c));
             let Actor::Net { t, k, depth, .. } = r.actor else { continue };
@@ -705,5 +716,26 @@ mod tests {
         // 10 minutes: ACT 62 windows/s -> 37200 windows -> 2325 steps of 16.
         assert_eq!(budget_steps(Preset::Cpu, 10.0, 1, 5, false), 2325);
         assert_eq!(budget_steps(Preset::Cpu, 1e-6, 30, 30, true), 1, "at least one step");
+    }
+
+    #[test]
+    fn every_evaluated_network_is_trained_once() {
+        for quick in [false, true] {
+            let plan = Plan::new(Preset::Cpu, quick);
+            let trained: Vec<String> = plan.training_rows().iter().filter_map(|r| r.run_key()).collect();
+            let mut unique = trained.clone();
+            unique.sort();
+            unique.dedup();
+            assert_eq!(trained.len(), unique.len(), "trained twice: {trained:?}");
+            for r in plan.rows() {
+                if let Some(key) = r.run_key() {
+                    assert!(trained.contains(&key), "{} evaluates {key}, which nothing trains", r.key);
+                }
+            }
+        }
+        // T = 15, K = 30 has only its TE row: that row trains the network.
+        let full = Plan::new(Preset::Cpu, false);
+        assert!(full.training_rows().iter().any(|r| r.key == "mact_t15_k30_depth_te"));
+        assert!(!full.training_rows().iter().any(|r| r.key == "mact_t15_k5_depth_te"));
     }
 }
