@@ -192,7 +192,7 @@ impl Sessions {
         tenant: &Tenant,
     ) -> Result<pb::CreateEnvResponse, Status> {
         let config = req.config.unwrap_or_default();
-        let (env_id, spec, _) = self.open(&config, 1, false, tenant).await?;
+        let (env_id, spec) = self.open(&config, 1, false, tenant).await?;
         Ok(pb::CreateEnvResponse { env_id, spec: Some(spec) })
     }
 
@@ -204,19 +204,19 @@ impl Sessions {
     ) -> Result<pb::CreateVectorEnvResponse, Status> {
         vector::check_count(req.num_envs as usize).map_err(convert::status)?;
         let config = req.config.unwrap_or_default();
-        let (env_id, spec, num_envs) = self.open(&config, req.num_envs as usize, true, tenant).await?;
-        Ok(pb::CreateVectorEnvResponse { env_id, spec: Some(spec), num_envs: num_envs as u32 })
+        let (env_id, spec) = self.open(&config, req.num_envs as usize, true, tenant).await?;
+        Ok(pb::CreateVectorEnvResponse { env_id, spec: Some(spec), num_envs: req.num_envs })
     }
 
     /// Opens a session of `count` environments (`vector`: as a vector environment, else a single
-    /// one): its id, spec and size.
+    /// one): its id and spec.
     async fn open(
         self: &Arc<Self>,
         config: &pb::EnvConfig,
         count: usize,
         vector: bool,
         tenant: &Tenant,
-    ) -> Result<(String, pb::EnvSpec, usize), Status> {
+    ) -> Result<(String, pb::EnvSpec), Status> {
         let config = convert::env_config(config)?;
         self.check_room(tenant, count)?;
         let n = self.next_id.fetch_add(1, Ordering::Relaxed);
@@ -251,7 +251,7 @@ impl Sessions {
         room(&table, &self.options, tenant, count)?;
         table.insert(env_id.clone(), Arc::new(slot));
         debug!(%tenant, env_id, environments = count, "session created");
-        Ok((env_id, spec, count))
+        Ok((env_id, spec))
     }
 
     /// `Reset`: starts an episode.
@@ -294,9 +294,7 @@ impl Sessions {
                 v.reset((!seeds.is_empty()).then_some(&seeds[..]), &ResetOptions { tissue }).map_err(convert::status)
             })
             .await?;
-        let infos = results.iter().map(|(_, info, seed)| convert::pb_info(info, *seed)).collect();
-        let observation = convert::pb_batched_observation(results.into_iter().map(|(o, _, _)| o).collect());
-        Ok(pb::VectorResetResponse { observation, infos })
+        Ok(convert::pb_vector_reset(results))
     }
 
     /// `VectorStep`: one step of every environment of a vector environment (autoreset where an

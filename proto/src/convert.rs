@@ -172,6 +172,13 @@ pub fn pb_batched_observation(observations: Vec<Observation>) -> HashMap<String,
     out
 }
 
+/// The wire form of a vector reset: each environment's observation, info and episode seed.
+pub fn pb_vector_reset(results: Vec<(Observation, StepInfo, u64)>) -> pb::VectorResetResponse {
+    let infos = results.iter().map(|(_, info, seed)| pb_info(info, *seed)).collect();
+    let observation = pb_batched_observation(results.into_iter().map(|(o, _, _)| o).collect());
+    pb::VectorResetResponse { observation, infos }
+}
+
 /// The wire form of a vector step.
 pub fn pb_vector_step(steps: Vec<VectorStep>) -> pb::VectorStepResponse {
     let mut r = pb::VectorStepResponse::default();
@@ -347,6 +354,15 @@ pub fn batched_observation(m: HashMap<String, pb::Tensor>, n: usize) -> Result<V
         }
     }
     split.into_iter().map(observation).collect()
+}
+
+/// A vector reset from the wire: each environment's observation, info and episode seed.
+pub fn vector_reset(r: pb::VectorResetResponse, n: usize) -> Result<Vec<(Observation, StepInfo, u64)>, Status> {
+    if r.infos.len() != n {
+        return Err(Status::internal(format!("{} infos for {n} environments", r.infos.len())));
+    }
+    let observations = batched_observation(r.observation, n)?;
+    Ok(observations.into_iter().zip(&r.infos).map(|(o, i)| (o, step_info(i), i.episode_seed)).collect())
 }
 
 /// A vector step from the wire.

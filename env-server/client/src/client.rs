@@ -302,12 +302,7 @@ impl EnvClient {
             seeds: seeds.map(<[u64]>::to_vec).unwrap_or_default(),
             options: Some(convert::pb_reset_options(tissue)),
         };
-        let r = self.call(request)?;
-        if r.infos.len() != env.num_envs {
-            return Err(ClientError::Protocol(format!("{} infos for {} environments", r.infos.len(), env.num_envs)));
-        }
-        let observations = convert::batched_observation(r.observation, env.num_envs).map_err(protocol)?;
-        Ok(observations.into_iter().zip(&r.infos).map(|(o, i)| (o, convert::step_info(i), i.episode_seed)).collect())
+        convert::vector_reset(self.call(request)?, env.num_envs).map_err(protocol)
     }
 
     /// One step of every environment of `env` (`actions[i]` for environment `i`); an environment

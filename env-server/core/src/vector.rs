@@ -47,11 +47,6 @@ impl VectorEnv {
         self.envs.is_empty()
     }
 
-    /// The environments, e.g. for their spec.
-    pub fn envs(&self) -> &[TissueScanEnv] {
-        &self.envs
-    }
-
     /// Resets every environment, environment `i` with `seeds[i]` (`None`: each its own unseeded
     /// stream); returns each observation, info and episode seed.
     pub fn reset(

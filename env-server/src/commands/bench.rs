@@ -186,6 +186,13 @@ fn default_python() -> std::path::PathBuf {
     })
 }
 
+/// The tissues and one GPU device per core, as the server sets them up, for the in-process paths.
+fn in_process_gpus(backend: Option<&str>) -> Result<(Arc<TissueLibrary>, Vec<Arc<GpuContext>>), BoxError> {
+    let library = Arc::new(TissueLibrary::load_default()?);
+    let gpus = GpuContext::per_core(&library, backend)?;
+    Ok((library, gpus))
+}
+
 /// A server on loopback for the gRPC paths, with room for `sessions`.
 fn local_server(sessions: usize, backend: Option<String>) -> Result<LocalServer, BoxError> {
     let mut args = vec!["--max-sessions".to_string(), (sessions + 4).to_string()];
@@ -257,8 +264,7 @@ fn measure(
     }
     let elapsed = match wire {
         Wire::Inproc => {
-            let library = Arc::new(TissueLibrary::load_default()?);
-            let gpus = GpuContext::per_core(&library, backend.as_deref())?;
+            let (library, gpus) = in_process_gpus(backend.as_deref())?;
             timed(sessions, |session| {
                 let gpu = gpus[session % gpus.len()].clone();
                 let mut env = TissueScanEnv::new(config(size), library.clone())?.with_renderer(gpu);
@@ -277,8 +283,7 @@ fn measure(
             })?
         }
         Wire::InprocVector => {
-            let library = Arc::new(TissueLibrary::load_default()?);
-            let gpus = GpuContext::per_core(&library, backend.as_deref())?;
+            let (library, gpus) = in_process_gpus(backend.as_deref())?;
             let envs = (0..sessions)
                 .map(|i| {
                     Ok(TissueScanEnv::new(config(size), library.clone())?.with_renderer(gpus[i % gpus.len()].clone()))
