@@ -258,17 +258,17 @@ impl Sessions {
     pub async fn reset(self: &Arc<Self>, r: pb::ResetRequest, tenant: &Tenant) -> Result<pb::ResetResponse, Status> {
         let tissue = convert::reset_tissue(r.options.as_ref())?;
         let panic_seed = self.options.panic_on_seed;
-        let (observation, info, seed) = self
+        let (observation, info, seed, depth_dtype) = self
             .with_env(&r.env_id, tenant, move |env| {
                 if r.seed.is_some() && r.seed == panic_seed {
                     panic!("injected failure (--panic-on-seed)");
                 }
                 let (o, i) = env.reset(r.seed, &ResetOptions { tissue })?;
-                Ok((o, i, env.episode_seed()?))
+                Ok((o, i, env.episode_seed()?, env.config().depth_dtype))
             })
             .await?;
         Ok(pb::ResetResponse {
-            observation: convert::pb_observation(observation),
+            observation: convert::pb_observation(observation, depth_dtype),
             info: Some(convert::pb_info(&info, seed)),
         })
     }
@@ -276,9 +276,12 @@ impl Sessions {
     /// `Step`: one step towards the action.
     pub async fn step(self: &Arc<Self>, r: pb::StepRequest, tenant: &Tenant) -> Result<pb::StepResponse, Status> {
         let action = convert::action(r.action.as_ref())?;
-        let (result, seed) =
-            self.with_env(&r.env_id, tenant, move |env| Ok((env.step(&action)?, env.episode_seed()?))).await?;
-        Ok(convert::pb_step(result, seed))
+        let (result, seed, depth_dtype) = self
+            .with_env(&r.env_id, tenant, move |env| {
+                Ok((env.step(&action)?, env.episode_seed()?, env.config().depth_dtype))
+            })
+            .await?;
+        Ok(convert::pb_step(result, seed, depth_dtype))
     }
 
     /// `VectorReset`: starts an episode in every environment of a vector environment.
@@ -289,12 +292,13 @@ impl Sessions {
     ) -> Result<pb::VectorResetResponse, Status> {
         let tissue = convert::reset_tissue(r.options.as_ref())?;
         let seeds = r.seeds;
-        let results = self
+        let (results, depth_dtype) = self
             .with_vector(&r.env_id, tenant, move |v| {
-                v.reset((!seeds.is_empty()).then_some(&seeds[..]), &ResetOptions { tissue }).map_err(convert::status)
+                let results = v.reset((!seeds.is_empty()).then_some(&seeds[..]), &ResetOptions { tissue });
+                Ok((results.map_err(convert::status)?, v.config().depth_dtype))
             })
             .await?;
-        Ok(convert::pb_vector_reset(results))
+        Ok(convert::pb_vector_reset(results, depth_dtype))
     }
 
     /// `VectorStep`: one step of every environment of a vector environment (autoreset where an
@@ -305,13 +309,14 @@ impl Sessions {
         tenant: &Tenant,
     ) -> Result<pb::VectorStepResponse, Status> {
         let (actions, seeds) = (r.actions, r.reset_seeds);
-        let steps = self
+        let (steps, depth_dtype) = self
             .with_vector(&r.env_id, tenant, move |v| {
                 let actions = convert::actions(actions.as_ref(), v.len())?;
-                v.step(&actions, (!seeds.is_empty()).then_some(&seeds[..])).map_err(convert::status)
+                let steps = v.step(&actions, (!seeds.is_empty()).then_some(&seeds[..])).map_err(convert::status)?;
+                Ok((steps, v.config().depth_dtype))
             })
             .await?;
-        Ok(convert::pb_vector_step(steps))
+        Ok(convert::pb_vector_step(steps, depth_dtype))
     }
 
     /// `ExpertAction`: the scripted expert's next action.

@@ -6,8 +6,8 @@ use crate::v1 as pb;
 use std::collections::HashMap;
 use tissue_scan_core::spec::{DEPTH, POSITION, RGB};
 use tissue_scan_core::{
-    Dtype, EnvConfig, EnvError, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TISSUE_NAMES, TensorSpec,
-    TissueChoice, VectorStep, WristImages,
+    DepthDtype, Dtype, EnvConfig, EnvError, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TISSUE_NAMES,
+    TensorSpec, TissueChoice, VectorStep, WristImages,
 };
 use tonic::{Code, Status};
 
@@ -35,6 +35,11 @@ pub fn env_config(c: &pb::EnvConfig) -> Result<EnvConfig, Status> {
         max_step: if c.max_step == 0.0 { defaults.max_step } else { c.max_step },
         image_size: if c.image_size == 0 { defaults.image_size } else { c.image_size },
         depth: c.depth.unwrap_or(defaults.depth),
+        depth_dtype: if c.depth_dtype.is_empty() {
+            defaults.depth_dtype
+        } else {
+            c.depth_dtype.parse().map_err(status)?
+        },
         seed: c.seed,
         augmentation: c.augmentation.as_ref().map_or(0.0, |a| a.strength),
     };
@@ -54,12 +59,14 @@ pub fn pb_config(c: &EnvConfig) -> pb::EnvConfig {
         max_step: c.max_step,
         seed: c.seed,
         augmentation: Some(pb::Augmentation { strength: c.augmentation }),
+        depth_dtype: c.depth_dtype.name().into(),
     }
 }
 
 fn pb_dtype(d: Dtype) -> pb::Dtype {
     match d {
         Dtype::Uint8 => pb::Dtype::Uint8,
+        Dtype::Uint16 => pb::Dtype::Uint16,
         Dtype::Float32 => pb::Dtype::Float32,
         Dtype::Float64 => pb::Dtype::Float64,
     }
@@ -109,14 +116,24 @@ pub fn pb_image(image: RgbImage) -> pb::Tensor {
     u8_tensor(&[image.height as i64, image.width as i64, 3], image.data)
 }
 
-/// The observation as named tensors.
-pub fn pb_observation(o: Observation) -> HashMap<String, pb::Tensor> {
+/// The observation as named tensors, depth as `depth_dtype` asks.
+pub fn pb_observation(o: Observation, depth_dtype: DepthDtype) -> HashMap<String, pb::Tensor> {
     let mut out = HashMap::from([(POSITION.to_string(), f32_tensor(&[3], &o.position))]);
     if let Some(img) = o.images {
         let n = img.size as i64;
         out.insert(RGB.into(), u8_tensor(&[n, n, 3], img.rgb));
         if let Some(depth) = img.depth {
-            out.insert(DEPTH.into(), f32_tensor(&[n, n, 1], &depth));
+            let shape = [n, n, 1];
+            let tensor = match depth_dtype {
+                DepthDtype::Float32 => f32_tensor(&shape, &depth),
+                DepthDtype::Uint16 => pb::Tensor {
+                    dtype: pb::Dtype::Uint16 as i32,
+                    shape: shape.to_vec(),
+                    // Depth is 0 or 0.07-0.3 m: millimetres fit a u16 with room to spare.
+                    data: depth.iter().flat_map(|m| ((m * 1000.0).round() as u16).to_le_bytes()).collect(),
+                },
+            };
+            out.insert(DEPTH.into(), tensor);
         }
     }
     out
@@ -145,10 +162,10 @@ pub fn pb_info(i: &StepInfo, episode_seed: u64) -> pb::Info {
 }
 
 /// The wire form of a step result (and the episode's seed).
-pub fn pb_step(r: StepResult, episode_seed: u64) -> pb::StepResponse {
+pub fn pb_step(r: StepResult, episode_seed: u64, depth_dtype: DepthDtype) -> pb::StepResponse {
     pb::StepResponse {
         info: Some(pb_info(&r.info, episode_seed)),
-        observation: pb_observation(r.observation),
+        observation: pb_observation(r.observation, depth_dtype),
         reward: r.reward,
         terminated: r.terminated,
         truncated: r.truncated,
@@ -156,11 +173,11 @@ pub fn pb_step(r: StepResult, episode_seed: u64) -> pb::StepResponse {
 }
 
 /// Observations of a vector environment: each field's tensors stacked along a new first axis.
-pub fn pb_batched_observation(observations: Vec<Observation>) -> HashMap<String, pb::Tensor> {
+pub fn pb_batched_observation(observations: Vec<Observation>, depth_dtype: DepthDtype) -> HashMap<String, pb::Tensor> {
     let n = observations.len() as i64;
     let mut out: HashMap<String, pb::Tensor> = HashMap::new();
     for observation in observations {
-        for (name, t) in pb_observation(observation) {
+        for (name, t) in pb_observation(observation, depth_dtype) {
             let batched = out.entry(name).or_insert_with(|| pb::Tensor {
                 dtype: t.dtype,
                 shape: [n].into_iter().chain(t.shape.iter().copied()).collect(),
@@ -173,14 +190,14 @@ pub fn pb_batched_observation(observations: Vec<Observation>) -> HashMap<String,
 }
 
 /// The wire form of a vector reset: each environment's observation, info and episode seed.
-pub fn pb_vector_reset(results: Vec<(Observation, StepInfo, u64)>) -> pb::VectorResetResponse {
+pub fn pb_vector_reset(results: Vec<(Observation, StepInfo, u64)>, depth_dtype: DepthDtype) -> pb::VectorResetResponse {
     let infos = results.iter().map(|(_, info, seed)| pb_info(info, *seed)).collect();
-    let observation = pb_batched_observation(results.into_iter().map(|(o, _, _)| o).collect());
+    let observation = pb_batched_observation(results.into_iter().map(|(o, _, _)| o).collect(), depth_dtype);
     pb::VectorResetResponse { observation, infos }
 }
 
 /// The wire form of a vector step.
-pub fn pb_vector_step(steps: Vec<VectorStep>) -> pb::VectorStepResponse {
+pub fn pb_vector_step(steps: Vec<VectorStep>, depth_dtype: DepthDtype) -> pb::VectorStepResponse {
     let mut r = pb::VectorStepResponse::default();
     let mut observations = Vec::with_capacity(steps.len());
     for s in steps {
@@ -191,7 +208,7 @@ pub fn pb_vector_step(steps: Vec<VectorStep>) -> pb::VectorStepResponse {
         r.reset.push(s.reset);
         observations.push(s.result.observation);
     }
-    r.observation = pb_batched_observation(observations);
+    r.observation = pb_batched_observation(observations, depth_dtype);
     r
 }
 
@@ -247,6 +264,22 @@ pub fn reset_tissue(o: Option<&pb::ResetOptions>) -> Result<Option<TissueChoice>
     }
 }
 
+/// Depth in metres from a float tensor (metres) or a uint16 one (millimetres).
+fn depth_metres(t: &pb::Tensor) -> Result<Vec<f32>, Status> {
+    if t.dtype != pb::Dtype::Uint16 as i32 {
+        return floats(t, "depth");
+    }
+    let count: i64 = t.shape.iter().product();
+    if t.shape.iter().any(|&d| d < 0) || t.data.len() != count as usize * 2 {
+        return Err(Status::invalid_argument(format!(
+            "invalid `depth`: {} bytes do not hold shape {:?}",
+            t.data.len(),
+            t.shape
+        )));
+    }
+    Ok(t.data.chunks_exact(2).map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) / 1000.0).collect())
+}
+
 /// The wire form of a tissue override.
 pub fn pb_reset_options(tissue: Option<TissueChoice>) -> pb::ResetOptions {
     pb::ResetOptions { tissue: tissue.map(|t| t.name()).unwrap_or_default().into() }
@@ -259,7 +292,7 @@ pub fn observation(mut m: HashMap<String, pb::Tensor>) -> Result<Observation, St
     let images = match m.remove(RGB) {
         Some(rgb) => {
             let size = rgb.shape.first().copied().unwrap_or(0) as u32;
-            let depth = m.get(DEPTH).map(|t| floats(t, "depth")).transpose()?;
+            let depth = m.get(DEPTH).map(depth_metres).transpose()?;
             Some(WristImages { size, rgb: rgb.data, depth })
         }
         None => None,
@@ -309,6 +342,7 @@ pub fn image(t: Option<pb::Tensor>) -> RgbImage {
 fn dtype(d: i32) -> Result<Dtype, Status> {
     match pb::Dtype::try_from(d) {
         Ok(pb::Dtype::Uint8) => Ok(Dtype::Uint8),
+        Ok(pb::Dtype::Uint16) => Ok(Dtype::Uint16),
         Ok(pb::Dtype::Float32) => Ok(Dtype::Float32),
         Ok(pb::Dtype::Float64) => Ok(Dtype::Float64),
         _ => Err(Status::internal(format!("unknown dtype {d} in the spec"))),

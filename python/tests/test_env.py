@@ -118,6 +118,22 @@ def test_native_vector_env_matches_sync_vector_env():
     assert server_processes() == 0
 
 
+def test_uint16_depth_is_millimetres_in_its_space_and_passes_check_env():
+    metres = gym.make("TissueScan-v0", task="raster", **SMALL)
+    millimetres = gym.make("TissueScan-v0", task="raster", depth_dtype="uint16", **SMALL)
+    space = millimetres.observation_space["depth"]
+    assert space.dtype == np.uint16 and space.high.max() == 300
+    check_env(millimetres.unwrapped)
+    for seed in (2, 9):
+        a, b = metres.reset(seed=seed)[0]["depth"], millimetres.reset(seed=seed)[0]["depth"]
+        assert b.dtype == np.uint16 and space.contains(b) and b.max() > 0
+        np.testing.assert_allclose(b, a * 1000.0, atol=0.5 + 1e-3)
+    with pytest.raises(ValueError, match="depth_dtype"):
+        gym.make("TissueScan-v0", depth_dtype="float16", **SMALL)
+    metres.close()
+    millimetres.close()
+
+
 def test_same_seed_same_first_observation_and_rewards():
     a, b = (gym.make("TissueScan-v0", task="raster", **SMALL) for _ in range(2))
     oa, _ = a.reset(seed=11)

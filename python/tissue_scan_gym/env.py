@@ -18,7 +18,12 @@ from gymnasium import spaces
 from ._pb import env_pb2 as pb
 from ._pb import env_pb2_grpc as pb_grpc
 
-_DTYPES = {pb.DTYPE_UINT8: np.uint8, pb.DTYPE_FLOAT32: np.float32, pb.DTYPE_FLOAT64: np.float64}
+_DTYPES = {
+    pb.DTYPE_UINT8: np.dtype(np.uint8),
+    pb.DTYPE_UINT16: np.dtype("<u2"),
+    pb.DTYPE_FLOAT32: np.dtype("<f4"),
+    pb.DTYPE_FLOAT64: np.dtype("<f8"),
+}
 _MAX_MESSAGE = 16 << 20
 
 
@@ -129,12 +134,13 @@ class _Connection:
             self.server = None
 
 
-def _env_config(task, tissue, image_size, depth, dynamic, max_step, seed, augmentation) -> pb.EnvConfig:
+def _env_config(task, tissue, image_size, depth, depth_dtype, dynamic, max_step, seed, augmentation) -> pb.EnvConfig:
     config = pb.EnvConfig(
         task=task,
         tissue=tissue,
         image_size=image_size,
         depth=depth,
+        depth_dtype=depth_dtype,
         dynamic=dynamic,
         max_step=max_step,
         augmentation=pb.Augmentation(strength=augmentation),
@@ -171,11 +177,7 @@ def _space(field: pb.TensorSpec) -> spaces.Box:
     shape = tuple(field.shape)
     low = np.array(field.low if len(field.low) > 1 else list(field.low) * int(np.prod(shape)), dtype=np.float64).reshape(shape)
     high = np.array(field.high if len(field.high) > 1 else list(field.high) * int(np.prod(shape)), dtype=np.float64).reshape(shape)
-    if dtype == np.uint8:
-        low, high = low.astype(np.uint8), high.astype(np.uint8)
-    else:
-        low, high = low.astype(dtype), high.astype(dtype)
-    return spaces.Box(low=low, high=high, shape=shape, dtype=dtype)
+    return spaces.Box(low=low.astype(dtype), high=high.astype(dtype), shape=shape, dtype=dtype)
 
 
 class TissueScanEnv(gymnasium.Env):
@@ -196,7 +198,9 @@ class TissueScanEnv(gymnasium.Env):
     ``Dict(rgb=Box(0, 255, (H, W, 3), uint8), depth=Box(0, 0.3, (H, W, 1), float32),
     position=Box(low, high, (3,), float32))``: the wrist camera image, its depth along the
     optical axis in metres (0 where invalid, valid 7-30 cm like a RealSense D405), and the tip
-    position. ``depth`` is absent with ``depth=False``. Spaces are built from the server's spec.
+    position. ``depth`` is absent with ``depth=False``; with ``depth_dtype="uint16"`` it is
+    ``Box(0, 300, (H, W, 1), uint16)`` in millimetres (rounded; half the bytes on the wire).
+    Spaces are built from the server's spec.
 
     ## Rewards
     The score of the paper's eq. 1: coverage (percent of target points within 5 mm of a visited
@@ -216,7 +220,8 @@ class TissueScanEnv(gymnasium.Env):
 
     ## Arguments
     ``task`` ("contour" | "raster"), ``tissue`` (liver, kidney, stomach, colon, lung, or "all"),
-    ``image_size`` (wrist image side, default 240), ``depth`` (default True), ``dynamic`` (shift
+    ``image_size`` (wrist image side, default 240), ``depth`` (default True), ``depth_dtype``
+    ("float32" metres, default, or "uint16" millimetres), ``dynamic`` (shift
     the tissue once per episode), ``max_step`` (metres, default 0.01), ``seed`` (first seed of
     unseeded resets), ``augmentation`` (0-1, training image augmentations), ``render_mode``
     ("rgb_array": overview camera; "depth_array", "rgbd_tuple": wrist camera), ``address``
@@ -236,6 +241,7 @@ class TissueScanEnv(gymnasium.Env):
         tissue: str = "liver",
         image_size: int = 240,
         depth: bool = True,
+        depth_dtype: str = "float32",
         dynamic: bool = False,
         max_step: float = 0.01,
         seed: int | None = None,
@@ -253,7 +259,7 @@ class TissueScanEnv(gymnasium.Env):
         self._env_id = None
         self._connection = _Connection(address, token, tls_ca, server_binary, timeout)
         self.address = self._connection.address
-        config = _env_config(task, tissue, image_size, depth, dynamic, max_step, seed, augmentation)
+        config = _env_config(task, tissue, image_size, depth, depth_dtype, dynamic, max_step, seed, augmentation)
         try:
             spec = self._call("CreateEnv", pb.CreateEnvRequest(config=config), wait=True).spec
         except BaseException:

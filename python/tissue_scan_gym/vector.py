@@ -33,6 +33,7 @@ class TissueScanVectorEnv(VectorEnv):
         tissue: str = "liver",
         image_size: int = 240,
         depth: bool = True,
+        depth_dtype: str = "float32",
         dynamic: bool = False,
         max_step: float = 0.01,
         seed: int | None = None,
@@ -50,7 +51,7 @@ class TissueScanVectorEnv(VectorEnv):
         self._env_id = None
         self._connection = _Connection(address, token, tls_ca, server_binary, timeout)
         self.address = self._connection.address
-        config = _env_config(task, tissue, image_size, depth, dynamic, max_step, seed, augmentation)
+        config = _env_config(task, tissue, image_size, depth, depth_dtype, dynamic, max_step, seed, augmentation)
         try:
             created = self._create(config, num_envs)
             # gym.make_vec passes the registration's time limit; like gym.make's TimeLimit it may

@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use tissue_scan_client::{ClientError, ClientOptions, Code, EnvClient, LocalServer, LocalServerOptions};
-use tissue_scan_core::{Dtype, EnvConfig};
+use tissue_scan_core::{DepthDtype, Dtype, EnvConfig};
 use tissuescan_proto::v1 as pb;
 
 /// Starts the binary under test with extra `serve` flags. The kernel stops it if the thread
@@ -118,8 +118,18 @@ fn every_error_has_its_code_and_names_the_field() {
     let mut c = client(shared());
     assert_eq!(code(c.reset("env-0-nope", None, None)).0, Code::NotFound);
     // Names the domain types cannot hold go as raw requests.
-    for (task, tissue, field) in [("spiral", "liver", "task"), ("contour", "heart", "tissue")] {
-        let bad = pb::EnvConfig { task: task.into(), tissue: tissue.into(), image_size: 96, ..Default::default() };
+    for (task, tissue, depth_dtype, field) in [
+        ("spiral", "liver", "", "task"),
+        ("contour", "heart", "", "tissue"),
+        ("contour", "liver", "float16", "depth_dtype"),
+    ] {
+        let bad = pb::EnvConfig {
+            task: task.into(),
+            tissue: tissue.into(),
+            image_size: 96,
+            depth_dtype: depth_dtype.into(),
+            ..Default::default()
+        };
         let e = raw(async |raw| raw.create_env(pb::CreateEnvRequest { config: Some(bad) }).await.unwrap_err());
         assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
         assert!(e.message().contains(field), "{} should name {field}", e.message());
@@ -189,6 +199,40 @@ fn same_seed_gives_identical_episodes_over_the_wire() {
     }
     let (other, _, _) = a.reset(&ea, Some(43), None).unwrap();
     assert_ne!(other.position, b.reset(&eb, Some(42), None).unwrap().0.position);
+}
+
+#[test]
+fn uint16_depth_is_the_float32_depth_in_millimetres_at_half_the_bytes() {
+    let mut c = client(shared());
+    let metres = c.create_env(&config("raster", "all", 48)).unwrap();
+    let millimetres =
+        c.create_env(&EnvConfig { depth_dtype: DepthDtype::Uint16, ..config("raster", "all", 48) }).unwrap();
+    let depth_spec = |spec: &tissue_scan_core::EnvSpec| spec.observations.iter().find(|t| t.name == "depth").cloned();
+    let spec = depth_spec(&millimetres.spec).unwrap();
+    assert_eq!((spec.dtype, spec.high.clone()), (Dtype::Uint16, vec![300.0]));
+    assert_eq!(depth_spec(&metres.spec).unwrap().dtype, Dtype::Float32);
+    assert_eq!(millimetres.spec.config.depth_dtype, DepthDtype::Uint16);
+    // On the wire: uint16, two bytes a pixel.
+    let id = millimetres.env_id.clone();
+    let tensor = raw(async |raw| {
+        let r = pb::ResetRequest { env_id: id, seed: Some(11), options: None };
+        raw.reset(r).await.unwrap().into_inner().observation.remove("depth").unwrap()
+    });
+    assert_eq!((tensor.dtype, tensor.data.len()), (pb::Dtype::Uint16 as i32, 48 * 48 * 2));
+    // Through the client: the same depth as the float32 session's, to the rounding.
+    let (a, _, _) = c.reset(&metres.env_id, Some(11), None).unwrap();
+    let (b, _, _) = c.reset(&millimetres.env_id, Some(11), None).unwrap();
+    let (steps_a, steps_b) =
+        (c.step(&metres.env_id, a.position).unwrap(), c.step(&millimetres.env_id, b.position).unwrap());
+    for (a, b) in [(a, b), (steps_a.observation, steps_b.observation)] {
+        let (da, db) = (a.images.unwrap().depth.unwrap(), b.images.unwrap().depth.unwrap());
+        assert!(da.iter().any(|&d| d > 0.0), "some depth in view");
+        for (x, y) in da.iter().zip(&db) {
+            assert!((x - y).abs() <= 0.0005 + 1e-6, "{x} m against {y} m");
+        }
+    }
+    c.close_env(&metres.env_id).unwrap();
+    c.close_env(&millimetres.env_id).unwrap();
 }
 
 #[test]

@@ -13,6 +13,7 @@ use crate::render::EnvRenderer;
 use crate::render::GpuContext;
 use crate::rng::Rng;
 use crate::scene::Scene;
+use crate::spec::DepthDtype;
 use crate::task::{Task, TissueChoice};
 use crate::tissue::{TISSUE_NAMES, Tissue, TissueLibrary};
 use rapier3d::math::{Pose3, Rot3, Vec3};
@@ -52,6 +53,8 @@ pub struct EnvConfig {
     pub image_size: u32,
     /// Whether observations carry depth.
     pub depth: bool,
+    /// How depth goes to remote clients (float32 metres or uint16 millimetres).
+    pub depth_dtype: DepthDtype,
     /// Seed of the first episode when `reset` is given none; later unseeded resets continue
     /// from it. `None` seeds from 0.
     pub seed: Option<u64>,
@@ -69,6 +72,7 @@ impl Default for EnvConfig {
             max_step: DEFAULT_MAX_STEP,
             image_size: 240,
             depth: true,
+            depth_dtype: DepthDtype::Float32,
             seed: None,
             augmentation: 0.0,
         }

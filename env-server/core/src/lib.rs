@@ -53,7 +53,7 @@ pub use observation::{Observation, StepInfo, StepResult, WristImages};
 pub use region::TargetRegion;
 #[cfg(feature = "render")]
 pub use render::GpuContext;
-pub use spec::{Dtype, EnvSpec, TensorSpec};
+pub use spec::{DepthDtype, Dtype, EnvSpec, TensorSpec};
 pub use task::{Task, TissueChoice};
 pub use tissue::{TISSUE_NAMES, TissueLibrary, TissueMesh};
 pub use vector::{VectorEnv, VectorStep};

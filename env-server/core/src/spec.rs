@@ -3,6 +3,7 @@
 
 use crate::camera::OVERVIEW_SIZE;
 use crate::env::{EnvConfig, Workspace};
+use crate::error::EnvError;
 
 /// Observation field name of the wrist RGB image.
 pub const RGB: &str = "rgb";
@@ -18,10 +19,46 @@ pub const RENDER_FPS: f64 = 4.0;
 pub enum Dtype {
     /// Unsigned bytes (images).
     Uint8,
+    /// Unsigned 16-bit integers (depth in millimetres, where asked for).
+    Uint16,
     /// 32-bit floats.
     Float32,
     /// 64-bit floats.
     Float64,
+}
+
+/// How depth images are sent to remote clients. In process they are always float32 metres.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum DepthDtype {
+    /// float32 metres (the default).
+    #[default]
+    Float32,
+    /// uint16 millimetres, rounded: half the bytes, 0.5 mm resolution, 0 still means no depth.
+    Uint16,
+}
+
+impl DepthDtype {
+    /// Wire / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthDtype::Float32 => "float32",
+            DepthDtype::Uint16 => "uint16",
+        }
+    }
+}
+
+impl std::str::FromStr for DepthDtype {
+    type Err = EnvError;
+    fn from_str(s: &str) -> Result<Self, EnvError> {
+        match s {
+            "float32" => Ok(DepthDtype::Float32),
+            "uint16" => Ok(DepthDtype::Uint16),
+            _ => Err(EnvError::option(
+                "depth_dtype",
+                format!("unknown depth dtype {s:?} (expected \"float32\" metres or \"uint16\" millimetres)"),
+            )),
+        }
+    }
 }
 
 /// One observation field or the action: name, element type, shape and bounds.
@@ -75,16 +112,19 @@ impl EnvSpec {
         let mut observations =
             vec![TensorSpec::new(RGB, Dtype::Uint8, &[n, n, 3], vec![0.0], vec![255.0], "wrist camera RGB")];
         if config.depth {
-            let about = "wrist depth along the optical axis (m); 0 = no surface or outside 7-30 cm";
-            observations.push(TensorSpec::new(
-                DEPTH,
-                Dtype::Float32,
-                &[n, n, 1],
-                vec![0.0],
-                // 0 or within the sensor's range: the tightest true bound.
-                vec![f64::from(crate::camera::DEPTH_RANGE.1)],
-                about,
-            ));
+            // 0 or within the sensor's range: the tightest true bound.
+            let far = f64::from(crate::camera::DEPTH_RANGE.1);
+            let (dtype, high, about) = match config.depth_dtype {
+                DepthDtype::Float32 => {
+                    (Dtype::Float32, far, "wrist depth along the optical axis (m); 0 = no surface or outside 7-30 cm")
+                }
+                DepthDtype::Uint16 => (
+                    Dtype::Uint16,
+                    (far * 1000.0).round(),
+                    "wrist depth along the optical axis (mm, rounded); 0 = no surface or outside 70-300 mm",
+                ),
+            };
+            observations.push(TensorSpec::new(DEPTH, dtype, &[n, n, 1], vec![0.0], vec![high], about));
         }
         observations.push(TensorSpec::new(
             POSITION,

@@ -3,7 +3,7 @@
 //! it (ignoring its action) and reports the reset's observation with reward 0, as
 //! `gymnasium.vector.SyncVectorEnv` does.
 
-use crate::env::{ResetOptions, TissueScanEnv, parse_action};
+use crate::env::{EnvConfig, ResetOptions, TissueScanEnv, parse_action};
 use crate::error::EnvError;
 use crate::observation::{Observation, StepInfo, StepResult};
 
@@ -40,6 +40,11 @@ impl VectorEnv {
     /// Number of environments.
     pub fn len(&self) -> usize {
         self.envs.len()
+    }
+
+    /// The configuration every environment shares.
+    pub fn config(&self) -> &EnvConfig {
+        self.envs[0].config()
     }
 
     /// Always false: there is at least one environment.
