@@ -6,14 +6,13 @@ use crate::error::EnvError;
 use crate::expert::ScriptedExpert;
 use crate::image_io::RgbImage;
 use crate::metric::EpisodeMetric;
-use crate::observation::{Observation, StepInfo, StepResult};
+use crate::observation::{DepthDtype, Observation, StepInfo, StepResult};
 use crate::region::{RegionSize, TargetRegion};
 use crate::render::EnvRenderer;
 #[cfg(feature = "render")]
 use crate::render::GpuContext;
 use crate::rng::Rng;
 use crate::scene::Scene;
-use crate::spec::DepthDtype;
 use crate::task::{Task, TissueChoice};
 use crate::tissue::{TISSUE_NAMES, Tissue, TissueLibrary};
 use rapier3d::math::{Pose3, Rot3, Vec3};

@@ -49,11 +49,11 @@ pub use env::{EnvConfig, ResetOptions, TissueScanEnv, Workspace};
 pub use error::EnvError;
 pub use expert::ScriptedExpert;
 pub use image_io::RgbImage;
-pub use observation::{Observation, StepInfo, StepResult, WristImages};
+pub use observation::{DepthDtype, Observation, StepInfo, StepResult, WristImages};
 pub use region::TargetRegion;
 #[cfg(feature = "render")]
 pub use render::GpuContext;
-pub use spec::{DepthDtype, Dtype, EnvSpec, TensorSpec};
+pub use spec::{Dtype, EnvSpec, TensorSpec};
 pub use task::{Task, TissueChoice};
 pub use tissue::{TISSUE_NAMES, TissueLibrary, TissueMesh};
 pub use vector::{VectorEnv, VectorStep};

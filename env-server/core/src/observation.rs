@@ -1,6 +1,6 @@
 //! What `reset` and `step` hand back: the [`Observation`] (tip position and wrist images), the
-//! [`StepInfo`] with the paper's metric, and the gymnasium-style [`StepResult`]. Plain data; a
-//! leaf module.
+//! [`StepInfo`] with the paper's metric, the gymnasium-style [`StepResult`], and how depth is
+//! encoded for remote clients ([`DepthDtype`]). Plain data; it uses only `error`.
 
 /// Wrist camera images of one step.
 #[derive(Clone, Debug, PartialEq)]
@@ -73,4 +73,38 @@ pub struct StepResult {
     pub truncated: bool,
     /// Metric and diagnostics.
     pub info: StepInfo,
+}
+
+/// How depth images are sent to remote clients. In process they are always float32 metres.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum DepthDtype {
+    /// float32 metres (the default).
+    #[default]
+    Float32,
+    /// uint16 millimetres, rounded: half the bytes, 0.5 mm resolution, 0 still means no depth.
+    Uint16,
+}
+
+impl DepthDtype {
+    /// Wire / CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthDtype::Float32 => "float32",
+            DepthDtype::Uint16 => "uint16",
+        }
+    }
+}
+
+impl std::str::FromStr for DepthDtype {
+    type Err = crate::error::EnvError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "float32" => Ok(DepthDtype::Float32),
+            "uint16" => Ok(DepthDtype::Uint16),
+            _ => Err(crate::error::EnvError::option(
+                "depth_dtype",
+                format!("unknown depth dtype {s:?} (expected \"float32\" metres or \"uint16\" millimetres)"),
+            )),
+        }
+    }
 }

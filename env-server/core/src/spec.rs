@@ -3,7 +3,7 @@
 
 use crate::camera::OVERVIEW_SIZE;
 use crate::env::{EnvConfig, Workspace};
-use crate::error::EnvError;
+use crate::observation::DepthDtype;
 
 /// Observation field name of the wrist RGB image.
 pub const RGB: &str = "rgb";
@@ -25,40 +25,6 @@ pub enum Dtype {
     Float32,
     /// 64-bit floats.
     Float64,
-}
-
-/// How depth images are sent to remote clients. In process they are always float32 metres.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum DepthDtype {
-    /// float32 metres (the default).
-    #[default]
-    Float32,
-    /// uint16 millimetres, rounded: half the bytes, 0.5 mm resolution, 0 still means no depth.
-    Uint16,
-}
-
-impl DepthDtype {
-    /// Wire / CLI name.
-    pub fn name(self) -> &'static str {
-        match self {
-            DepthDtype::Float32 => "float32",
-            DepthDtype::Uint16 => "uint16",
-        }
-    }
-}
-
-impl std::str::FromStr for DepthDtype {
-    type Err = EnvError;
-    fn from_str(s: &str) -> Result<Self, EnvError> {
-        match s {
-            "float32" => Ok(DepthDtype::Float32),
-            "uint16" => Ok(DepthDtype::Uint16),
-            _ => Err(EnvError::option(
-                "depth_dtype",
-                format!("unknown depth dtype {s:?} (expected \"float32\" metres or \"uint16\" millimetres)"),
-            )),
-        }
-    }
 }
 
 /// One observation field or the action: name, element type, shape and bounds.
