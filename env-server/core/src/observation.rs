@@ -81,7 +81,7 @@ pub enum DepthDtype {
     /// float32 metres (the default).
     #[default]
     Float32,
-    /// uint16 millimetres, rounded: half the bytes, 0.5 mm resolution, 0 still means no depth.
+    /// uint16 millimetres, rounded (1 mm steps, within 0.5 mm): half the bytes; 0 still means no depth.
     Uint16,
 }
 
