@@ -80,7 +80,8 @@ enum Command {
         /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
         #[arg(long)]
         out: Option<PathBuf>,
-        /// The table's Markdown file; default docs/RESULTS.md (full table) or OUT/RESULTS.md (--quick).
+        /// The table's Markdown file; default docs/RESULTS.md (the whole table) or OUT/RESULTS.md
+        /// (--quick, --rows, --columns).
         #[arg(long)]
         results: Option<PathBuf>,
         /// Training budget per network in minutes of 2 cores (default: 10 full, 4.5 quick).
@@ -92,6 +93,12 @@ enum Command {
         /// Local servers to evaluate on (default: one per core).
         #[arg(long)]
         local_servers: Option<usize>,
+        /// Only these rows (keys, comma-separated: script, act_t1_k5, mact_t5_k5, ... still).
+        #[arg(long, value_delimiter = ',')]
+        rows: Vec<String>,
+        /// Only these settings (raster_1, contour_1, raster_5), run in the order given.
+        #[arg(long, value_delimiter = ',')]
+        columns: Vec<String>,
     },
     /// Inspect datasets.
     Dataset {
@@ -335,8 +342,19 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 report_bench(results.last().unwrap(), json);
             }
         }
-        Command::Reproduce { preset, quick, out, results, budget_minutes, eval_episodes, local_servers } => {
+        Command::Reproduce {
+            preset,
+            quick,
+            out,
+            results,
+            budget_minutes,
+            eval_episodes,
+            local_servers,
+            rows,
+            columns,
+        } => {
             let mut plan = mact::reproduce::Plan::new(preset, quick);
+            plan.select(&rows, &columns)?;
             if let Some(m) = budget_minutes {
                 if !(m > 0.0 && m.is_finite()) {
                     return Err(format!("invalid `--budget-minutes` {m}: a positive number").into());
@@ -352,8 +370,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let name =
                 format!("reproduce-{}{}", format!("{preset:?}").to_lowercase(), if quick { "-quick" } else { "" });
             let out = out.unwrap_or_else(|| PathBuf::from("out").join(name));
+            // Only the whole table goes to docs/ by default; a part is not the table.
+            let whole = !quick && rows.is_empty() && columns.is_empty();
             let results =
-                results.unwrap_or_else(|| if quick { out.join("RESULTS.md") } else { "docs/RESULTS.md".into() });
+                results.unwrap_or_else(|| if whole { "docs/RESULTS.md".into() } else { out.join("RESULTS.md") });
             let n = local_servers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let (_servers, addresses) = mact::batch::start_local_servers(n)?;
             let start = std::time::Instant::now();

@@ -160,6 +160,8 @@ pub const ROWS: [Row; 12] = [
 pub struct Plan {
     /// Network preset.
     pub preset: Preset,
+    /// The quick subset's settings (fewer rows, shorter budgets, fewer episodes).
+    pub quick: bool,
     /// Row keys.
     pub rows: Vec<&'static str>,
     /// Column keys.
@@ -188,6 +190,7 @@ impl Plan {
         if quick {
             Plan {
                 preset,
+                quick,
                 rows: vec!["script", "act_t1_k5", "mact_t5_k5", "mact_t5_k5_te", "still"],
                 columns: vec!["raster_1"],
                 demonstrations: 50,
@@ -200,6 +203,7 @@ impl Plan {
         } else {
             Plan {
                 preset,
+                quick,
                 rows: all_rows,
                 columns: all_columns,
                 demonstrations: 50,
@@ -210,6 +214,46 @@ impl Plan {
                 image_size: 240,
             }
         }
+    }
+
+    /// Keeps only the named rows and columns (`--rows`, `--columns`), so a part of the table can
+    /// run on its own, e.g. one setting per machine over a shared working folder. Empty: all.
+    pub fn select(&mut self, rows: &[String], columns: &[String]) -> Result<(), String> {
+        fn keep(flag: &str, wanted: &[String], known: &[&'static str]) -> Result<Option<Vec<&'static str>>, String> {
+            if wanted.is_empty() {
+                return Ok(None);
+            }
+            let keys = wanted.iter().map(|w| {
+                known
+                    .iter()
+                    .copied()
+                    .find(|k| k == w)
+                    .ok_or_else(|| format!("invalid `{flag}`: unknown key {w:?}; known keys: {}", known.join(", ")))
+            });
+            keys.collect::<Result<Vec<_>, _>>().map(Some)
+        }
+        let known_rows: Vec<&'static str> = ROWS.iter().map(|r| r.key).collect();
+        let known_columns: Vec<&'static str> = COLUMNS.iter().map(|c| c.key).collect();
+        let (rows, columns) = (keep("--rows", rows, &known_rows)?, keep("--columns", columns, &known_columns)?);
+        self.rows = rows.unwrap_or(std::mem::take(&mut self.rows));
+        self.columns = columns.unwrap_or(std::mem::take(&mut self.columns));
+        Ok(())
+    }
+
+    /// The `mact reproduce` command line that runs this plan.
+    pub fn command(&self) -> String {
+        let whole = Plan::new(self.preset, self.quick);
+        let mut command = format!("mact reproduce --preset {}", format!("{:?}", self.preset).to_lowercase());
+        if self.quick {
+            command += " --quick";
+        }
+        if self.rows != whole.rows {
+            command += &format!(" --rows {}", self.rows().map(|r| r.key).collect::<Vec<_>>().join(","));
+        }
+        if self.columns != whole.columns {
+            command += &format!(" --columns {}", self.columns.join(","));
+        }
+        command
     }
 
     fn rows(&self) -> impl Iterator<Item = &'static Row> + '_ {
@@ -298,7 +342,10 @@ impl Times {
     fn load(path: &Path) -> Times {
         std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default()
     }
+    /// Adds to what the file holds now, not to what it held at start: parts of the table may run
+    /// at once over one working folder (`--rows`, `--columns`).
     fn add(&mut self, path: &Path, stage: &str, seconds: f64) {
+        *self = Times::load(path);
         *self.0.entry(stage.to_string()).or_default() += seconds;
         let _ = crate::atomic_write(path, serde_json::to_string_pretty(self).unwrap_or_default().as_bytes());
     }
@@ -507,7 +554,7 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
          ACT on independent windows. FA: first action of the newest chunk; TE: temporal ensemble, \
          alpha {}.\n\n",
         format!("{:?}", plan.preset).to_lowercase(),
-        if plan.rows.len() < ROWS.len() { ", quick subset" } else { "" },
+        if plan.quick { ", quick subset" } else { "" },
         plan.eval_episodes,
         plan.eval_seed,
         plan.eval_seed + plan.eval_episodes as u64 - 1,
@@ -579,9 +626,8 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         }
     }
     out += &format!(
-        "\n## How this was made\n\n```bash\nmact reproduce --preset {}{}   # resumes; the stages it runs are, per setting:\n",
-        format!("{:?}", plan.preset).to_lowercase(),
-        if plan.rows.len() < ROWS.len() { " --quick" } else { "" }
+        "\n## How this was made\n\n```bash\n{}   # resumes; the stages it runs are, per setting:\n",
+        plan.command()
     );
     if let Some(c) = columns.first() {
         out += &format!(
@@ -737,5 +783,23 @@ mod tests {
         let full = Plan::new(Preset::Cpu, false);
         assert!(full.training_rows().iter().any(|r| r.key == "mact_t15_k30_depth_te"));
         assert!(!full.training_rows().iter().any(|r| r.key == "mact_t15_k5_depth_te"));
+    }
+
+    #[test]
+    fn a_selected_part_runs_its_rows_and_names_itself() {
+        let mut plan = Plan::new(Preset::Cpu, false);
+        assert_eq!(plan.command(), "mact reproduce --preset cpu");
+        let strings = |keys: &[&str]| keys.iter().map(|k| k.to_string()).collect::<Vec<_>>();
+        plan.select(&strings(&["still", "mact_t15_k5_depth_te"]), &strings(&["raster_5"])).unwrap();
+        // Table order, whatever the order given; the TE row alone trains its network.
+        assert_eq!(plan.rows().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te", "still"]);
+        assert_eq!(plan.training_rows().iter().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te"]);
+        assert_eq!(plan.run_order().iter().map(|c| c.key).collect::<Vec<_>>(), ["raster_5"]);
+        assert_eq!(plan.command(), "mact reproduce --preset cpu --rows mact_t15_k5_depth_te,still --columns raster_5");
+        let error = plan.select(&strings(&["act"]), &[]).unwrap_err();
+        assert!(error.contains("`--rows`") && error.contains("\"act\"") && error.contains("act_t1_k5"), "{error}");
+        let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();
+        assert!(error.contains("`--columns`") && error.contains("contour_1"), "{error}");
+        assert_eq!(plan.columns, ["raster_5"], "a refused selection changes nothing");
     }
 }
