@@ -216,8 +216,6 @@ pub struct LoopState {
     pub epoch: usize,
     /// Training seconds so far (over all sessions of the run).
     pub seconds: f64,
-    /// Sampler generator state (a fresh seed per checkpoint, drawn from the run's stream).
-    pub rng_seed: u64,
     /// Best validation L1 so far.
     pub best_val_l1: Option<f64>,
 }
@@ -364,9 +362,10 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
     crate::atomic_write(&run.config(), config.to_string().as_bytes()).map_err(|e| run_error(&run.config(), e))?;
     let norm = config.normalisation.clone().expect("set above");
     let device = options.device.clone().autodiff();
+    device.seed(config.seed);
     let mut model = config.model.init(&device);
     let mut optim = AdamWConfig::new().with_weight_decay(config.weight_decay as f32).init();
-    let mut state = LoopState { rng_seed: config.seed, ..LoopState::default() };
+    let mut state = LoopState::default();
     if resuming {
         model = run.load_model(&config.model, &device)?;
         let opt_path = run.checkpoint().join("optimizer.bpk");
@@ -388,7 +387,6 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
     let steps_per_epoch = train_frames.div_ceil(config.batch_size).max(1);
     let val_windows = sampler.all(&val_eps, 5);
     let mut metrics = open_metrics(&run.metrics(), resuming)?;
-    let mut rng = Rng::new(state.rng_seed);
     let session = Instant::now();
     let seconds_before = state.seconds;
     let mut last_checkpoint = Instant::now();
@@ -408,6 +406,11 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         let (mut sum_l1, mut sum_kl, mut n) = (0.0, 0.0, 0usize);
         let epoch_step0 = state.step as usize % steps_per_epoch;
         for _ in epoch_step0..steps_per_epoch {
+            // Each step's draws (windows, augmentations, dropout, the CVAE's noise) follow from the
+            // seed and the step alone, so a resumed run repeats an uninterrupted one exactly.
+            let seed = step_seed(config.seed, state.step);
+            device.seed(seed);
+            let mut rng = Rng::new(seed);
             let windows = sampler.sample(&train_eps, config.batch_size, config.window_group, &mut rng);
             let (next, l1, kl, _) =
                 train_step(model, &mut optim, &sampler, &windows, config.lr, config.kl_weight, &mut rng, &device);
@@ -441,8 +444,6 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
                 break;
             }
             if last_checkpoint.elapsed().as_secs_f64() > config.checkpoint_seconds {
-                state.rng_seed = rng.next_u64();
-                rng = Rng::new(state.rng_seed);
                 run.save(&model, &optim, &state)?;
                 last_checkpoint = Instant::now();
             }
@@ -472,8 +473,6 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
             };
             row.write(&mut metrics).map_err(|e| run_error(&run.metrics(), e))?;
         }
-        state.rng_seed = rng.next_u64();
-        rng = Rng::new(state.rng_seed);
         run.save(&model, &optim, &state)?;
         last_checkpoint = Instant::now();
     }
@@ -487,6 +486,11 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         val_l1,
         samples_per_s: samples as f64 / session.elapsed().as_secs_f64().max(1e-9),
     })
+}
+
+/// The seed of a step's random draws.
+fn step_seed(seed: u64, step: u64) -> u64 {
+    Rng::new(seed ^ step.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
 }
 
 /// Training rows are written every `LOG_EVERY` steps and at each epoch's end (the latter with
