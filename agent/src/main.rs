@@ -74,7 +74,7 @@ enum Command {
         #[arg(long, value_enum, default_value = "cpu")]
         preset: Preset,
         /// Raster on one tissue only, Script / ACT / MACT T=5 (first action and TE) / still,
-        /// 4.5-minute budgets, 20 held-out episodes: about 13 minutes on 2 cores.
+        /// 4.5-minute budgets, 20 held-out episodes: 8-15 minutes on 2 cores.
         #[arg(long)]
         quick: bool,
         /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
