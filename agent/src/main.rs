@@ -367,13 +367,11 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 }
                 plan.eval_episodes = n;
             }
-            let name =
-                format!("reproduce-{}{}", format!("{preset:?}").to_lowercase(), if quick { "-quick" } else { "" });
+            let name = format!("reproduce-{}{}", preset.name(), if quick { "-quick" } else { "" });
             let out = out.unwrap_or_else(|| PathBuf::from("out").join(name));
             // Only the whole table goes to docs/ by default; a part is not the table.
-            let whole = !quick && rows.is_empty() && columns.is_empty();
-            let results =
-                results.unwrap_or_else(|| if whole { "docs/RESULTS.md".into() } else { out.join("RESULTS.md") });
+            let results = results
+                .unwrap_or_else(|| if plan.is_whole() { "docs/RESULTS.md".into() } else { out.join("RESULTS.md") });
             let n = local_servers.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let (_servers, addresses) = mact::batch::start_local_servers(n)?;
             let start = std::time::Instant::now();

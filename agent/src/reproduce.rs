@@ -219,38 +219,50 @@ impl Plan {
     /// Keeps only the named rows and columns (`--rows`, `--columns`), so a part of the table can
     /// run on its own, e.g. one setting per machine over a shared working folder. Empty: all.
     pub fn select(&mut self, rows: &[String], columns: &[String]) -> Result<(), String> {
-        fn keep(flag: &str, wanted: &[String], known: &[&'static str]) -> Result<Option<Vec<&'static str>>, String> {
-            if wanted.is_empty() {
-                return Ok(None);
-            }
-            let keys = wanted.iter().map(|w| {
+        fn keys(flag: &str, wanted: &[String], known: Vec<&'static str>) -> Result<Vec<&'static str>, String> {
+            let key = |w: &String| {
                 known
                     .iter()
                     .copied()
                     .find(|k| k == w)
                     .ok_or_else(|| format!("invalid `{flag}`: unknown key {w:?}; known keys: {}", known.join(", ")))
-            });
-            keys.collect::<Result<Vec<_>, _>>().map(Some)
+            };
+            wanted.iter().map(key).collect()
         }
-        let known_rows: Vec<&'static str> = ROWS.iter().map(|r| r.key).collect();
-        let known_columns: Vec<&'static str> = COLUMNS.iter().map(|c| c.key).collect();
-        let (rows, columns) = (keep("--rows", rows, &known_rows)?, keep("--columns", columns, &known_columns)?);
-        self.rows = rows.unwrap_or(std::mem::take(&mut self.rows));
-        self.columns = columns.unwrap_or(std::mem::take(&mut self.columns));
+        // Both checked before either is kept: a refused selection changes nothing.
+        let rows = keys("--rows", rows, ROWS.iter().map(|r| r.key).collect())?;
+        let columns = keys("--columns", columns, COLUMNS.iter().map(|c| c.key).collect())?;
+        if !rows.is_empty() {
+            self.rows = rows;
+        }
+        if !columns.is_empty() {
+            self.columns = columns;
+        }
         Ok(())
+    }
+
+    /// Whether this is the whole table (not `--quick`, every row and column).
+    pub fn is_whole(&self) -> bool {
+        let whole = Plan::new(self.preset, false);
+        !self.quick && self.selected_rows() == whole.selected_rows() && self.columns == whole.columns
+    }
+
+    /// The row keys in the table's order (the order `--rows` was given in does not matter).
+    fn selected_rows(&self) -> Vec<&'static str> {
+        self.rows().map(|r| r.key).collect()
     }
 
     /// The `mact reproduce` command line that runs this plan.
     pub fn command(&self) -> String {
-        let whole = Plan::new(self.preset, self.quick);
-        let mut command = format!("mact reproduce --preset {}", format!("{:?}", self.preset).to_lowercase());
+        let unselected = Plan::new(self.preset, self.quick);
+        let mut command = format!("mact reproduce --preset {}", self.preset.name());
         if self.quick {
             command += " --quick";
         }
-        if self.rows != whole.rows {
-            command += &format!(" --rows {}", self.rows().map(|r| r.key).collect::<Vec<_>>().join(","));
+        if self.selected_rows() != unselected.selected_rows() {
+            command += &format!(" --rows {}", self.selected_rows().join(","));
         }
-        if self.columns != whole.columns {
+        if self.columns != unselected.columns {
             command += &format!(" --columns {}", self.columns.join(","));
         }
         command
@@ -553,7 +565,7 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
          networks with memory train on groups of {MEMORY_WINDOW_GROUP} consecutive windows that share their frames, \
          ACT on independent windows. FA: first action of the newest chunk; TE: temporal ensemble, \
          alpha {}.\n\n",
-        format!("{:?}", plan.preset).to_lowercase(),
+        plan.preset.name(),
         if plan.quick { ", quick subset" } else { "" },
         plan.eval_episodes,
         plan.eval_seed,
@@ -641,7 +653,7 @@ fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
             let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
             out += &format!(
                 "mact train --preset {} --T {t} --K {k}{} --window-group {MEMORY_WINDOW_GROUP} --max-steps {} --data {} --out {}\n",
-                format!("{:?}", plan.preset).to_lowercase(),
+                plan.preset.name(),
                 if depth { " --depth" } else { "" },
                 budget_steps(plan.preset, plan.budget_minutes, t, k, depth),
                 layout.data(c).display(),
@@ -789,6 +801,14 @@ mod tests {
     fn a_selected_part_runs_its_rows_and_names_itself() {
         let mut plan = Plan::new(Preset::Cpu, false);
         assert_eq!(plan.command(), "mact reproduce --preset cpu");
+        assert!(plan.is_whole() && !Plan::new(Preset::Cpu, true).is_whole());
+        for preset in [Preset::Cpu, Preset::Paper] {
+            assert_eq!(
+                <Preset as clap::ValueEnum>::from_str(preset.name(), false),
+                Ok(preset),
+                "`--preset` spells it so"
+            );
+        }
         let strings = |keys: &[&str]| keys.iter().map(|k| k.to_string()).collect::<Vec<_>>();
         plan.select(&strings(&["still", "mact_t15_k5_depth_te"]), &strings(&["raster_5"])).unwrap();
         // Table order, whatever the order given; the TE row alone trains its network.
@@ -796,6 +816,7 @@ mod tests {
         assert_eq!(plan.training_rows().iter().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te"]);
         assert_eq!(plan.run_order().iter().map(|c| c.key).collect::<Vec<_>>(), ["raster_5"]);
         assert_eq!(plan.command(), "mact reproduce --preset cpu --rows mact_t15_k5_depth_te,still --columns raster_5");
+        assert!(!plan.is_whole());
         let error = plan.select(&strings(&["act"]), &[]).unwrap_err();
         assert!(error.contains("`--rows`") && error.contains("\"act\"") && error.contains("act_t1_k5"), "{error}");
         let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();

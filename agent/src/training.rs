@@ -101,6 +101,14 @@ pub struct TrainConfig {
 }
 
 impl Preset {
+    /// The name `--preset` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Cpu => "cpu",
+        }
+    }
+
     /// The preset's network for `history` T and `chunk` K.
     pub fn model(self, history: usize, chunk: usize, depth: bool) -> MactConfig {
         match self {
