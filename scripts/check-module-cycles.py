@@ -9,6 +9,8 @@ resolved to the longest prefix that is a module, so `crate::Foo` (an item re-exp
 is an edge to the root, which imports every module it re-exports: importing through the root is a
 cycle too. `mod` declarations themselves are not imports. Inline test modules (`mod tests { .. }`)
 belong to their file. Cycles are found as strongly connected components of more than one module.
+Any import of the crate root itself (`crate::Item`) is reported too: roots declare and
+re-export, and nothing imports through them.
 
 Usage: scripts/check-module-cycles.py [ROOT.rs ...]
 """
@@ -83,6 +85,12 @@ class Crate:
         text = strip(path.read_text())
         self.texts[module] = text
         directory = path.parent if is_mod_rs else path.parent / path.stem
+        # Inline modules (`pub mod v1 { include!(..) }`) are modules too: a path into one is not
+        # an import of its parent. Their imports stay with the file (see `_imports`).
+        for name in re.findall(r"^[ \t]*(?:pub(?:\([^)]*\))?\s+)?mod\s+(\w+)\s*\{", text, re.M):
+            if name != "tests":
+                self.files.setdefault(module + (name,), path)
+                self.texts.setdefault(module + (name,), "")
         for attrs, name in MOD_DECL.findall(text):
             explicit = PATH_ATTR.search(attrs)
             if explicit:
@@ -202,6 +210,11 @@ def main(argv: list[str]) -> int:
         graph = crate.edges()
         found = cycles(graph)
         rel = root.relative_to(REPO) if root.is_relative_to(REPO) else root
+        through_root = sorted(name(m) for m, targets in graph.items() if m != () and () in targets)
+        if through_root:
+            failed = True
+            print(f"{rel}: modules importing through the crate root (import from the defining module): "
+                  + ", ".join(through_root))
         if found:
             failed = True
             for component in found:

@@ -3,7 +3,7 @@
 # then `mact reproduce --quick`: starts local TissueScan servers (one per core), records 50
 # scripted-expert raster demonstrations, trains ACT (T=1) and MACT (T=5) for the same compute,
 # evaluates them, the expert and a policy that stays still on 20 held-out seeds, and prints the
-# table (ours beside the paper's). About 13-15 minutes on 2 cores after the build; a second run resumes or reuses
+# table (ours beside the paper's). About 8-15 minutes on 2 cores after the build; a second run resumes or reuses
 # what the first one finished. Everything lands in out/reproduce-cpu-quick/: datasets, runs
 # (loss curves), reports (JSON, CSV, Markdown) and pictures (overviews with the tip path, wrist
 # GIFs). Extra arguments go to `mact reproduce` (e.g. --budget-minutes 8).

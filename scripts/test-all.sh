@@ -13,6 +13,9 @@ else
   echo "cargo-machete not installed (cargo install cargo-machete): unused-dependency check skipped"
 fi
 cargo test --workspace --locked
-# The expert acceptance test is #[ignore]d (slow); run it explicitly, printing its score table.
+# The slow and load-sensitive tests are #[ignore]d so that a plain `cargo test` stays green on a
+# loaded machine; run them here explicitly: the expert acceptance test (printing its score
+# table), then the compliance suite's soak and many-client memory tests.
 cargo test --workspace --locked --test expert -- --ignored --nocapture
+cargo test --workspace --locked --test compliance -- --ignored
 .venv/bin/python -m pytest -q python/tests

@@ -2,9 +2,12 @@
 //! shared-frame batches, and the policy's per-step latency at T = 1, 5, 15. Synthetic frames,
 //! so it needs no dataset; the model and the batch shapes are the real ones.
 
-use crate::data::{FrameStore, Normalisation, WindowSampler};
-use crate::policy::{Execution, Policy, PolicyInput};
-use crate::training::{Preset, TrainConfig, train_step};
+use crate::eval::policy::{Execution, Policy, PolicyInput};
+use crate::learn::data::frames::FrameStore;
+use crate::learn::data::normalise::Normalisation;
+use crate::learn::data::windows::WindowSampler;
+use crate::learn::training::train_step;
+use crate::run::config::{Preset, TrainConfig};
 use burn::optim::AdamWConfig;
 use burn::prelude::*;
 use std::time::Instant;

@@ -1,33 +1,25 @@
-//! The MACT agent: demonstration datasets recorded through the TissueScan server ([`collect`],
-//! [`dataset`]), the network ([`model`]), its training data ([`data`]) and loop ([`training`]),
-//! the policy that drives the environment ([`policy`]), rollouts ([`eval`]) spread over servers
-//! ([`batch`]) with their reports ([`report`]) and pictures ([`pictures`]), the paper's Table I
-//! ([`reproduce`]) and benchmarks ([`bench`]).
+//! The MACT agent, in rooms by job:
+//!
+//! - [`demos`]: recording scripted-expert demonstrations ([`demos::collect`]) into the
+//!   LeRobot-layout dataset ([`demos::dataset`]);
+//! - [`learn`]: the network ([`learn::model`]), its training data ([`learn::data`]), the loss
+//!   ([`learn::loss`]), the training loop ([`learn::training`]) and loss curves ([`learn::plot`]);
+//! - [`run`]: a training run's folder: its saved config ([`run::config`]), checkpoints and the one
+//!   reader and writer of `metrics.csv` ([`run::metrics`]);
+//! - [`eval`]: the policy ([`eval::policy`]), rollouts ([`eval::rollout`]), jobs over many
+//!   servers ([`eval::jobs`], [`eval::servers`], [`eval::part`]), reports ([`eval::report`]) and
+//!   pictures ([`eval::pictures`]);
+//! - [`reproduce`]: the paper's Table I;
+//! - [`bench`]: training and policy throughput; [`files`], [`progress`]: shared helpers.
+//!
+//! The crate root only declares these modules: nothing is imported through it.
 #![warn(missing_docs)]
 
-pub mod batch;
 pub mod bench;
-pub mod collect;
-pub mod data;
-pub mod dataset;
+pub mod demos;
 pub mod eval;
-pub mod model;
-pub mod pictures;
-pub mod plot;
-pub mod policy;
+pub mod files;
+pub mod learn;
 pub mod progress;
-pub mod report;
 pub mod reproduce;
-pub mod training;
-
-/// Writes `bytes` to a temporary file beside `path`, then renames it into place.
-pub fn atomic_write(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(tmp, path)
-}
-
-/// FNV-1a of `bytes`: a content fingerprint stable across runs and platforms.
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3))
-}
+pub mod run;

@@ -2,10 +2,11 @@
 //! the expert through `mact eval` against the in-process expert, and the errors a user meets.
 
 use burn::prelude::Device;
-use mact::batch::{BatchOptions, EpisodeRecord, Job, Part, PolicySpec, Shard};
-use mact::policy::Execution;
-use mact::report::{Report, merge};
-use mact::training::{TrainOptions, train};
+use mact::eval::jobs::{JobOptions, PolicySpec};
+use mact::eval::part::{EpisodeRecord, Job, Part, Shard};
+use mact::eval::policy::Execution;
+use mact::eval::report::{Report, merge};
+use mact::learn::training::{TrainOptions, train};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -26,8 +27,8 @@ fn policy_run() -> &'static Path {
     })
 }
 
-fn options(timeout: Duration) -> BatchOptions {
-    BatchOptions {
+fn options(timeout: Duration) -> JobOptions {
+    JobOptions {
         workers_per_server: 1,
         client: ClientOptions { timeout, connect_timeout: Duration::from_secs(1), ..ClientOptions::default() },
         progress: false,
@@ -66,7 +67,7 @@ fn run_with_disturbance(episodes: usize, timeout: Duration, disturb: &(dyn Fn(u3
         }
     };
     let agent = || spec.agent(&Device::flex());
-    let part = mact::batch::run(&job, Shard::WHOLE, &servers, &agent, &options(timeout), &on_episode).unwrap();
+    let part = mact::eval::jobs::run(&job, Shard::WHOLE, &servers, &agent, &options(timeout), &on_episode).unwrap();
     assert!(done.load(Ordering::SeqCst), "the second server finished an episode before it was disturbed");
     let retried: Vec<&EpisodeRecord> = part.episodes.iter().filter(|r| !r.retried.is_empty()).collect();
     assert_eq!(retried.len(), 1, "the episode the failed server was on is retried once: {:?}", part.episodes);
@@ -83,7 +84,7 @@ fn undisturbed(episodes: usize) -> &'static Part {
         let (spec, job) = policy_job(episodes);
         let agent = || spec.agent(&Device::flex());
         let servers = [server().to_string()];
-        mact::batch::run(&job, Shard::WHOLE, &servers, &agent, &options(Duration::from_secs(30)), &|_| ()).unwrap()
+        mact::eval::jobs::run(&job, Shard::WHOLE, &servers, &agent, &options(Duration::from_secs(30)), &|_| ()).unwrap()
     })
 }
 
@@ -123,7 +124,7 @@ fn expert_job(episodes: usize, seed: u64) -> Job {
 
 fn expert_part(job: &Job, shard: Shard, servers: &[String]) -> Part {
     let agent = || PolicySpec::Expert.agent(&Device::flex());
-    mact::batch::run(job, shard, servers, &agent, &options(Duration::from_secs(30)), &|_| ()).unwrap()
+    mact::eval::jobs::run(job, shard, servers, &agent, &options(Duration::from_secs(30)), &|_| ()).unwrap()
 }
 
 #[test]
@@ -192,12 +193,13 @@ fn unreachable_servers_are_named_and_the_job_goes_on() {
     assert_eq!(part.missing, vec![0, 1, 2]);
 
     // A name that resolves to nothing is reported, the others kept.
-    let (servers, failed) = mact::batch::resolve_servers(&["no-such-host.invalid:50051".into(), server().into()]);
+    let (servers, failed) =
+        mact::eval::servers::resolve_servers(&["no-such-host.invalid:50051".into(), server().into()]);
     assert_eq!(servers, vec![server().to_string()]);
     assert!(failed[0].server.contains("no-such-host.invalid"), "{failed:?}");
     // One name with many addresses gives all of them (here: localhost, v4 and maybe v6).
     let port = server().rsplit(':').next().unwrap();
-    let (servers, _) = mact::batch::resolve_servers(&[format!("localhost:{port}")]);
+    let (servers, _) = mact::eval::servers::resolve_servers(&[format!("localhost:{port}")]);
     assert!(servers.iter().any(|s| s == &format!("127.0.0.1:{port}") || s == &format!("localhost:{port}")));
 }
 
@@ -245,7 +247,7 @@ fn the_cli_writes_reports_and_pictures() {
     assert_eq!(json["shards"][0]["index"], 0);
     assert!(json["ci95"]["score"]["low"].as_f64().unwrap() <= json["mean_score"].as_f64().unwrap());
     // The pictured episode: the overview (320 x 240) and an animated GIF of its 100 wrist frames.
-    let (overview, gif) = mact::pictures::paths(&shard.join("pictures"), 0);
+    let (overview, gif) = mact::eval::pictures::paths(&shard.join("pictures"), 0);
     let png = tissue_scan_core::image_io::decode_png(&std::fs::read(overview).unwrap()).unwrap();
     assert_eq!((png.width, png.height), (320, 240));
     let gif = std::fs::read(gif).unwrap();

@@ -1,8 +1,8 @@
 //! Datasets recorded through a real server on loopback: exact round trip, resume after a real
 //! SIGINT, and clear errors for foreign or corrupt files.
 
-use mact::collect::{CollectOptions, collect};
-use mact::dataset::{Dataset, Recording, data_path};
+use mact::demos::collect::{CollectOptions, collect};
+use mact::demos::dataset::{Dataset, Recording, data_path};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -27,7 +27,7 @@ fn recording(steps: u32) -> Recording {
 fn recorded_episodes_round_trip_exactly() {
     let out = temp_dir("roundtrip");
     let options = CollectOptions { recording: recording(12), episodes: 3, workers: 2, progress: false };
-    collect(server(), &out, &options).unwrap();
+    collect(&[server().to_string()], &out, &options).unwrap();
     let dataset = Dataset::open(&out).unwrap();
     assert_eq!(dataset.episodes().iter().map(|e| e.index).collect::<Vec<_>>(), vec![0, 1, 2]);
 
@@ -87,8 +87,12 @@ fn recorded_episodes_round_trip_exactly() {
 #[test]
 fn foreign_and_corrupt_files_are_named_in_the_error() {
     let out = temp_dir("foreign");
-    collect(server(), &out, &CollectOptions { recording: recording(5), episodes: 2, workers: 1, progress: false })
-        .unwrap();
+    collect(
+        &[server().to_string()],
+        &out,
+        &CollectOptions { recording: recording(5), episodes: 2, workers: 1, progress: false },
+    )
+    .unwrap();
     std::fs::write(out.join("data/notes.txt"), "hello").unwrap();
     let err = Dataset::open(&out).err().unwrap().to_string();
     assert!(err.contains("notes.txt"), "{err}");
@@ -115,9 +119,9 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
             "all",
             "--episodes",
             "20",
-            "--size",
+            "--image-size",
             "48",
-            "--max-steps",
+            "--max-episode-steps",
             "40",
             "--workers",
             "1",
@@ -126,7 +130,7 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
         ])
         .arg("--out")
         .arg(out)
-        .args(["--server", server()])
+        .args(["--servers", server()])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null());
         c

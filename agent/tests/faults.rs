@@ -1,7 +1,7 @@
 //! Faults a shared deployment meets, injected into real processes: clients killed mid-stream,
 //! a server killed mid-collection, a disk that fills up under `mact collect`.
 
-use mact::dataset::Dataset;
+use mact::demos::dataset::Dataset;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -14,8 +14,8 @@ use common::temp_dir;
 fn collect(address: &str, out: &Path, episodes: usize) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_mact"));
     command
-        .args(["collect", "--task", "contour", "--size", "32", "--max-steps", "20", "--workers", "2"])
-        .args(["--episodes", &episodes.to_string(), "--server", address, "--out"])
+        .args(["collect", "--task", "contour", "--image-size", "32", "--max-episode-steps", "20", "--workers", "2"])
+        .args(["--episodes", &episodes.to_string(), "--servers", address, "--out"])
         .arg(out)
         .stdout(Stdio::null())
         .stderr(Stdio::piped());

@@ -4,10 +4,12 @@
 use burn::module::{ModuleVisitor, Param};
 use burn::optim::{GradientsParams, SgdConfig};
 use burn::prelude::*;
-use mact::data::{FrameStore, Normalisation, WindowSampler};
-use mact::model::resnet::{NormKind, ResNetConfig};
-use mact::model::{Mact, MactConfig};
-use mact::training::{inference_l1, loss_with_noise, scalar};
+use mact::learn::data::frames::FrameStore;
+use mact::learn::data::normalise::Normalisation;
+use mact::learn::data::windows::WindowSampler;
+use mact::learn::loss::{inference_l1, loss_with_noise, scalar};
+use mact::learn::model::resnet::{NormKind, ResNetConfig};
+use mact::learn::model::{Mact, MactConfig};
 
 fn small(history: usize, depth: bool) -> MactConfig {
     MactConfig::new(32, history, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))

@@ -2,8 +2,11 @@
 //! a second call resumes and keeps every finished stage.
 
 use burn::prelude::Device;
-use mact::reproduce::{Layout, Plan, reproduce};
-use mact::training::{Preset, RunDir};
+use mact::reproduce::layout::Layout;
+use mact::reproduce::plan::Plan;
+use mact::reproduce::run::reproduce;
+use mact::run::RunDir;
+use mact::run::config::Preset;
 mod common;
 
 use common::{server, temp_dir};
@@ -25,14 +28,14 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert!(!table.contains("pending"), "{table}");
     assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
     // Networks with memory train on groups of consecutive windows, ACT on independent ones.
-    let row = |key: &str| mact::reproduce::ROWS.iter().find(|r| r.key == key).unwrap();
-    let column = &mact::reproduce::COLUMNS[1];
+    let row = |key: &str| mact::reproduce::table::ROWS.iter().find(|r| r.key == key).unwrap();
+    let column = &mact::reproduce::table::COLUMNS[1];
     let layout = Layout(root.clone());
-    assert_eq!(mact::reproduce::row_config(&plan, &layout, row("mact_t5_k5"), column, 10).window_group, 4);
-    assert_eq!(mact::reproduce::row_config(&plan, &layout, row("act_t1_k5"), column, 10).window_group, 1);
+    assert_eq!(mact::reproduce::layout::row_config(&plan, &layout, row("mact_t5_k5"), column, 10).window_group, 4);
+    assert_eq!(mact::reproduce::layout::row_config(&plan, &layout, row("act_t1_k5"), column, 10).window_group, 1);
     let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
     let steps = run.state().unwrap().step;
-    assert_eq!(steps, mact::reproduce::budget_steps(Preset::Cpu, 0.02, 1, 5, false));
+    assert_eq!(steps, mact::reproduce::plan::budget_steps(Preset::Cpu, 0.02, 1, 5, false));
     let report = root.join("eval/act_t1_k5-raster_1/report.json");
     let modified = std::fs::metadata(&report).unwrap().modified().unwrap();
     assert!(root.join("eval/script-raster_1/pictures/episode_000_wrist.gif").exists());

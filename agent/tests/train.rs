@@ -2,10 +2,13 @@
 //! trained policy driving that server; and the errors a user meets on the way.
 
 use burn::prelude::Device;
-use mact::batch::{BatchOptions, PolicySpec, Shard};
-use mact::data::cache_path;
-use mact::policy::{Execution, Policy};
-use mact::training::{RunDir, TrainConfig, TrainError, TrainOptions, train};
+use mact::eval::jobs::{JobOptions, PolicySpec};
+use mact::eval::part::Shard;
+use mact::eval::policy::{Execution, Policy};
+use mact::learn::data::frames::cache_path;
+use mact::learn::training::{TrainError, TrainOptions, train};
+use mact::run::RunDir;
+use mact::run::config::TrainConfig;
 use tissue_scan_client::ClientOptions;
 mod common;
 
@@ -49,7 +52,7 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     assert!(err.contains("--resume"), "{err}");
 
     // The policy drives the real server for whole episodes, with and without the ensemble.
-    let options = BatchOptions {
+    let options = JobOptions {
         workers_per_server: 1,
         client: ClientOptions::default(),
         progress: false,
@@ -62,7 +65,8 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
         job.max_episode_steps = Some(STEPS);
         assert_eq!(job.image_size, SIZE, "the environment renders what the policy was trained on");
         let agent = || spec.agent(&Device::flex());
-        let part = mact::batch::run(&job, Shard::WHOLE, &[server().to_string()], &agent, &options, &|_| ()).unwrap();
+        let part =
+            mact::eval::jobs::run(&job, Shard::WHOLE, &[server().to_string()], &agent, &options, &|_| ()).unwrap();
         assert_eq!(part.episodes[0].steps, STEPS);
         assert!(part.episodes[0].score.is_finite() && part.missing.is_empty());
     }

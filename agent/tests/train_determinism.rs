@@ -2,7 +2,8 @@
 //! test binary, so no other test draws from the backend's (process-wide) generator meanwhile.
 
 use burn::prelude::Device;
-use mact::training::{RunDir, TrainOptions, train};
+use mact::learn::training::{TrainOptions, train};
+use mact::run::RunDir;
 mod common;
 
 use common::{temp_dir, tiny_config};

@@ -17,7 +17,7 @@ use tissuescan_proto::v1 as pb;
 use tissuescan_proto::v1::session_request::Request;
 use tissuescan_proto::v1::session_response::Response;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::{Code, Status};
+use tonic::Status;
 use tracing::{debug, warn};
 
 /// Limits and switches of the service.
@@ -267,10 +267,7 @@ impl Sessions {
                 Ok((o, i, env.episode_seed()?, env.config().depth_dtype))
             })
             .await?;
-        Ok(pb::ResetResponse {
-            observation: convert::pb_observation(observation, depth_dtype),
-            info: Some(convert::pb_info(&info, seed)),
-        })
+        Ok(convert::pb_reset(observation, &info, seed, depth_dtype))
     }
 
     /// `Step`: one step towards the action.
@@ -351,17 +348,7 @@ impl Sessions {
 
     /// `ListTissues`: the loaded tissue models.
     pub fn list_tissues(&self, _: pb::ListTissuesRequest) -> pb::ListTissuesResponse {
-        let tissues = (0..TISSUE_NAMES.len())
-            .map(|i| {
-                let m = &self.library.by_index(i).mesh;
-                let (lo, hi) = m.bounds();
-                pb::Tissue {
-                    name: m.name.clone(),
-                    triangles: m.triangles.len() as u32,
-                    size: (0..3).map(|k| hi[k] - lo[k]).collect(),
-                }
-            })
-            .collect();
+        let tissues = (0..TISSUE_NAMES.len()).map(|i| convert::pb_tissue(&self.library.by_index(i).mesh)).collect();
         pb::ListTissuesResponse { tissues }
     }
 
@@ -528,12 +515,9 @@ impl pb::tissue_scan_server::TissueScan for TissueScanService {
                 let response = match message.request {
                     Some(request) => match sessions.dispatch(request, &tenant).await {
                         Ok(response) => response,
-                        Err(s) => Response::Error(pb::Error { code: s.code() as i32, message: s.message().into() }),
+                        Err(s) => Response::Error(convert::pb_error(&s)),
                     },
-                    None => Response::Error(pb::Error {
-                        code: Code::InvalidArgument as i32,
-                        message: "invalid `request`: empty".into(),
-                    }),
+                    None => Response::Error(convert::pb_error(&Status::invalid_argument("invalid `request`: empty"))),
                 };
                 match &response {
                     Response::CreateEnv(c) => created.push(c.env_id.clone()),

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use tissue_scan_core::spec::{DEPTH, POSITION, RGB};
 use tissue_scan_core::{
     DepthDtype, Dtype, EnvConfig, EnvError, EnvSpec, Observation, RgbImage, StepInfo, StepResult, TISSUE_NAMES,
-    TensorSpec, TissueChoice, VectorStep, WristImages,
+    TensorSpec, TissueChoice, TissueMesh, VectorStep, WristImages,
 };
 use tonic::{Code, Status};
 
@@ -19,6 +19,11 @@ pub fn status(e: EnvError) -> Status {
         EnvError::Asset { .. } | EnvError::Render(_) | EnvError::RegionGeneration(_) => Code::Internal,
     };
     Status::new(code, e.to_string())
+}
+
+/// The wire form of a status, as the `Session` stream answers a request that failed.
+pub fn pb_error(s: &Status) -> pb::Error {
+    pb::Error { code: s.code() as i32, message: s.message().into() }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -161,6 +166,11 @@ pub fn pb_info(i: &StepInfo, episode_seed: u64) -> pb::Info {
     }
 }
 
+/// The wire form of a reset: the first observation, its info and the episode's seed.
+pub fn pb_reset(o: Observation, i: &StepInfo, episode_seed: u64, depth_dtype: DepthDtype) -> pb::ResetResponse {
+    pb::ResetResponse { observation: pb_observation(o, depth_dtype), info: Some(pb_info(i, episode_seed)) }
+}
+
 /// The wire form of a step result (and the episode's seed).
 pub fn pb_step(r: StepResult, episode_seed: u64, depth_dtype: DepthDtype) -> pb::StepResponse {
     pb::StepResponse {
@@ -210,6 +220,16 @@ pub fn pb_vector_step(steps: Vec<VectorStep>, depth_dtype: DepthDtype) -> pb::Ve
     }
     r.observation = pb_batched_observation(observations, depth_dtype);
     r
+}
+
+/// The wire form of a tissue model: its name, triangle count and bounding-box extent.
+pub fn pb_tissue(m: &TissueMesh) -> pb::Tissue {
+    let (lo, hi) = m.bounds();
+    pb::Tissue {
+        name: m.name.clone(),
+        triangles: m.triangles.len() as u32,
+        size: (0..3).map(|k| hi[k] - lo[k]).collect(),
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -421,4 +441,200 @@ pub fn vector_steps(r: pb::VectorStepResponse, n: usize) -> Result<Vec<VectorSte
             episode_seed: r.infos[i].episode_seed,
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    //! Domain -> wire -> domain is the identity, with a value other than the default in every
+    //! field, so that a field one direction drops or mixes up fails here.
+
+    use super::*;
+    use tissue_scan_core::Task;
+    use tissue_scan_core::tissue::RenderLod;
+
+    /// Every field set, none to its default, no two numbers alike.
+    fn sample_info() -> StepInfo {
+        StepInfo {
+            step: 17,
+            tissue: "colon",
+            coverage: 0.625,
+            penalty: 0.125,
+            score: 0.5,
+            e_mm: 1.75,
+            mean_e_mm: 2.25,
+            covered_points: 321,
+            total_points: 654,
+            is_success: true,
+            clamped: true,
+            in_contact: true,
+            tissue_shifted: true,
+            reward_coverage: 0.0625,
+            reward_penalty: -0.03125,
+        }
+    }
+
+    /// Every field away from `EnvConfig::default()`, and valid.
+    fn sample_config() -> EnvConfig {
+        EnvConfig {
+            task: Task::Raster,
+            tissue: TissueChoice::Named(3),
+            dynamic: true,
+            max_episode_steps: Some(77),
+            max_step: 0.0125,
+            image_size: 48,
+            depth: false,
+            depth_dtype: DepthDtype::Uint16,
+            seed: Some(987_654_321),
+            augmentation: 0.375,
+        }
+    }
+
+    fn sample_tensor_spec(name: &str, dtype: Dtype, shape: &[i64]) -> TensorSpec {
+        TensorSpec {
+            name: name.into(),
+            dtype,
+            shape: shape.to_vec(),
+            low: vec![-1.5, -2.5],
+            high: vec![3.5, 4.5],
+            description: format!("the {name}"),
+        }
+    }
+
+    fn sample_observation(size: u32, salt: u8) -> Observation {
+        let pixels = (size * size) as usize;
+        Observation {
+            position: [0.125 + salt as f32, -0.25, 0.0625],
+            images: Some(WristImages {
+                size,
+                rgb: (0..pixels * 3).map(|i| (i as u8).wrapping_mul(7).wrapping_add(salt)).collect(),
+                depth: Some((0..pixels).map(|i| 0.07 + 0.001 * (i as f32) + 0.0001 * salt as f32).collect()),
+            }),
+        }
+    }
+
+    fn sample_result(salt: u8) -> StepResult {
+        StepResult {
+            observation: sample_observation(4, salt),
+            reward: -0.75 + salt as f64,
+            terminated: salt.is_multiple_of(2),
+            truncated: !salt.is_multiple_of(2),
+            info: StepInfo { step: 17 + salt as u32, ..sample_info() },
+        }
+    }
+
+    #[test]
+    fn step_info_and_episode_seed_round_trip() {
+        let wire = pb_info(&sample_info(), 123_456_789_012);
+        assert_eq!(step_info(&wire), sample_info());
+        assert_eq!(wire.episode_seed, 123_456_789_012);
+        // Each tissue name comes back as itself.
+        for name in TISSUE_NAMES {
+            assert_eq!(step_info(&pb_info(&StepInfo { tissue: name, ..sample_info() }, 0)).tissue, name);
+        }
+    }
+
+    #[test]
+    fn env_config_round_trips() {
+        assert_eq!(env_config(&pb_config(&sample_config())).unwrap(), sample_config());
+        for (task, tissue) in [(Task::Contour, TissueChoice::All), (Task::Raster, TissueChoice::Named(0))] {
+            let c = EnvConfig { task, tissue, depth: true, depth_dtype: DepthDtype::Float32, ..sample_config() };
+            assert_eq!(env_config(&pb_config(&c)).unwrap(), c);
+        }
+        // The wire form fills every default in: an unset episode length comes back as the task's.
+        let unset = EnvConfig { max_episode_steps: None, ..sample_config() };
+        let back = env_config(&pb_config(&unset)).unwrap();
+        assert_eq!(back, EnvConfig { max_episode_steps: Some(Task::Raster.default_max_episode_steps()), ..unset });
+    }
+
+    #[test]
+    fn env_spec_and_its_id_round_trip() {
+        let spec = EnvSpec {
+            config: sample_config(),
+            observations: vec![
+                sample_tensor_spec("rgb", Dtype::Uint8, &[48, 48, 3]),
+                sample_tensor_spec("depth", Dtype::Uint16, &[48, 48, 1]),
+                sample_tensor_spec("position", Dtype::Float32, &[3]),
+                sample_tensor_spec("extra", Dtype::Float64, &[2, 5]),
+            ],
+            action: sample_tensor_spec("action", Dtype::Float64, &[3]),
+            max_episode_steps: 77,
+            render_fps: 12.5,
+            render_width: 320,
+            render_height: 200,
+        };
+        let (id, back) = super::spec(pb_spec("env-7-abc", &spec)).unwrap();
+        assert_eq!((id.as_str(), back), ("env-7-abc", spec));
+    }
+
+    #[test]
+    fn step_result_and_reset_round_trip() {
+        let r = sample_result(1);
+        assert_eq!(step_result(pb_step(r.clone(), 5, DepthDtype::Float32)).unwrap(), r);
+        let wire = pb_reset(r.observation.clone(), &r.info, 99, DepthDtype::Float32);
+        let info = wire.info.clone().unwrap();
+        assert_eq!(
+            (observation(wire.observation).unwrap(), step_info(&info), info.episode_seed),
+            (r.observation, r.info, 99)
+        );
+        // Without images, the position alone.
+        let bare = Observation { position: [1.0, 2.0, 3.0], images: None };
+        assert_eq!(observation(pb_observation(bare.clone(), DepthDtype::Float32)).unwrap(), bare);
+    }
+
+    #[test]
+    fn uint16_depth_comes_back_within_half_a_millimetre() {
+        let o = sample_observation(4, 2);
+        let back = observation(pb_observation(o.clone(), DepthDtype::Uint16)).unwrap().images.unwrap();
+        let sent = o.images.unwrap();
+        assert_eq!((back.size, &back.rgb), (sent.size, &sent.rgb));
+        for (a, b) in sent.depth.unwrap().iter().zip(&back.depth.unwrap()) {
+            assert!((a - b).abs() <= 0.0005 + 1e-6, "{a} m came back as {b} m");
+        }
+    }
+
+    #[test]
+    fn vector_reset_and_step_round_trip() {
+        let resets: Vec<(Observation, StepInfo, u64)> = (0..3)
+            .map(|i| (sample_observation(4, i), StepInfo { step: 10 + i as u32, ..sample_info() }, 40 + i as u64))
+            .collect();
+        assert_eq!(vector_reset(pb_vector_reset(resets.clone(), DepthDtype::Float32), 3).unwrap(), resets);
+
+        let steps: Vec<VectorStep> = (0..3)
+            .map(|i| VectorStep { result: sample_result(i), reset: i == 1, episode_seed: 70 + i as u64 })
+            .collect();
+        let back = vector_steps(pb_vector_step(steps.clone(), DepthDtype::Float32), 3).unwrap();
+        assert_eq!(back.len(), 3);
+        for (b, s) in back.iter().zip(&steps) {
+            assert_eq!((&b.result, b.reset, b.episode_seed), (&s.result, s.reset, s.episode_seed));
+        }
+    }
+
+    #[test]
+    fn image_and_reset_options_round_trip() {
+        let picture = RgbImage { width: 5, height: 3, data: (0..45).collect() };
+        assert_eq!(image(Some(pb_image(picture.clone()))), picture);
+        for tissue in [None, Some(TissueChoice::All), Some(TissueChoice::Named(4))] {
+            assert_eq!(reset_tissue(Some(&pb_reset_options(tissue))).unwrap(), tissue);
+        }
+    }
+
+    #[test]
+    fn a_tissue_goes_out_as_its_name_triangles_and_extent() {
+        let mesh = TissueMesh {
+            name: "kidney".into(),
+            positions: vec![[-0.5, 0.25, 0.0], [1.5, -0.75, 0.125], [0.0, 0.0, 0.5]],
+            uvs: vec![[0.0; 2]; 3],
+            triangles: vec![[0, 1, 2], [2, 1, 0]],
+            render_lod: RenderLod { positions: vec![], uvs: vec![], triangles: vec![] },
+            texture: vec![0; 3],
+            texture_size: 1,
+        };
+        assert_eq!(pb_tissue(&mesh), pb::Tissue { name: "kidney".into(), triangles: 2, size: vec![2.0, 1.0, 0.5] });
+    }
+
+    #[test]
+    fn a_failed_request_goes_out_as_its_code_and_message() {
+        let e = pb_error(&status(EnvError::NotReset));
+        assert_eq!((e.code, e.message), (Code::FailedPrecondition as i32, EnvError::NotReset.to_string()));
+    }
 }

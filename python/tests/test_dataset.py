@@ -15,7 +15,7 @@ def test_pyarrow_and_pillow_read_a_recorded_dataset(tmp_path: pathlib.Path):
     mact = pathlib.Path(_find_server_binary()).with_name("mact")
     out = tmp_path / "demo"
     subprocess.run(
-        [str(mact), "collect", "--task", "contour", "--tissue", "kidney", "--episodes", "3", "--size", "32", "--max-steps", "6", "--out", str(out)],
+        [str(mact), "collect", "--task", "contour", "--tissue", "kidney", "--episodes", "3", "--image-size", "32", "--max-episode-steps", "6", "--out", str(out)],
         check=True, capture_output=True,
     )
     info = json.loads((out / "meta" / "info.json").read_text())
@@ -46,7 +46,7 @@ def test_tasks_table_has_the_layout_lerobots_v3_loader_reads(tmp_path: pathlib.P
     mact = pathlib.Path(_find_server_binary()).with_name("mact")
     out = tmp_path / "demo"
     subprocess.run(
-        [str(mact), "collect", "--task", "raster", "--tissue", "liver", "--episodes", "2", "--size", "32", "--max-steps", "4", "--out", str(out)],
+        [str(mact), "collect", "--task", "raster", "--tissue", "liver", "--episodes", "2", "--image-size", "32", "--max-episode-steps", "4", "--out", str(out)],
         check=True, capture_output=True,
     )
     tasks = pd.read_parquet(out / "meta" / "tasks.parquet")

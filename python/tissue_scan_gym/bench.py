@@ -34,7 +34,7 @@ def bench_single(args) -> tuple[int, float]:
 
     import tissue_scan_gym  # noqa: F401 (registers the env)
 
-    env = gym.make("TissueScan-v0", task="raster", tissue="all", image_size=args.size, address=args.address)
+    env = gym.make("TissueScan-v0", task="raster", tissue="all", image_size=args.image_size, address=args.address)
     begin = time.perf_counter()
     seed = 0
     obs, _ = env.reset(seed=seed)
@@ -62,7 +62,7 @@ def bench_vector(args, mode: str) -> tuple[int, float]:
         vectorization_mode=mode,
         task="raster",
         tissue="all",
-        image_size=args.size,
+        image_size=args.image_size,
         address=args.address,
     )
     begin = time.perf_counter()
@@ -113,7 +113,7 @@ def bench_pybullet(args) -> tuple[int, float]:
         p.getClosestPoints(probe, tissue, distance=0.01)
         eye = tip + [0.0, -0.025, 0.09]
         view = p.computeViewMatrix(eye.tolist(), (tip + [0.0, 0.02, 0.0]).tolist(), [0, 1, 0])
-        p.getCameraImage(args.size, args.size, view, projection, renderer=p.ER_TINY_RENDERER)
+        p.getCameraImage(args.image_size, args.image_size, view, projection, renderer=p.ER_TINY_RENDERER)
     elapsed = time.perf_counter() - begin
     p.disconnect(client)
     return args.steps, elapsed
@@ -138,7 +138,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("mode", choices=["single", "sync", "vector", "pybullet"])
     parser.add_argument("--address", help="host:port of a running server (default: start a private one)")
-    parser.add_argument("--size", type=int, default=240, help="wrist image side")
+    parser.add_argument("--image-size", "--size", dest="image_size", type=int, default=240, help="wrist image side")
     parser.add_argument("--steps", type=int, default=1000, help="steps per environment")
     parser.add_argument("--envs", type=int, default=8, help="environments (sync, vector)")
     args = parser.parse_args()
@@ -149,7 +149,7 @@ def main() -> None:
         "pybullet": bench_pybullet,
     }[args.mode]
     steps, elapsed = run(args)
-    print(json.dumps({"mode": args.mode, "size": args.size, "steps": steps, "steps_per_s": steps / elapsed}))
+    print(json.dumps({"mode": args.mode, "size": args.image_size, "steps": steps, "steps_per_s": steps / elapsed}))
 
 
 if __name__ == "__main__":

@@ -3,11 +3,11 @@
 
 #![allow(dead_code)] // each test binary uses its own share of these
 
-use mact::collect::{CollectOptions, collect};
-use mact::dataset::Recording;
-use mact::model::MactConfig;
-use mact::model::resnet::{NormKind, ResNetConfig};
-use mact::training::TrainConfig;
+use mact::demos::collect::{CollectOptions, collect};
+use mact::demos::dataset::Recording;
+use mact::learn::model::MactConfig;
+use mact::learn::model::resnet::{NormKind, ResNetConfig};
+use mact::run::config::TrainConfig;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use tissue_scan_server::server::{ServerConfig, serve};
@@ -53,7 +53,8 @@ pub fn dataset() -> &'static Path {
             episode_steps: STEPS,
             seed: 0,
         };
-        collect(server(), &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false }).unwrap();
+        collect(&[server().to_string()], &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false })
+            .unwrap();
         dir
     })
 }

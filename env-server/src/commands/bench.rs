@@ -16,8 +16,8 @@ type BoxError = Box<dyn std::error::Error + Send + Sync>;
 #[derive(clap::Args)]
 pub struct Args {
     /// Wrist image side; default: both 96 and 240.
-    #[arg(long)]
-    size: Option<u32>,
+    #[arg(long = "image-size", alias = "size")]
+    image_size: Option<u32>,
     /// Steps to time per session.
     #[arg(long, default_value_t = 1000)]
     steps: usize,
@@ -102,12 +102,12 @@ struct BenchResult {
     sessions: usize,
 }
 
-pub fn run(Args { size, steps, wire, sessions, rounds, json, backend, python }: Args) -> super::Result {
+pub fn run(Args { image_size, steps, wire, sessions, rounds, json, backend, python }: Args) -> super::Result {
     let python = python.unwrap_or_else(default_python);
     if wire == Wire::All {
         return table(steps, rounds.max(1), backend, &python, json);
     }
-    for size in size.map_or(vec![96, 240], |s| vec![s]) {
+    for size in image_size.map_or(vec![96, 240], |s| vec![s]) {
         let r = measure(wire, sessions, size, steps, backend.clone(), &python)?;
         if json {
             println!("{}", serde_json::to_string(&r)?);
@@ -217,7 +217,7 @@ fn python_bench(
     backend: Option<String>,
 ) -> Result<(usize, f64), BoxError> {
     let mut command = std::process::Command::new(python);
-    command.args(["-m", "tissue_scan_gym.bench", mode, "--size", &size.to_string()]);
+    command.args(["-m", "tissue_scan_gym.bench", mode, "--image-size", &size.to_string()]);
     command.args(["--steps", &steps.to_string(), "--envs", &envs.to_string()]);
     command.env("TISSUE_SCAN_BIN", std::env::current_exe()?);
     if let Some(backend) = backend {

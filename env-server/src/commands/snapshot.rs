@@ -12,7 +12,7 @@ pub struct Args {
     #[arg(long, default_value = "liver")]
     tissue: String,
     /// contour or raster.
-    #[arg(long, default_value = "raster")]
+    #[arg(long, default_value = "contour")]
     task: String,
     /// Episode seed.
     #[arg(long, default_value_t = 0)]
@@ -21,8 +21,8 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     steps: usize,
     /// Wrist image side (pixels).
-    #[arg(long, default_value_t = 240)]
-    size: u32,
+    #[arg(long = "image-size", alias = "size", default_value_t = 240)]
+    image_size: u32,
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
@@ -31,10 +31,10 @@ pub struct Args {
     backend: Option<String>,
 }
 
-pub fn run(Args { tissue, task, seed, steps, size, out, backend }: Args) -> super::Result {
+pub fn run(Args { tissue, task, seed, steps, image_size, out, backend }: Args) -> super::Result {
     let library = Arc::new(TissueLibrary::load_default()?);
     let gpu = GpuContext::new(&library, backend.as_deref())?;
-    let config = EnvConfig { task: task.parse()?, tissue: tissue.parse()?, image_size: size, ..EnvConfig::default() };
+    let config = EnvConfig { task: task.parse()?, tissue: tissue.parse()?, image_size, ..EnvConfig::default() };
     let mut env = TissueScanEnv::new(config, library)?.with_renderer(gpu.clone());
     let (mut observation, _) = env.reset(Some(seed), &ResetOptions::default())?;
     for _ in 0..steps {

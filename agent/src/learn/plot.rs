@@ -1,5 +1,6 @@
-//! The loss curve of a run (`loss.png`): training L1 and KL, validation L1, per epoch.
+//! The loss curve of a run (`loss.png`): training L1 and KL, validation L1, over optimizer steps.
 
+use crate::run::metrics::MetricsRow;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -16,25 +17,24 @@ fn register_font() -> bool {
     })
 }
 
-/// Draws `metrics.csv` (columns epoch, step, seconds, train_l1, train_kl, val_l1) over steps to `out`.
+/// Draws a run's `metrics.csv` (train L1 and KL, validation L1) over optimizer steps to `out`.
 pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
-    let text = std::fs::read_to_string(metrics).map_err(|e| e.to_string())?;
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect())
-        .filter(|r: &Vec<f64>| r.len() >= 6)
-        .collect();
+    let rows = crate::run::metrics::read(metrics).map_err(|e| e.to_string())?;
     let (w, h) = (720u32, 420u32);
     let mut buffer = vec![255u8; (w * h * 3) as usize];
     let labels = register_font();
     {
         let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let series = [(3, "train L1", BLUE), (5, "validation L1 (z = 0)", RED), (4, "train KL", GREEN)];
-        // x: optimizer steps (column 1).
-        let x_max = rows.iter().map(|r| r[1]).fold(1.0, f64::max);
-        let positive = rows.iter().flat_map(|r| [r[3], r[4], r[5]]).filter(|v| v.is_finite() && *v > 0.0);
+        type Value = fn(&MetricsRow) -> f64;
+        let series: [(Value, &str, RGBColor); 3] = [
+            (|r| r.train_l1, "train L1", BLUE),
+            (|r| r.val_l1.unwrap_or(f64::NAN), "validation L1 (z = 0)", RED),
+            (|r| r.train_kl, "train KL", GREEN),
+        ];
+        let x_max = rows.iter().map(|r| r.step as f64).fold(1.0, f64::max);
+        let positive =
+            rows.iter().flat_map(|r| series.map(|(value, _, _)| value(r))).filter(|v| v.is_finite() && *v > 0.0);
         let (lo, hi) = positive.fold((f64::INFINITY, 0.0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
         let (lo, hi) = if hi > 0.0 { (lo * 0.8, hi * 1.25) } else { (1e-3, 1.0) };
         let mut builder = ChartBuilder::on(&root);
@@ -56,9 +56,9 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
                 .draw()
                 .map_err(|e| e.to_string())?;
         }
-        for (col, name, color) in series {
+        for (value, name, color) in series {
             let points: Vec<(f64, f64)> =
-                rows.iter().map(|r| (r[1], r[col])).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
+                rows.iter().map(|r| (r.step as f64, value(r))).filter(|p| p.1.is_finite() && p.1 > 0.0).collect();
             let drawn = chart.draw_series(LineSeries::new(points, color.stroke_width(2))).map_err(|e| e.to_string())?;
             if labels {
                 drawn.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
@@ -76,5 +76,5 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         root.present().map_err(|e| e.to_string())?;
     }
     let png = tissue_scan_core::image_io::encode_rgb_png(w, h, &buffer);
-    crate::atomic_write(out, &png).map_err(|e| e.to_string())
+    crate::files::atomic_write(out, &png).map_err(|e| e.to_string())
 }

@@ -37,3 +37,16 @@ pub fn write_gif<W: std::io::Write>(out: W, frames: &[RgbImage]) -> image::Image
     }
     Ok(())
 }
+
+/// Copies the files of `from` (if it exists) into `to` (the pictures of a merged job's parts).
+pub fn copy_all(from: &Path, to: &Path) -> std::io::Result<()> {
+    if !from.is_dir() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(to)?;
+    for entry in std::fs::read_dir(from)? {
+        let entry = entry?;
+        std::fs::copy(entry.path(), to.join(entry.file_name()))?;
+    }
+    Ok(())
+}

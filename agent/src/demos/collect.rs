@@ -1,16 +1,14 @@
-//! `mact collect`: records scripted-expert episodes through a TissueScan server, several in
-//! parallel (one session each), into a [`Dataset`], resuming where an earlier run stopped.
+//! `mact collect`: records scripted-expert episodes through TissueScan servers, several in
+//! parallel (one session each, spread over the servers), into a [`Dataset`], resuming where an
+//! earlier run stopped.
 
-use crate::dataset::{Dataset, DatasetError, Episode, Frame, Recording};
+use crate::demos::dataset::{Dataset, DatasetError, Episode, Frame, Recording};
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use tissue_scan_client::{ClientError, ClientOptions, EnvClient};
 use tissue_scan_core::EnvConfig;
 use tissue_scan_core::image_io::{depth_to_mm, encode_gray16_png, encode_rgb_png};
-
-/// The local-server launcher `mact collect` uses when no `--server` is given.
-pub use tissue_scan_client::LocalServer;
 
 /// What to record.
 #[derive(Clone, Debug)]
@@ -19,7 +17,7 @@ pub struct CollectOptions {
     pub recording: Recording,
     /// Episodes the dataset should hold.
     pub episodes: usize,
-    /// Parallel sessions.
+    /// Parallel sessions (worker `i` uses server `i % servers`).
     pub workers: usize,
     /// Show a progress bar.
     pub progress: bool,
@@ -40,6 +38,9 @@ pub enum CollectError {
     /// The server sends observations without images.
     #[error("the server sends no images")]
     NoImages,
+    /// No server was given.
+    #[error("invalid `--servers`: no server to record on")]
+    NoServer,
 }
 
 /// Records one episode with the expert.
@@ -76,20 +77,15 @@ pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: 
     })
 }
 
-/// Records the episodes `out` is missing, against the server at `address`.
-pub fn collect(address: &str, out: &Path, options: &CollectOptions) -> Result<Dataset, CollectError> {
+/// Records the episodes `out` is missing, against the servers at `servers`.
+pub fn collect(servers: &[String], out: &Path, options: &CollectOptions) -> Result<Dataset, CollectError> {
+    if servers.is_empty() {
+        return Err(CollectError::NoServer);
+    }
     let dataset = Dataset::create_or_resume(out, options.recording.clone())?;
     let todo = dataset.missing(options.episodes);
-    let bar =
-        indicatif::ProgressBar::new(options.episodes as u64).with_position((options.episodes - todo.len()) as u64);
-    if options.progress {
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {per_sec}  {msg}  eta {eta}")
-                .expect("template"),
-        );
-    } else {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = crate::progress::bar(options.episodes as u64, "episodes", options.progress);
+    bar.set_position((options.episodes - todo.len()) as u64);
     let next = AtomicUsize::new(0);
     let scores = Mutex::new(dataset.episodes().iter().map(|e| e.score).collect::<Vec<_>>());
     let r = &options.recording;
@@ -103,11 +99,13 @@ pub fn collect(address: &str, out: &Path, options: &CollectOptions) -> Result<Da
     };
     std::thread::scope(|s| -> Result<(), CollectError> {
         let workers: Vec<_> = (0..options.workers.max(1).min(todo.len().max(1)))
-            .map(|_| {
-                s.spawn(|| -> Result<(), CollectError> {
+            .map(|worker| {
+                let address = &servers[worker % servers.len()];
+                let (todo, next, scores, bar, dataset, config) = (&todo, &next, &scores, &bar, &dataset, &config);
+                s.spawn(move || -> Result<(), CollectError> {
                     let mut client =
                         EnvClient::connect(address, ClientOptions { streaming: true, ..ClientOptions::default() })?;
-                    let env_id = client.create_env(&config)?.env_id;
+                    let env_id = client.create_env(config)?.env_id;
                     while let Some(&index) = todo.get(next.fetch_add(1, Ordering::Relaxed)) {
                         let episode = record_episode(&mut client, &env_id, index, r.seed + index as u64)?;
                         dataset.add(&episode)?;

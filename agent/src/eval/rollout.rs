@@ -1,7 +1,7 @@
 //! One rollout through the gRPC client: a trained policy, the scripted expert or a policy that
-//! stays still, for one seeded episode. [`crate::batch`] spreads many of them over servers.
+//! stays still, for one seeded episode. [`super::jobs`] spreads many of them over servers.
 
-use crate::policy::{Policy, PolicyError, PolicyInput};
+use super::policy::{Policy, PolicyError, PolicyInput};
 use tissue_scan_client::{ClientError, EnvClient};
 use tissue_scan_core::StepInfo;
 
@@ -13,22 +13,6 @@ pub enum Agent {
     Expert,
     /// Commands the current tip position every step.
     StayStill,
-}
-
-/// Errors of an evaluation: the server (named by address) or the policy.
-#[derive(Debug, thiserror::Error)]
-pub enum EvalError {
-    /// The server failed or went away.
-    #[error("server {address}: {source}")]
-    Server {
-        /// Its address.
-        address: String,
-        /// What happened.
-        source: ClientError,
-    },
-    /// The policy cannot act on what the server sends.
-    #[error(transparent)]
-    Policy(#[from] PolicyError),
 }
 
 /// One finished episode: its index and seed, and the environment's final info (tissue,
@@ -53,7 +37,7 @@ pub fn rollout(
     seed: u64,
     agent: &mut Agent,
     mut frames: Option<&mut Vec<tissue_scan_core::image_io::RgbImage>>,
-) -> Result<EpisodeResult, EvalRolloutError> {
+) -> Result<EpisodeResult, RolloutError> {
     let (mut obs, _, _) = client.reset(env_id, Some(seed), None)?;
     if let Agent::Policy(p) = agent {
         p.reset();
@@ -91,7 +75,7 @@ pub fn rollout(
 
 /// What can stop one rollout (the caller adds the server's address).
 #[derive(Debug, thiserror::Error)]
-pub enum EvalRolloutError {
+pub enum RolloutError {
     /// The client.
     #[error(transparent)]
     Client(#[from] ClientError),

@@ -2,7 +2,7 @@
 //! episode, what failed), `report.csv` (one row per episode) and `report.md` (a table), and the
 //! merge of shard parts into the report of the whole job.
 
-use crate::batch::{EpisodeRecord, Part, Shard};
+use super::part::{EpisodeRecord, Part, Shard};
 use std::path::{Path, PathBuf};
 use tissue_scan_core::rollout::EpisodesSummary;
 
@@ -129,9 +129,9 @@ impl Report {
     pub fn write(&self, dir: &Path) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
         let json = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        crate::atomic_write(&dir.join("report.json"), json.as_bytes())?;
-        crate::atomic_write(&dir.join("report.csv"), self.csv().as_bytes())?;
-        crate::atomic_write(&dir.join("report.md"), self.markdown().as_bytes())
+        crate::files::atomic_write(&dir.join("report.json"), json.as_bytes())?;
+        crate::files::atomic_write(&dir.join("report.csv"), self.csv().as_bytes())?;
+        crate::files::atomic_write(&dir.join("report.md"), self.markdown().as_bytes())
     }
 
     /// One row per episode.
@@ -200,6 +200,19 @@ impl Report {
         }
         out
     }
+}
+
+/// Merges the parts in `parts` (folders or their `report.json`) into the whole job's report in
+/// `out`, pictures included.
+pub fn merge_into(parts: &[PathBuf], out: &Path) -> Result<Report, String> {
+    let report = Report::new(merge(parts)?)?;
+    report.write(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    for part in parts {
+        let dir = if part.is_dir() { part.clone() } else { part.parent().unwrap_or(part).to_path_buf() };
+        super::pictures::copy_all(&dir.join("pictures"), &out.join("pictures"))
+            .map_err(|e| format!("{}: {e}", dir.join("pictures").display()))?;
+    }
+    Ok(report)
 }
 
 /// Reads the part in `path` (a `report.json`, or a folder holding one).

@@ -3,9 +3,11 @@
 //! step and executes either the newest chunk's first action or the temporal ensemble of every
 //! chunk that covers this step. Actions are absolute tip positions (metres).
 
-use crate::data::{Normalisation, push_depth, push_rgb, resize_depth_mm, resize_rgb};
-use crate::model::{FrameFeatures, Mact};
-use crate::training::{RunDir, TrainConfig, TrainError};
+use crate::learn::data::normalise::Normalisation;
+use crate::learn::data::pixels::{push_depth, push_rgb, resize_depth_mm, resize_rgb};
+use crate::learn::model::{FrameFeatures, Mact};
+use crate::run::config::TrainConfig;
+use crate::run::{RunDir, RunError};
 use burn::prelude::*;
 use std::collections::VecDeque;
 use std::path::Path;
@@ -47,7 +49,7 @@ pub struct PolicyInput<'a> {
 pub enum PolicyError {
     /// Loading the run.
     #[error(transparent)]
-    Run(#[from] TrainError),
+    Run(#[from] RunError),
     /// An observation that does not fit the checkpoint.
     #[error("{0}")]
     Observation(String),

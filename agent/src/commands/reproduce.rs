@@ -1,0 +1,66 @@
+//! `mact reproduce`.
+
+use burn::prelude::Device;
+use mact::eval::servers::Servers;
+use mact::reproduce::layout::Layout;
+use mact::reproduce::plan::Plan;
+use mact::run::config::Preset;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Network preset.
+    #[arg(long, value_enum, default_value = "cpu")]
+    preset: Preset,
+    /// Raster on one tissue only, Script / ACT / MACT T=5 (first action and TE) / still,
+    /// 4.5-minute budgets, 20 held-out episodes: 8-15 minutes on 2 cores.
+    #[arg(long)]
+    quick: bool,
+    /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The table's Markdown file; default docs/RESULTS.md (the whole table) or OUT/RESULTS.md
+    /// (--quick, --rows, --columns).
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// Training budget per network in minutes of 2 cores (default: 10 full, 4.5 quick).
+    #[arg(long)]
+    budget_minutes: Option<f64>,
+    /// Held-out episodes per evaluation (default: 50 full, 20 quick).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Local servers to evaluate on (default: one per core).
+    #[arg(long)]
+    local_servers: Option<usize>,
+    /// Only these rows (keys, comma-separated: script, act_t1_k5, mact_t5_k5, ... still).
+    #[arg(long, value_delimiter = ',')]
+    rows: Vec<String>,
+    /// Only these settings (raster_1, contour_1, raster_5), run in the order given.
+    #[arg(long, value_delimiter = ',')]
+    columns: Vec<String>,
+}
+
+pub fn run(a: Args) -> super::Result {
+    let mut plan = Plan::new(a.preset, a.quick);
+    plan.select(&a.rows, &a.columns)?;
+    if let Some(m) = a.budget_minutes {
+        plan.set_budget_minutes(m)?;
+    }
+    if let Some(n) = a.eval_episodes {
+        plan.set_eval_episodes(n)?;
+    }
+    let out = a.out.unwrap_or_else(|| plan.default_out());
+    let results = a.results.unwrap_or_else(|| plan.default_results(&out));
+    let servers = Servers::from_flags(&[], a.local_servers)?;
+    let start = std::time::Instant::now();
+    let table =
+        mact::reproduce::run::reproduce(&plan, &Layout(out.clone()), &servers.addresses, &results, &Device::default())?;
+    println!("\n{table}");
+    println!(
+        "table in {}; datasets, runs, reports and pictures in {} ({:.1} min this session)",
+        results.display(),
+        out.display(),
+        start.elapsed().as_secs_f64() / 60.0
+    );
+    Ok(())
+}

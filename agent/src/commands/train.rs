@@ -1,0 +1,125 @@
+//! `mact train`.
+
+use burn::prelude::Device;
+use mact::learn::model::resnet::NormKind;
+use mact::learn::training::{TrainOptions, train};
+use mact::run::config::{Preset, TrainConfig};
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset folder(s), comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    data: Vec<PathBuf>,
+    /// Run folder (config.json, checkpoint/, metrics.csv, loss.png).
+    #[arg(long)]
+    out: PathBuf,
+    /// Starting point for every size.
+    #[arg(long, value_enum, default_value = "cpu")]
+    preset: Preset,
+    /// T: frames of image history (1 = ACT).
+    #[arg(long = "T", alias = "history", default_value_t = 5)]
+    history: usize,
+    /// K: predicted future positions.
+    #[arg(long = "K", alias = "chunk", default_value_t = 5)]
+    chunk: usize,
+    /// Add a depth backbone.
+    #[arg(long)]
+    depth: bool,
+    /// Leave out the temporal positional embedding (the PosEmb ablation).
+    #[arg(long)]
+    no_temporal_embedding: bool,
+    /// Side of the images the network sees, recorded frames resized to it (default: the
+    /// preset's; the environment keeps rendering at the recording's --image-size).
+    #[arg(long)]
+    input_size: Option<usize>,
+    /// Token width d (default: the preset's).
+    #[arg(long)]
+    d_model: Option<usize>,
+    /// Backbone width (default: the preset's).
+    #[arg(long)]
+    backbone_width: Option<usize>,
+    /// Windows per batch (default: the preset's).
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Epochs (one epoch = as many windows as training frames).
+    #[arg(long, default_value_t = 100)]
+    epochs: usize,
+    /// Stop after this many minutes (0: no limit); --resume continues.
+    #[arg(long, default_value_t = 0.0)]
+    max_minutes: f64,
+    /// Stop after this many optimizer steps in total (0: no limit); --resume continues.
+    #[arg(long, default_value_t = 0)]
+    max_steps: u64,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// KL weight.
+    #[arg(long, default_value_t = 10.0)]
+    kl_weight: f64,
+    /// Augmentation strength 0-1.
+    #[arg(long, default_value_t = 0.5)]
+    augment: f32,
+    /// Consecutive windows per batch group (1: independent random windows).
+    #[arg(long, default_value_t = 1)]
+    window_group: usize,
+    /// Run every window's frames through the backbone, even when windows share them.
+    #[arg(long)]
+    no_shared_frames: bool,
+    /// GroupNorm instead of BatchNorm in the backbone.
+    #[arg(long)]
+    group_norm: bool,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue the run in --out from its newest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> super::Result {
+    let mut model = a.preset.model(a.history, a.chunk, a.depth).with_temporal_embedding(!a.no_temporal_embedding);
+    if let Some(s) = a.input_size {
+        model.image_size = s;
+    }
+    if let Some(d) = a.d_model {
+        model.d_model = d;
+        model.d_ff = 4 * d;
+    }
+    if let Some(w) = a.backbone_width {
+        model.backbone.width = w;
+    }
+    if a.group_norm {
+        model.backbone.norm = NormKind::Group;
+    }
+    let config = TrainConfig::new(model, a.batch_size.unwrap_or(a.preset.batch_size()), a.data, 0)
+        .with_epochs(a.epochs)
+        .with_max_minutes(a.max_minutes)
+        .with_max_steps(a.max_steps)
+        .with_lr(a.lr)
+        .with_kl_weight(a.kl_weight)
+        .with_augment(a.augment)
+        .with_window_group(a.window_group)
+        .with_share_frames(!a.no_shared_frames)
+        .with_seed(a.seed);
+    let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
+    let summary = train(&a.out, config, &options)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{}: {} steps, {} epochs, train L1 {:.4} -> {:.4}, validation L1 {}, {:.1} samples/s",
+            a.out.display(),
+            summary.steps,
+            summary.epochs,
+            summary.first_l1,
+            summary.last_l1,
+            summary.val_l1.map_or("-".into(), |v| format!("{v:.4}")),
+            summary.samples_per_s
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,76 @@
+//! What a dataset holds: recorded frames and episodes, the recording settings, and the episode
+//! table's rows.
+
+/// One recorded step: the observation before the action, the action, what followed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// Wrist RGB as PNG.
+    pub rgb_png: Vec<u8>,
+    /// Wrist depth as 16-bit greyscale PNG, millimetres (0 = invalid).
+    pub depth_png: Vec<u8>,
+    /// Tip position (m).
+    pub state: [f32; 3],
+    /// Commanded next tip position (m).
+    pub action: [f32; 3],
+    /// Reward of the step.
+    pub reward: f64,
+    /// The step ended the episode by termination.
+    pub terminated: bool,
+    /// The step ended the episode by truncation.
+    pub truncated: bool,
+}
+
+/// One recorded episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Episode {
+    /// Episode index in the dataset.
+    pub index: usize,
+    /// Seed it was reset with.
+    pub seed: u64,
+    /// Tissue model.
+    pub tissue: String,
+    /// Final score, coverage and penalty.
+    pub score: f64,
+    /// Final coverage (percent).
+    pub coverage: f64,
+    /// Final penalty.
+    pub penalty: f64,
+    /// The frames, in order.
+    pub frames: Vec<Frame>,
+}
+
+/// What a dataset records (stored in `info.json`); a resumed collection must match it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Recording {
+    /// Task name.
+    pub task: String,
+    /// Tissue name or "all".
+    pub tissue: String,
+    /// Dynamic episodes.
+    pub dynamic: bool,
+    /// Wrist image side.
+    pub image_size: u32,
+    /// Steps per episode.
+    pub episode_steps: u32,
+    /// Seed of episode 0 (episode i uses seed + i).
+    pub seed: u64,
+}
+
+/// Summary row of a finished episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    /// Episode index.
+    pub index: usize,
+    /// Frames.
+    pub length: usize,
+    /// Reset seed.
+    pub seed: u64,
+    /// Tissue model.
+    pub tissue: String,
+    /// Final score.
+    pub score: f64,
+    /// Final coverage.
+    pub coverage: f64,
+    /// Final penalty.
+    pub penalty: f64,
+}

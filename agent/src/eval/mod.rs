@@ -1,0 +1,12 @@
+//! Evaluation: the trained [`policy`] (history buffer, chunks, execution modes, temporal
+//! ensemble), one episode through the client ([`rollout`]), a job's episodes over many servers
+//! ([`jobs`], on the [`servers`] given or started, producing a [`part`]), its [`report`] and
+//! [`pictures`].
+
+pub mod jobs;
+pub mod part;
+pub mod pictures;
+pub mod policy;
+pub mod report;
+pub mod rollout;
+pub mod servers;

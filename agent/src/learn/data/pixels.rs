@@ -1,0 +1,69 @@
+//! Image preprocessing shared by training and inference: resizing recorded frames to the
+//! network's input size and scaling them into the network's input range.
+
+/// Square-image box filter: each output pixel averages the input pixels whose centres fall in
+/// its footprint. `channels` interleaved values per pixel; `valid` skips zeros (depth: 0 is
+/// "no reading", not a distance).
+fn resize<T: Copy + Into<f32>>(src: &[T], from: usize, to: usize, channels: usize, skip_zero: bool) -> Vec<f32> {
+    let mut out = vec![0.0f32; to * to * channels];
+    let scale = from as f32 / to as f32;
+    let span = |o: usize| {
+        let lo = ((o as f32 * scale).ceil() as usize).min(from - 1);
+        let hi = (((o + 1) as f32 * scale).ceil() as usize).clamp(lo + 1, from);
+        lo..hi
+    };
+    for oy in 0..to {
+        for ox in 0..to {
+            for c in 0..channels {
+                let (mut sum, mut n) = (0.0f32, 0u32);
+                for y in span(oy) {
+                    for x in span(ox) {
+                        let v: f32 = src[(y * from + x) * channels + c].into();
+                        if !(skip_zero && v == 0.0) {
+                            sum += v;
+                            n += 1;
+                        }
+                    }
+                }
+                out[(oy * to + ox) * channels + c] = if n > 0 { sum / n as f32 } else { 0.0 };
+            }
+        }
+    }
+    out
+}
+
+/// RGB bytes of side `from` -> side `to`.
+pub fn resize_rgb(rgb: &[u8], from: usize, to: usize) -> Vec<u8> {
+    if from == to {
+        return rgb.to_vec();
+    }
+    resize(rgb, from, to, 3, false).into_iter().map(|v| v.round() as u8).collect()
+}
+
+/// Depth in millimetres (0 = invalid) of side `from` -> side `to`, averaging valid readings.
+pub fn resize_depth_mm(depth: &[u16], from: usize, to: usize) -> Vec<u16> {
+    if from == to {
+        return depth.to_vec();
+    }
+    let wide: Vec<f32> = depth.iter().map(|&d| d as f32).collect();
+    resize(&wide, from, to, 1, true).into_iter().map(|v| v.round() as u16).collect()
+}
+
+/// ImageNet mean and std (the backbone's usual input scaling), per RGB channel.
+const RGB_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+const RGB_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// Appends one RGB frame (HWC bytes) as normalised CHW floats.
+pub fn push_rgb(out: &mut Vec<f32>, rgb: &[u8], size: usize) {
+    for c in 0..3 {
+        out.extend((0..size * size).map(|p| (rgb[p * 3 + c] as f32 / 255.0 - RGB_MEAN[c]) / RGB_STD[c]));
+    }
+}
+
+/// Appends one depth frame (mm) as 3 identical normalised channels: 0-300 mm -> about -2..2.
+pub fn push_depth(out: &mut Vec<f32>, depth_mm: &[u16], size: usize) {
+    let start = out.len();
+    out.extend(depth_mm[..size * size].iter().map(|&d| (d as f32 / 300.0 - 0.5) / 0.25));
+    out.extend_from_within(start..start + size * size);
+    out.extend_from_within(start..start + size * size);
+}

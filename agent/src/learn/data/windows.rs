@@ -1,0 +1,160 @@
+//! Training windows and batches: [`WindowSampler`] draws windows (T frames of history ending at
+//! step t, padded with the episode's first frame; the K actions from t, padded past the end and
+//! masked) from a [`FrameStore`] and turns them into tensors ([`Batch`]).
+
+use super::frames::FrameStore;
+use super::normalise::Normalisation;
+use super::pixels::{push_depth, push_rgb};
+use burn::prelude::*;
+use std::collections::HashMap;
+use tissue_scan_core::augment::augment;
+use tissue_scan_core::rng::Rng;
+
+/// One training batch as tensors.
+pub struct Batch {
+    /// Distinct frames, `[N, 3, S, S]`.
+    pub rgb: Tensor<4>,
+    /// Distinct depth frames, `[N, 3, S, S]`.
+    pub depth: Option<Tensor<4>>,
+    /// For each window, its T frames (oldest first) as rows of `rgb`, `[B * T]`.
+    pub index: Tensor<1, Int>,
+    /// Normalised tip, `[B, 3]`.
+    pub state: Tensor<2>,
+    /// Normalised target offsets, `[B, K, 3]`.
+    pub actions: Tensor<3>,
+    /// True where the chunk runs past the episode's end, `[B, K]`.
+    pub pad: Tensor<2, Bool>,
+    /// 1 where the chunk is real, 0 where padded, `[B, K, 1]`.
+    pub mask: Tensor<3>,
+    /// Windows.
+    pub windows: usize,
+    /// Distinct frames run through the backbone.
+    pub frames: usize,
+}
+
+/// A window: episode and the step it ends at.
+pub type Window = (usize, usize);
+
+/// Builds batches of windows from a [`FrameStore`].
+pub struct WindowSampler<'a> {
+    /// The frames.
+    pub store: &'a FrameStore,
+    /// Normalisation.
+    pub norm: &'a Normalisation,
+    /// T.
+    pub history: usize,
+    /// K.
+    pub chunk: usize,
+    /// Build depth tensors.
+    pub depth: bool,
+    /// Run frames shared by overlapping windows through the backbone once.
+    pub share_frames: bool,
+    /// Augmentation strength (0 = none).
+    pub augment: f32,
+}
+
+impl WindowSampler<'_> {
+    /// `batch` windows from `episodes`: groups of `group` consecutive windows of one episode,
+    /// each group at an independent random place (group 1: independent random windows).
+    pub fn sample(&self, episodes: &[usize], batch: usize, group: usize, rng: &mut Rng) -> Vec<Window> {
+        let total: usize = episodes.iter().map(|&e| self.store.episodes[e].len()).sum();
+        let group = group.max(1);
+        let mut out = Vec::with_capacity(batch);
+        while out.len() < batch {
+            let mut at = rng.below(total);
+            let e = *episodes
+                .iter()
+                .find(|&&e| {
+                    let n = self.store.episodes[e].len();
+                    if at < n {
+                        true
+                    } else {
+                        at -= n;
+                        false
+                    }
+                })
+                .expect("index within the total");
+            let n = self.store.episodes[e].len();
+            let start = at.min(n.saturating_sub(group));
+            for t in start..(start + group).min(n) {
+                if out.len() < batch {
+                    out.push((e, t));
+                }
+            }
+        }
+        out
+    }
+
+    /// Every window of `episodes` whose step is a multiple of `stride` (validation).
+    pub fn all(&self, episodes: &[usize], stride: usize) -> Vec<Window> {
+        episodes
+            .iter()
+            .flat_map(|&e| (0..self.store.episodes[e].len()).step_by(stride.max(1)).map(move |t| (e, t)))
+            .collect()
+    }
+
+    /// The tensors of `windows`; augmentations drawn from `rng` (None: no augmentation).
+    pub fn batch(&self, windows: &[Window], rng: Option<&mut Rng>, device: &Device) -> Batch {
+        let s = self.store.size;
+        let mut slot: HashMap<(usize, usize), i64> = HashMap::new();
+        let mut order: Vec<(usize, usize)> = Vec::new();
+        let mut index = Vec::with_capacity(windows.len() * self.history);
+        for &(e, t) in windows {
+            for j in 0..self.history {
+                // History oldest first; before the episode's start, its first frame.
+                let frame = (e, (t + j + 1).saturating_sub(self.history));
+                let row = if self.share_frames {
+                    *slot.entry(frame).or_insert_with(|| {
+                        order.push(frame);
+                        order.len() as i64 - 1
+                    })
+                } else {
+                    order.push(frame);
+                    order.len() as i64 - 1
+                };
+                index.push(row);
+            }
+        }
+        let mut rng = rng;
+        let (mut rgb, mut depth) = (Vec::with_capacity(order.len() * 3 * s * s), Vec::new());
+        let mut scratch = vec![0u8; s * s * 3];
+        for &(e, t) in &order {
+            let ep = &self.store.episodes[e];
+            scratch.copy_from_slice(&ep.rgb[t * s * s * 3..(t + 1) * s * s * 3]);
+            if let Some(rng) = rng.as_deref_mut().filter(|_| self.augment > 0.0) {
+                augment(&mut scratch, s, self.augment, rng);
+            }
+            push_rgb(&mut rgb, &scratch, s);
+            if self.depth {
+                push_depth(&mut depth, &ep.depth[t * s * s..(t + 1) * s * s], s);
+            }
+        }
+        let (b, k) = (windows.len(), self.chunk);
+        let (mut state, mut actions, mut pad) =
+            (Vec::with_capacity(b * 3), Vec::with_capacity(b * k * 3), Vec::with_capacity(b * k));
+        for &(e, t) in windows {
+            let ep = &self.store.episodes[e];
+            let tip = ep.state[t];
+            state.extend(self.norm.state(tip));
+            for i in 0..k {
+                let past_end = t + i >= ep.len();
+                let target = ep.action[(t + i).min(ep.len() - 1)];
+                actions.extend(self.norm.offset(target, tip));
+                pad.push(past_end);
+            }
+        }
+        let n = order.len();
+        let mask: Vec<f32> = pad.iter().map(|&p| if p { 0.0 } else { 1.0 }).collect();
+        Batch {
+            rgb: Tensor::from_data(TensorData::new(rgb, [n, 3, s, s]), device),
+            depth: self.depth.then(|| Tensor::from_data(TensorData::new(depth, [n, 3, s, s]), device)),
+            index: Tensor::from_data(TensorData::new(index, [b * self.history]), device),
+            state: Tensor::from_data(TensorData::new(state, [b, 3]), device),
+            actions: Tensor::from_data(TensorData::new(actions, [b, k, 3]), device),
+            pad: Tensor::from_data(TensorData::new(pad, [b, k]), device),
+            mask: Tensor::from_data(TensorData::new(mask, [b, k, 1]), device),
+            windows: b,
+            frames: n,
+        }
+    }
+}

@@ -1,0 +1,399 @@
+//! `mact train`: AdamW on the loss of [`super::loss`], seeded augmentations, validation each
+//! epoch, atomic resumable checkpoints, `metrics.csv` and `loss.png`. [`train`] is three parts:
+//! [`prepare`] (config, data, normalisation), [`resume`] (model, optimizer and loop state) and
+//! one epoch at a time ([`Trainer::epoch`]).
+
+use super::data::frames::{DataError, FrameStore};
+use super::data::normalise::Normalisation;
+use super::data::windows::{Window, WindowSampler};
+use super::loss::{inference_l1, loss, scalar};
+use super::model::Mact;
+use crate::run::config::TrainConfig;
+use crate::run::metrics::{MetricsRow, MetricsWriter};
+use crate::run::{LoopState, RunDir, RunError, run_error};
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::prelude::*;
+use std::path::Path;
+use std::time::Instant;
+use tissue_scan_core::rng::Rng;
+
+/// Errors of training; each names its file or setting.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Data preparation.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// A run file.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// Settings that cannot work.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// Episode split: every `1 / val_fraction`-th episode (at least one, and one left to train on)
+/// is held out, chosen by a seeded shuffle.
+pub fn split(episodes: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..episodes).collect();
+    let mut rng = Rng::new(seed ^ 0x5EED_5717);
+    for i in (1..order.len()).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    let n_val =
+        if episodes < 2 { 0 } else { ((episodes as f64 * val_fraction).round() as usize).clamp(1, episodes - 1) };
+    let mut val = order[..n_val].to_vec();
+    let mut train = order[n_val..].to_vec();
+    val.sort_unstable();
+    train.sort_unstable();
+    (train, val)
+}
+
+/// One optimizer step on `windows`. Returns the model and the batch's `(l1, kl, distinct
+/// frames)`. (Splitting the batch over threads deadlocks in burn 0.22.1's autodiff: two
+/// backward passes over one model's parameters take its graph locks in opposite orders.)
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: Mact,
+    optim: &mut burn::optim::ModuleOptimizer,
+    sampler: &WindowSampler,
+    windows: &[Window],
+    lr: f64,
+    kl_weight: f64,
+    rng: &mut Rng,
+    device: &Device,
+) -> (Mact, f64, f64, usize) {
+    let batch = sampler.batch(windows, Some(rng), device);
+    let (total, l1, kl) = loss(&model, &batch, kl_weight);
+    let grads = GradientsParams::from_grads(total.backward(), &model);
+    (optim.step(lr, model, grads), scalar(l1), scalar(kl), batch.frames)
+}
+
+/// What `train` reports.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainSummary {
+    /// Optimizer steps in total.
+    pub steps: u64,
+    /// Epochs finished.
+    pub epochs: usize,
+    /// Training L1 of the first logged row of this session.
+    pub first_l1: f64,
+    /// Training L1 of the last epoch.
+    pub last_l1: f64,
+    /// Validation L1 (z = 0) of the last epoch.
+    pub val_l1: Option<f64>,
+    /// Windows per second in this session.
+    pub samples_per_s: f64,
+}
+
+/// Options of one `train` call that are not part of the run's config.
+pub struct TrainOptions {
+    /// Continue the run in `out` from its newest checkpoint.
+    pub resume: bool,
+    /// Show progress bars.
+    pub progress: bool,
+    /// Where tensors live (flex CPU unless a GPU backend is built in and chosen).
+    pub device: Device,
+}
+
+/// Training rows are written every `LOG_EVERY` steps and at each epoch's end (the latter with
+/// the validation L1).
+const LOG_EVERY: usize = 50;
+
+/// A run ready to train: its config as it will be saved, and its data.
+pub struct Prepared {
+    /// The run's folder.
+    pub run: RunDir,
+    /// The config (the saved one when resuming, with the new limits).
+    pub config: TrainConfig,
+    /// Whether a checkpoint is continued.
+    pub resuming: bool,
+    /// The decoded frames.
+    pub store: FrameStore,
+    /// Training episodes.
+    pub train_episodes: Vec<usize>,
+    /// Validation episodes.
+    pub val_episodes: Vec<usize>,
+}
+
+/// Checks the settings, loads the data, computes the normalisation and saves `config.json`.
+pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<Prepared, TrainError> {
+    let run = RunDir(out.to_path_buf());
+    let resuming = options.resume && run.has_checkpoint();
+    let mut config = if resuming {
+        let saved = run.load_config()?;
+        // A resumed run keeps its own settings except for how long it may still run.
+        TrainConfig {
+            epochs: config.epochs.max(saved.epochs),
+            max_minutes: config.max_minutes,
+            max_steps: config.max_steps,
+            ..saved
+        }
+    } else {
+        if run.exists() && !options.resume {
+            return Err(run_error(
+                &run.config(),
+                "a run already exists here: pass --resume to continue it, or choose another --out",
+            )
+            .into());
+        }
+        config
+    };
+    if config.data.is_empty() {
+        return Err(TrainError::Invalid("no dataset given (--data DIR[,DIR])".into()));
+    }
+    let m = &config.model;
+    if m.history == 0 || m.chunk == 0 || m.d_model % m.n_heads != 0 || m.d_model % 4 != 0 {
+        return Err(TrainError::Invalid(format!(
+            "invalid model: T = {}, K = {}, d = {}, heads = {} (T, K >= 1; d divisible by 4 and by the heads)",
+            m.history, m.chunk, m.d_model, m.n_heads
+        )));
+    }
+    let store = FrameStore::load(&config.data, config.model.image_size, options.progress)?;
+    let (train_episodes, val_episodes) = split(store.episodes.len(), config.val_fraction, config.seed);
+    if config.normalisation.is_none() {
+        config.normalisation = Some(Normalisation::compute(&config.data, &store, &train_episodes, config.model.chunk)?);
+    }
+    config.source_image_size = store.source_size;
+    run.save_config(&config)?;
+    Ok(Prepared { run, config, resuming, store, train_episodes, val_episodes })
+}
+
+/// The model, optimizer and loop state to start from: fresh (the init seeded by the run's seed)
+/// or the newest checkpoint's.
+pub fn resume(
+    prepared: &Prepared,
+    device: &burn::prelude::Device,
+) -> Result<(Mact, burn::optim::ModuleOptimizer, LoopState), TrainError> {
+    let config = &prepared.config;
+    device.seed(config.seed);
+    let model = config.model.init(device);
+    let optim = AdamWConfig::new().with_weight_decay(config.weight_decay as f32).init();
+    if !prepared.resuming {
+        return Ok((model, optim, LoopState::default()));
+    }
+    let run = &prepared.run;
+    Ok((run.load_model(&config.model, device)?, run.load_optimizer(optim)?, run.load_state()?))
+}
+
+/// The loop's working state over one session.
+pub struct Trainer<'a> {
+    config: &'a TrainConfig,
+    run: &'a RunDir,
+    sampler: WindowSampler<'a>,
+    train_episodes: &'a [usize],
+    val_windows: Vec<Window>,
+    steps_per_epoch: usize,
+    metrics: MetricsWriter,
+    device: Device,
+    inference_device: Device,
+    session: Instant,
+    seconds_before: f64,
+    last_checkpoint: Instant,
+    samples: usize,
+    bar: indicatif::ProgressBar,
+    /// The model being trained (taken and put back by each step).
+    pub model: Option<Mact>,
+    /// Its optimizer.
+    pub optim: burn::optim::ModuleOptimizer,
+    /// Steps, epochs, seconds.
+    pub state: LoopState,
+    /// Training L1 of the first row written this session.
+    pub first_l1: Option<f64>,
+    /// Training L1 of the last epoch (or part of one) finished.
+    pub last_l1: f64,
+    /// Validation L1 of the last epoch.
+    pub val_l1: Option<f64>,
+}
+
+impl Trainer<'_> {
+    fn out_of_time(&self) -> bool {
+        (self.config.max_minutes > 0.0 && self.state.seconds >= self.config.max_minutes * 60.0)
+            || (self.config.max_steps > 0 && self.state.step >= self.config.max_steps)
+    }
+
+    /// Whether another epoch is to run.
+    pub fn more(&self) -> bool {
+        self.state.epoch < self.config.epochs && !self.out_of_time()
+    }
+
+    /// Runs the rest of the current epoch (or until the time or step limit), logs it with the
+    /// validation L1 and checkpoints.
+    pub fn epoch(&mut self) -> Result<(), TrainError> {
+        let config = self.config;
+        let steps_per_epoch = self.steps_per_epoch;
+        let (mut sum_l1, mut sum_kl, mut n) = (0.0, 0.0, 0usize);
+        let epoch_step0 = self.state.step as usize % steps_per_epoch;
+        for _ in epoch_step0..steps_per_epoch {
+            // Each step's draws (windows, augmentations, dropout, the CVAE's noise) follow from the
+            // seed and the step alone, so a resumed run repeats an uninterrupted one exactly.
+            let seed = step_seed(config.seed, self.state.step);
+            self.device.seed(seed);
+            let mut rng = Rng::new(seed);
+            let windows = self.sampler.sample(self.train_episodes, config.batch_size, config.window_group, &mut rng);
+            let model = self.model.take().expect("a model between steps");
+            let (next, l1, kl, _) = train_step(
+                model,
+                &mut self.optim,
+                &self.sampler,
+                &windows,
+                config.lr,
+                config.kl_weight,
+                &mut rng,
+                &self.device,
+            );
+            self.model = Some(next);
+            sum_l1 += l1;
+            sum_kl += kl;
+            n += 1;
+            // (the epoch's and the run's last step are logged by the closing row, with the
+            // validation L1)
+            let closing = (self.state.step as usize + 1).is_multiple_of(steps_per_epoch)
+                || (config.max_steps > 0 && self.state.step + 1 >= config.max_steps);
+            if n == LOG_EVERY && !closing {
+                let epoch = self.state.epoch as f64
+                    + (self.state.step as usize % steps_per_epoch + 1) as f64 / steps_per_epoch as f64;
+                let (train_l1, train_kl) = (sum_l1 / n as f64, sum_kl / n as f64);
+                self.first_l1.get_or_insert(train_l1);
+                let row = MetricsRow {
+                    epoch,
+                    step: self.state.step + 1,
+                    seconds: self.state.seconds,
+                    train_l1,
+                    train_kl,
+                    val_l1: None,
+                };
+                self.metrics.write(&row)?;
+                (sum_l1, sum_kl, n) = (0.0, 0.0, 0);
+            }
+            self.samples += windows.len();
+            self.state.step += 1;
+            self.state.seconds = self.seconds_before + self.session.elapsed().as_secs_f64();
+            self.bar.inc(1);
+            self.bar.set_message(format!(
+                "epoch {} l1 {l1:.4} kl {kl:.3} {:.1} samples/s",
+                self.state.epoch + 1,
+                self.samples as f64 / self.session.elapsed().as_secs_f64()
+            ));
+            if self.out_of_time() {
+                break;
+            }
+            if self.last_checkpoint.elapsed().as_secs_f64() > config.checkpoint_seconds {
+                self.checkpoint()?;
+            }
+        }
+        if (self.state.step as usize).is_multiple_of(steps_per_epoch) {
+            self.state.epoch += 1;
+        }
+        if n > 0 {
+            let train_l1 = sum_l1 / n as f64;
+            self.first_l1.get_or_insert(train_l1);
+            self.last_l1 = train_l1;
+            let model = self.model.as_ref().expect("a model between steps").valid();
+            let v = validate(&model, &self.sampler, &self.val_windows, &self.inference_device);
+            self.val_l1 = v;
+            if let Some(v) = v {
+                self.state.best_val_l1 = Some(self.state.best_val_l1.map_or(v, |b: f64| b.min(v)));
+            }
+            // A run stopped mid-epoch (minutes or steps) logs the fraction it reached.
+            let into_epoch = (self.state.step as usize % steps_per_epoch) as f64 / steps_per_epoch as f64;
+            let row = MetricsRow {
+                epoch: self.state.epoch as f64 + into_epoch,
+                step: self.state.step,
+                seconds: self.state.seconds,
+                train_l1,
+                train_kl: sum_kl / n as f64,
+                val_l1: v,
+            };
+            self.metrics.write(&row)?;
+        }
+        self.checkpoint()
+    }
+
+    fn checkpoint(&mut self) -> Result<(), TrainError> {
+        self.run.save(self.model.as_ref().expect("a model between steps"), &self.optim, &self.state)?;
+        self.last_checkpoint = Instant::now();
+        Ok(())
+    }
+}
+
+/// Trains (or resumes) the run in `out`.
+pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    let prepared = prepare(out, config, options)?;
+    let device = options.device.clone().autodiff();
+    let (model, optim, state) = resume(&prepared, &device)?;
+    let config = &prepared.config;
+    let norm = config.normalisation.clone().expect("set by prepare");
+    let sampler = WindowSampler {
+        store: &prepared.store,
+        norm: &norm,
+        history: config.model.history,
+        chunk: config.model.chunk,
+        depth: config.model.depth,
+        share_frames: config.share_frames,
+        augment: config.augment,
+    };
+    let train_frames: usize = prepared.train_episodes.iter().map(|&e| prepared.store.episodes[e].len()).sum();
+    let steps_per_epoch = train_frames.div_ceil(config.batch_size).max(1);
+    let mut total_steps = (config.epochs * steps_per_epoch) as u64;
+    if config.max_steps > 0 {
+        total_steps = total_steps.min(config.max_steps);
+    }
+    let bar = crate::progress::bar(total_steps, "training", options.progress);
+    bar.set_position(state.step.min(total_steps));
+    let mut trainer = Trainer {
+        config,
+        run: &prepared.run,
+        val_windows: sampler.all(&prepared.val_episodes, 5),
+        sampler,
+        train_episodes: &prepared.train_episodes,
+        steps_per_epoch,
+        metrics: MetricsWriter::open(&prepared.run.metrics(), prepared.resuming)?,
+        device,
+        inference_device: options.device.clone(),
+        session: Instant::now(),
+        seconds_before: state.seconds,
+        last_checkpoint: Instant::now(),
+        samples: 0,
+        bar,
+        model: Some(model),
+        optim,
+        state,
+        first_l1: None,
+        last_l1: f64::NAN,
+        val_l1: None,
+    };
+    while trainer.more() {
+        trainer.epoch()?;
+    }
+    trainer.bar.finish_and_clear();
+    let plot = prepared.run.loss_plot();
+    super::plot::loss_curve(&prepared.run.metrics(), &plot).map_err(|e| run_error(&plot, e))?;
+    Ok(TrainSummary {
+        steps: trainer.state.step,
+        epochs: trainer.state.epoch,
+        first_l1: trainer.first_l1.unwrap_or(f64::NAN),
+        last_l1: trainer.last_l1,
+        val_l1: trainer.val_l1,
+        samples_per_s: trainer.samples as f64 / trainer.session.elapsed().as_secs_f64().max(1e-9),
+    })
+}
+
+/// The seed of a step's random draws.
+fn step_seed(seed: u64, step: u64) -> u64 {
+    Rng::new(seed ^ step.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
+}
+
+/// Mean inference L1 over `windows` (batches of 32), or None without validation episodes.
+fn validate(model: &Mact, sampler: &WindowSampler, windows: &[Window], device: &Device) -> Option<f64> {
+    if windows.is_empty() {
+        return None;
+    }
+    let device = device.clone().without_autodiff();
+    let (mut sum, mut n) = (0.0, 0usize);
+    for chunk in windows.chunks(32) {
+        let batch = sampler.batch(chunk, None, &device);
+        sum += inference_l1(model, &batch) * chunk.len() as f64;
+        n += chunk.len();
+    }
+    Some(sum / n as f64)
+}

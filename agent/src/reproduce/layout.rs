@@ -1,0 +1,107 @@
+//! Where a reproduction keeps its parts (datasets, runs, evaluations, wall times) and what
+//! each cell is: its evaluation job and its network's training config.
+
+use super::plan::{MEMORY_WINDOW_GROUP, Plan};
+use super::table::{Actor, Column, Row};
+use crate::eval::jobs::PolicySpec;
+use crate::eval::part::Job;
+use crate::eval::policy::Execution;
+use crate::run::config::TrainConfig;
+use std::path::{Path, PathBuf};
+
+/// Where a reproduction keeps its parts.
+pub struct Layout(pub PathBuf);
+
+impl Layout {
+    /// A column's demonstrations.
+    pub fn data(&self, c: &Column) -> PathBuf {
+        self.0.join("data").join(c.key)
+    }
+    /// The training run of a network (`run_key`) on a column.
+    pub fn run(&self, run_key: &str, c: &Column) -> PathBuf {
+        self.0.join("runs").join(format!("{run_key}-{}", c.key))
+    }
+    /// The evaluation of a row on a column.
+    pub fn eval(&self, r: &Row, c: &Column) -> PathBuf {
+        self.0.join("eval").join(format!("{}-{}", r.key, c.key))
+    }
+    /// The wall times of the stages.
+    pub fn times(&self) -> PathBuf {
+        self.0.join("wall_times.json")
+    }
+}
+
+/// Wall seconds spent per stage, kept across resumed sessions.
+#[derive(Default, serde::Serialize, serde::Deserialize)]
+pub struct Times(pub std::collections::BTreeMap<String, f64>);
+
+impl Times {
+    /// The file's wall times (none yet: empty); an unreadable file is an error naming it.
+    pub fn load(path: &Path) -> Result<Times, String> {
+        match std::fs::read_to_string(path) {
+            Ok(text) => Times::parse(path, &text),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Times::default()),
+            Err(e) => Err(format!("{}: {e}", path.display())),
+        }
+    }
+
+    fn parse(path: &Path, text: &str) -> Result<Times, String> {
+        serde_json::from_str(text).map_err(|e| format!("{}: not a wall-time table: {e}", path.display()))
+    }
+
+    /// Adds `seconds` to `stage` in the file, under its lock: parts of the table may run at once
+    /// over one working folder (`--rows`, `--columns`), and neither loses the other's stages.
+    pub fn add(path: &Path, stage: &str, seconds: f64) -> Result<(), String> {
+        let mut failed = None;
+        crate::files::update_locked(path, |current| {
+            let mut times = match current.as_deref().map(|t| Times::parse(path, t)).transpose() {
+                Ok(t) => t.unwrap_or_default(),
+                Err(e) => {
+                    failed = Some(e);
+                    return current.unwrap_or_default();
+                }
+            };
+            *times.0.entry(stage.to_string()).or_default() += seconds;
+            serde_json::to_string_pretty(&times).expect("wall times serialise")
+        })
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+        failed.map_or(Ok(()), Err)
+    }
+
+    /// Seconds of every stage.
+    pub fn total(&self) -> f64 {
+        self.0.values().sum()
+    }
+
+    /// Minutes of the stages whose names start with `prefix` (`collect`, `train`, `eval`).
+    pub fn minutes(&self, prefix: &str) -> f64 {
+        self.0.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, v)| v).sum::<f64>() / 60.0
+    }
+}
+
+/// Who acts in a cell.
+pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec {
+    match r.actor {
+        Actor::Script => PolicySpec::Expert,
+        Actor::Still => PolicySpec::StayStill,
+        Actor::Net { te, .. } => PolicySpec::Run {
+            dir: layout.run(&r.run_key().expect("network row"), c),
+            execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::FirstAction },
+        },
+    }
+}
+
+/// The evaluation job of a cell.
+pub fn row_job(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Result<Job, Box<dyn std::error::Error>> {
+    let image_size = matches!(r.actor, Actor::Script | Actor::Still).then_some(plan.image_size);
+    Ok(row_spec(plan, layout, r, c).job((c.task, c.tissue, false), image_size, plan.eval_episodes, plan.eval_seed)?)
+}
+
+/// The training config of a network row (what `mact train` with the row's flags builds).
+pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
+    let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
+    let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
+    TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
+        .with_max_steps(steps)
+        .with_window_group(if t > 1 { MEMORY_WINDOW_GROUP } else { 1 })
+}

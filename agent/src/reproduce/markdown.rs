@@ -1,0 +1,212 @@
+//! `docs/RESULTS.md`: Table I as the reports on disk make it, with the paper's findings checked,
+//! the training budgets, the commands and the machine.
+
+use super::layout::{Layout, Times, row_job};
+use super::plan::{MEMORY_WINDOW_GROUP, Plan, budget_steps};
+use super::table::{Actor, COLUMNS, Column, Row};
+use crate::eval::report::{Report, read_part};
+use crate::run::{RunDir, metrics};
+
+/// Table I in the paper's layout from the reports present (missing cells: "pending"), with
+/// the aims checked, the training budgets, the commands, the machine and the wall time.
+pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
+    let columns: Vec<&Column> = plan.columns().collect();
+    let report = |r: &Row, c: &Column| -> Option<Report> {
+        let part = read_part(&layout.eval(r, c)).ok()?;
+        let job = row_job(plan, layout, r, c).ok()?;
+        (part.job == job && part.missing.is_empty()).then(|| Report::new(part).ok()).flatten()
+    };
+    let mut out = format!(
+        "# Table I in our simulator ({} preset{})\n\n\
+         Scores (coverage minus penalty, 0-100) on {} held-out seeds ({}..{}), mean ± half the 95% \
+         confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
+         episodes per setting (seeds 0..{}), {} px wrist images. Every network trained for the same \
+         compute, {} minutes of 2 CPU cores, fixed as a step count from measured rates (below); \
+         networks with memory train on groups of {MEMORY_WINDOW_GROUP} consecutive windows that share their frames, \
+         ACT on independent windows. FA: first action of the newest chunk; TE: temporal ensemble, \
+         alpha {}.\n\n",
+        plan.preset.name(),
+        if plan.quick { ", quick subset" } else { "" },
+        plan.eval_episodes,
+        plan.eval_seed,
+        plan.eval_seed + plan.eval_episodes as u64 - 1,
+        plan.demonstrations,
+        plan.demonstrations - 1,
+        plan.image_size,
+        plan.budget_minutes,
+        plan.te_alpha,
+    );
+    out += "| Methods | T | K | Depth | TE |";
+    for c in &columns {
+        out += &format!(" {} |", c.label);
+    }
+    out += "\n|---|---|---|---|---|";
+    out += &"---|".repeat(columns.len());
+    out += "\n";
+    let mut scores: Vec<(&Row, Vec<Option<f64>>)> = Vec::new();
+    for r in plan.rows() {
+        let mark = |b: bool| if b { "✓" } else { "✗" };
+        let (t, k, d, te) = match r.actor {
+            Actor::Net { t, k, depth, te, .. } => (t.to_string(), k.to_string(), mark(depth), mark(te)),
+            _ => ("-".into(), "-".into(), "-", "-"),
+        };
+        out += &format!("| {} | {t} | {k} | {d} | {te} |", r.method);
+        let mut row_scores = Vec::new();
+        for c in &columns {
+            let i = COLUMNS.iter().position(|x| x.key == c.key).expect("known column");
+            let paper = r.paper[i].map_or("-".into(), |p| format!("{p:.1}"));
+            match report(r, c) {
+                Some(rep) => {
+                    out += &format!(" {:.1} ± {:.1} ({paper}) |", rep.summary.mean_score, rep.ci95.score.half_width());
+                    row_scores.push(Some(rep.summary.mean_score));
+                }
+                None => {
+                    out += &format!(" pending ({paper}) |");
+                    row_scores.push(None);
+                }
+            }
+        }
+        out += "\n";
+        scores.push((r, row_scores));
+    }
+    let cells = scores.iter().map(|(_, s)| s.len()).sum::<usize>();
+    let done = scores.iter().flat_map(|(_, s)| s.iter()).filter(|v| v.is_some()).count();
+    if done < cells {
+        out += &format!(
+            "\n**In progress: {done} of {cells} cells.** `mact reproduce` resumes where it stopped and \
+             rewrites this file after every evaluation.\n"
+        );
+    }
+    out += &aims(&columns, &scores);
+    out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | training wall time |\n|---|---|---:|---:|---:|---:|---:|\n";
+    for c in &columns {
+        for r in plan.training_rows() {
+            let key = r.run_key().expect("network row");
+            let run = RunDir(layout.run(&key, c));
+            let Actor::Net { t, k, depth, .. } = r.actor else { continue };
+            let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
+            let done = run.state().map_or(0, |s| s.step);
+            let (l1, val) = last_losses(&run);
+            // The run's own clock: it counts every resumed session, also interrupted ones.
+            let wall = run.state().map_or(0.0, |s| s.seconds);
+            out += &format!(
+                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {:.1} min |\n",
+                c.key,
+                done * plan.preset.batch_size() as u64,
+                wall / 60.0
+            );
+        }
+    }
+    out += &format!(
+        "\n## How this was made\n\n```bash\n{}   # resumes; the stages it runs are, per setting:\n",
+        plan.command()
+    );
+    if let Some(c) = columns.first() {
+        out += &format!(
+            "mact collect --task {} --tissue {} --episodes {} --out {}\n",
+            c.task,
+            c.tissue,
+            plan.demonstrations,
+            layout.data(c).display()
+        );
+        if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
+            let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
+            out += &format!(
+                "mact train --preset {} --T {t} --K {k}{} --window-group {MEMORY_WINDOW_GROUP} --max-steps {} --data {} --out {}\n",
+                plan.preset.name(),
+                if depth { " --depth" } else { "" },
+                budget_steps(plan.preset, plan.budget_minutes, t, k, depth),
+                layout.data(c).display(),
+                layout.run(&r.run_key().expect("network row"), c).display()
+            );
+            out += &format!(
+                "mact eval --policy {} --task {} --tissue {} --episodes {} --seed {} --out {}   # TE rows add --temporal-ensemble {}\n",
+                layout.run(&r.run_key().expect("network row"), c).display(),
+                c.task,
+                c.tissue,
+                plan.eval_episodes,
+                plan.eval_seed,
+                layout.eval(r, c).display(),
+                plan.te_alpha
+            );
+        }
+    }
+    out += "```\n\n";
+    out += &format!(
+        "Machine: {}, {} cores. Wall time of the finished stages: {:.1} min (collection {:.1}, training {:.1}, \
+         evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
+        cpu_model(),
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        times.total() / 60.0,
+        times.minutes("collect"),
+        times.minutes("train"),
+        times.minutes("eval"),
+        layout.0.display()
+    );
+    out
+}
+
+/// The paper's findings, checked on the cells present.
+fn aims(columns: &[&Column], scores: &[(&Row, Vec<Option<f64>>)]) -> String {
+    let cell = |key: &str, col: usize| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]);
+    let best_mact = |col: usize| {
+        scores
+            .iter()
+            .filter(|(r, _)| matches!(r.actor, Actor::Net { t, .. } if t > 1))
+            .filter_map(|(r, s)| s[col].map(|v| (v, r.key)))
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+    };
+    let mut out = String::from("\n## The paper's findings, checked\n\n");
+    for (i, c) in columns.iter().enumerate() {
+        let planned = |k: &str| scores.iter().any(|(r, _)| r.key == k);
+        let has_mact = scores.iter().any(|(r, _)| matches!(r.actor, Actor::Net { t, .. } if t > 1));
+        let (Some(act), Some((mact, key))) = (cell("act_t1_k5", i), best_mact(i)) else {
+            let why = if planned("act_t1_k5") && has_mact { "pending" } else { "needs ACT and MACT rows" };
+            out += &format!("- {}: {why}.\n", c.label);
+            continue;
+        };
+        // While MACT rows of this column are pending, the best one may still change.
+        let pending =
+            scores.iter().filter(|(r, s)| matches!(r.actor, Actor::Net { t, .. } if t > 1) && s[i].is_none()).count();
+        let verdict = |met: bool| {
+            let v = if met { "met" } else { "not met" };
+            if pending == 0 { v.to_string() } else { format!("{v} so far ({pending} MACT rows pending)") }
+        };
+        let margin = mact - act;
+        let aim = if c.task == "raster" { 15.0 } else { 0.0 };
+        out += &format!(
+            "- {}: best MACT ({key}) {mact:.1} vs ACT {act:.1}: {margin:+.1} points (aim: > {aim:.0}) - {}.\n",
+            c.label,
+            verdict(margin > aim)
+        );
+        if c.task == "contour"
+            && let Some(script) = cell("script", i)
+        {
+            out += &format!(
+                "- {}: best MACT {:.1} points below the expert (aim: within 10) - {}.\n",
+                c.label,
+                script - mact,
+                verdict(script - mact <= 10.0)
+            );
+        }
+    }
+    out
+}
+
+/// The last training L1 and validation L1 of a run's `metrics.csv` ("-" where none).
+fn last_losses(run: &RunDir) -> (String, String) {
+    let rows = metrics::read(&run.metrics()).unwrap_or_default();
+    let show = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.4}"));
+    (show(rows.last().map(|r| r.train_l1)), show(rows.iter().rev().find_map(|r| r.val_l1)))
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}

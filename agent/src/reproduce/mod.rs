@@ -1,0 +1,11 @@
+//! `mact reproduce`: the paper's Table I in our simulator. Collects the three demonstration sets,
+//! trains every row, evaluates each on held-out seeds and writes the table (ours beside the
+//! paper's) to a Markdown file: [`table`] (rows, columns, the paper's figures), [`plan`] (what is
+//! selected, budgets, the command line it echoes), [`layout`] (where each part lives, what each
+//! cell is), [`run`] (the resumable stages) and [`markdown`] (`docs/RESULTS.md`).
+
+pub mod layout;
+pub mod markdown;
+pub mod plan;
+pub mod run;
+pub mod table;

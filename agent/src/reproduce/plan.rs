@@ -1,0 +1,275 @@
+//! What a reproduction runs: the selected rows and columns, episodes, and each network's
+//! training budget, a step count fixed from the training rates measured on this machine
+//! ([`measured_rate`]), so that a rerun anywhere trains the same rows the same way.
+
+use super::table::{COLUMNS, Column, ROWS, Row};
+use crate::run::config::Preset;
+use std::path::PathBuf;
+
+/// What to reproduce and how hard.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Plan {
+    /// Network preset.
+    pub preset: Preset,
+    /// The quick subset's settings (fewer rows, shorter budgets, fewer episodes).
+    pub quick: bool,
+    /// Row keys.
+    pub rows: Vec<&'static str>,
+    /// Column keys.
+    pub columns: Vec<&'static str>,
+    /// Demonstrations per dataset.
+    pub demonstrations: usize,
+    /// Held-out episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Seed of the first held-out episode.
+    pub eval_seed: u64,
+    /// Training budget per network, minutes of this machine's compute (turned into steps with
+    /// [`measured_rate`]).
+    pub budget_minutes: f64,
+    /// Temporal-ensemble alpha of the TE rows.
+    pub te_alpha: f64,
+    /// Wrist image side of the recordings.
+    pub image_size: u32,
+}
+
+impl Plan {
+    /// The whole table, or the quick subset (raster on one tissue: Script, still, ACT, MACT T=5).
+    pub fn new(preset: Preset, quick: bool) -> Plan {
+        let all_rows = ROWS.iter().map(|r| r.key).collect();
+        // Raster on one tissue first: the paper's central comparison is there.
+        let all_columns = vec!["raster_1", "contour_1", "raster_5"];
+        if quick {
+            Plan {
+                preset,
+                quick,
+                rows: vec!["script", "act_t1_k5", "mact_t5_k5", "mact_t5_k5_te", "still"],
+                columns: vec!["raster_1"],
+                demonstrations: 50,
+                eval_episodes: 20,
+                eval_seed: 1000,
+                budget_minutes: 4.5,
+                te_alpha: 0.1,
+                image_size: 240,
+            }
+        } else {
+            Plan {
+                preset,
+                quick,
+                rows: all_rows,
+                columns: all_columns,
+                demonstrations: 50,
+                eval_episodes: 50,
+                eval_seed: 1000,
+                budget_minutes: 10.0,
+                te_alpha: 0.1,
+                image_size: 240,
+            }
+        }
+    }
+
+    /// Keeps only the named rows and columns (`--rows`, `--columns`), so a part of the table can
+    /// run on its own, e.g. one setting per machine over a shared working folder. Empty: all.
+    pub fn select(&mut self, rows: &[String], columns: &[String]) -> Result<(), String> {
+        fn keys(flag: &str, wanted: &[String], known: Vec<&'static str>) -> Result<Vec<&'static str>, String> {
+            let key = |w: &String| {
+                known
+                    .iter()
+                    .copied()
+                    .find(|k| k == w)
+                    .ok_or_else(|| format!("invalid `{flag}`: unknown key {w:?}; known keys: {}", known.join(", ")))
+            };
+            wanted.iter().map(key).collect()
+        }
+        // Both checked before either is kept: a refused selection changes nothing.
+        let rows = keys("--rows", rows, ROWS.iter().map(|r| r.key).collect())?;
+        let columns = keys("--columns", columns, COLUMNS.iter().map(|c| c.key).collect())?;
+        if !rows.is_empty() {
+            self.rows = rows;
+        }
+        if !columns.is_empty() {
+            self.columns = columns;
+        }
+        Ok(())
+    }
+
+    /// Sets the training budget (`--budget-minutes`), refusing what is not a positive number.
+    pub fn set_budget_minutes(&mut self, minutes: f64) -> Result<(), String> {
+        if !(minutes > 0.0 && minutes.is_finite()) {
+            return Err(format!("invalid `--budget-minutes` {minutes}: a positive number"));
+        }
+        self.budget_minutes = minutes;
+        Ok(())
+    }
+
+    /// Sets the held-out episodes per evaluation (`--eval-episodes`), at least one.
+    pub fn set_eval_episodes(&mut self, episodes: usize) -> Result<(), String> {
+        if episodes == 0 {
+            return Err("invalid `--eval-episodes` 0: at least 1".into());
+        }
+        self.eval_episodes = episodes;
+        Ok(())
+    }
+
+    /// The working folder when none is given: `out/reproduce-PRESET[-quick]`.
+    pub fn default_out(&self) -> PathBuf {
+        PathBuf::from("out").join(format!("reproduce-{}{}", self.preset.name(), if self.quick { "-quick" } else { "" }))
+    }
+
+    /// Where the table goes when `--results` is not given: only the whole table goes to
+    /// `docs/RESULTS.md`; a part (or the quick subset) is not the table, so `OUT/RESULTS.md`.
+    pub fn default_results(&self, out: &std::path::Path) -> PathBuf {
+        if self.is_whole() { "docs/RESULTS.md".into() } else { out.join("RESULTS.md") }
+    }
+
+    /// Whether this is the whole table (not `--quick`, every row and column).
+    pub fn is_whole(&self) -> bool {
+        let whole = Plan::new(self.preset, false);
+        !self.quick && self.selected_rows() == whole.selected_rows() && self.columns == whole.columns
+    }
+
+    /// The row keys in the table's order (the order `--rows` was given in does not matter).
+    pub fn selected_rows(&self) -> Vec<&'static str> {
+        self.rows().map(|r| r.key).collect()
+    }
+
+    /// The `mact reproduce` command line that runs this plan.
+    pub fn command(&self) -> String {
+        let unselected = Plan::new(self.preset, self.quick);
+        let mut command = format!("mact reproduce --preset {}", self.preset.name());
+        if self.quick {
+            command += " --quick";
+        }
+        if self.selected_rows() != unselected.selected_rows() {
+            command += &format!(" --rows {}", self.selected_rows().join(","));
+        }
+        if self.columns != unselected.columns {
+            command += &format!(" --columns {}", self.columns.join(","));
+        }
+        command
+    }
+
+    /// The selected rows, in the table's order.
+    pub fn rows(&self) -> impl Iterator<Item = &'static Row> + '_ {
+        ROWS.iter().filter(|r| self.rows.contains(&r.key))
+    }
+
+    /// The rows that train a network: the first row of each network. A TE row trains its own
+    /// when no first-action row of the same network comes before it (T = 15, K = 30 has only
+    /// the TE row in the paper).
+    pub fn training_rows(&self) -> Vec<&'static Row> {
+        let mut seen = std::collections::HashSet::new();
+        self.rows().filter(|r| r.run_key().is_some_and(|key| seen.insert(key))).collect()
+    }
+
+    /// The columns in the table's order.
+    pub fn columns(&self) -> impl Iterator<Item = &'static Column> + '_ {
+        COLUMNS.iter().filter(|c| self.columns.contains(&c.key))
+    }
+
+    /// The columns in the order they are run (`columns`' order).
+    pub fn run_order(&self) -> Vec<&'static Column> {
+        self.columns.iter().filter_map(|k| COLUMNS.iter().find(|c| c.key == *k)).collect()
+    }
+}
+
+/// Consecutive windows per batch group for networks with memory: overlapping windows share
+/// their frames through the backbone (2.2x the windows per second at T = 15), while 4
+/// independent places per batch of 16 keep the batches varied. ACT trains on independent
+/// windows (it has nothing to share).
+pub const MEMORY_WINDOW_GROUP: usize = 4;
+
+/// Training windows per second of the `cpu` preset on this 2-core machine (`mact train --json`,
+/// 64 px, batch 16, shared frames, groups of [`MEMORY_WINDOW_GROUP`] for T > 1), measured
+/// 2026-12-15; in between and beyond the measured T, interpolated linearly in the cost per
+/// window. Fixing budgets with these (rather than minutes) makes every rerun train the same.
+pub fn measured_rate(t: usize, k: usize, depth: bool) -> f64 {
+    // (T, windows/s) without depth, K = 5.
+    const RATES: [(usize, f64); 4] = [(1, 62.0), (5, 27.0), (15, 13.0), (30, 7.1)];
+    let cost = |t: usize| -> f64 {
+        let i = RATES.iter().position(|&(rt, _)| rt >= t).unwrap_or(RATES.len() - 1).max(1);
+        let ((t0, r0), (t1, r1)) = (RATES[i - 1], RATES[i]);
+        let f = (t as f64 - t0 as f64) / (t1 - t0) as f64;
+        (1.0 / r0) + f * (1.0 / r1 - 1.0 / r0)
+    };
+    // Depth: measured 6.6 windows/s at T = 15 (x1.97 the cost); K = 30: 5.9 at T = 15 with
+    // depth (x1.12); ACT with K = 20: 49 (x1.27).
+    let mut seconds = cost(t);
+    if depth {
+        seconds *= 13.0 / 6.6;
+    }
+    if k > 5 {
+        seconds *= if t == 1 { 62.0 / 49.0 } else { 6.6 / 5.9 };
+    }
+    1.0 / seconds
+}
+
+/// Optimizer steps that take `minutes` of this machine for a `cpu`-preset network.
+pub fn budget_steps(preset: Preset, minutes: f64, t: usize, k: usize, depth: bool) -> u64 {
+    let windows = minutes * 60.0 * measured_rate(t, k, depth);
+    ((windows / preset.batch_size() as f64).round() as u64).max(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn budgets_follow_the_measured_rates() {
+        assert!((measured_rate(15, 5, false) - 13.0).abs() < 1e-9);
+        assert!((measured_rate(15, 5, true) - 6.6).abs() < 1e-9);
+        assert!((measured_rate(15, 30, true) - 5.9).abs() < 1e-9);
+        let rates: Vec<f64> = (1..=40).map(|t| measured_rate(t, 5, false)).collect();
+        assert!(rates.windows(2).all(|w| w[1] < w[0]), "longer memories cost more: {rates:?}");
+        // 10 minutes: ACT 62 windows/s -> 37200 windows -> 2325 steps of 16.
+        assert_eq!(budget_steps(Preset::Cpu, 10.0, 1, 5, false), 2325);
+        assert_eq!(budget_steps(Preset::Cpu, 1e-6, 30, 30, true), 1, "at least one step");
+    }
+
+    #[test]
+    fn every_evaluated_network_is_trained_once() {
+        for quick in [false, true] {
+            let plan = Plan::new(Preset::Cpu, quick);
+            let trained: Vec<String> = plan.training_rows().iter().filter_map(|r| r.run_key()).collect();
+            let mut unique = trained.clone();
+            unique.sort();
+            unique.dedup();
+            assert_eq!(trained.len(), unique.len(), "trained twice: {trained:?}");
+            for r in plan.rows() {
+                if let Some(key) = r.run_key() {
+                    assert!(trained.contains(&key), "{} evaluates {key}, which nothing trains", r.key);
+                }
+            }
+        }
+        // T = 15, K = 30 has only its TE row: that row trains the network.
+        let full = Plan::new(Preset::Cpu, false);
+        assert!(full.training_rows().iter().any(|r| r.key == "mact_t15_k30_depth_te"));
+        assert!(!full.training_rows().iter().any(|r| r.key == "mact_t15_k5_depth_te"));
+    }
+
+    #[test]
+    fn a_selected_part_runs_its_rows_and_names_itself() {
+        let mut plan = Plan::new(Preset::Cpu, false);
+        assert_eq!(plan.command(), "mact reproduce --preset cpu");
+        assert!(plan.is_whole() && !Plan::new(Preset::Cpu, true).is_whole());
+        for preset in [Preset::Cpu, Preset::Paper] {
+            assert_eq!(
+                <Preset as clap::ValueEnum>::from_str(preset.name(), false),
+                Ok(preset),
+                "`--preset` spells it so"
+            );
+        }
+        let strings = |keys: &[&str]| keys.iter().map(|k| k.to_string()).collect::<Vec<_>>();
+        plan.select(&strings(&["still", "mact_t15_k5_depth_te"]), &strings(&["raster_5"])).unwrap();
+        // Table order, whatever the order given; the TE row alone trains its network.
+        assert_eq!(plan.rows().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te", "still"]);
+        assert_eq!(plan.training_rows().iter().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te"]);
+        assert_eq!(plan.run_order().iter().map(|c| c.key).collect::<Vec<_>>(), ["raster_5"]);
+        assert_eq!(plan.command(), "mact reproduce --preset cpu --rows mact_t15_k5_depth_te,still --columns raster_5");
+        assert!(!plan.is_whole());
+        let error = plan.select(&strings(&["act"]), &[]).unwrap_err();
+        assert!(error.contains("`--rows`") && error.contains("\"act\"") && error.contains("act_t1_k5"), "{error}");
+        let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();
+        assert!(error.contains("`--columns`") && error.contains("contour_1"), "{error}");
+        assert_eq!(plan.columns, ["raster_5"], "a refused selection changes nothing");
+    }
+}

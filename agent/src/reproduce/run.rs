@@ -1,0 +1,182 @@
+//! Running a reproduction: per column, collect the demonstrations, then per row train its
+//! network (if it has one) and evaluate it, rewriting the table after every evaluation. Every
+//! stage resumes: a dataset that is complete, a run that has its steps and a report of the same
+//! job are kept, so an interrupted reproduction continues where it stopped.
+
+use super::layout::{Layout, Times, row_config, row_job, row_spec};
+use super::markdown::results_markdown;
+use super::plan::{Plan, budget_steps};
+use super::table::{Actor, Column, Row};
+use crate::demos::collect::{CollectOptions, collect};
+use crate::demos::dataset::{Dataset, Recording};
+use crate::eval::jobs::{JobOptions, run as run_job};
+use crate::eval::part::Shard;
+use crate::eval::report::{Report, read_part};
+use crate::learn::training::{TrainOptions, train};
+use crate::run::RunDir;
+use std::path::Path;
+use std::time::Instant;
+use tissue_scan_client::ClientOptions;
+
+/// Errors of a reproduction: any stage's, with the stage named.
+#[derive(Debug, thiserror::Error)]
+#[error("{stage}: {message}")]
+pub struct ReproduceError {
+    /// What was running.
+    pub stage: String,
+    /// What went wrong.
+    pub message: String,
+}
+
+fn stage_error(stage: &str) -> impl Fn(&dyn std::fmt::Display) -> ReproduceError + '_ {
+    move |e| ReproduceError { stage: stage.to_string(), message: e.to_string() }
+}
+
+/// Runs (or resumes) `plan` under `layout`, with local servers at `servers`; writes the table to
+/// `results` and returns it.
+pub fn reproduce(
+    plan: &Plan,
+    layout: &Layout,
+    servers: &[String],
+    results: &Path,
+    device: &burn::prelude::Device,
+) -> Result<String, ReproduceError> {
+    let columns = plan.run_order();
+    let rows: Vec<&Row> = plan.rows().collect();
+    let training_rows = plan.training_rows();
+    let trains = |r: &Row| training_rows.iter().any(|t| t.key == r.key);
+    // Column by column, each row trained and then evaluated: an interrupted reproduction
+    // leaves whole rows of the first settings.
+    let stages = columns.len() * (1 + rows.len() + rows.iter().filter(|r| trains(r)).count());
+    let mut stage = 0;
+    let mut announce = |what: String| {
+        stage += 1;
+        println!("[{stage}/{stages}] {what}");
+    };
+    for c in &columns {
+        let name = format!("collect {}", c.key);
+        announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
+        let start = Instant::now();
+        collect_column(plan, layout, c, servers).map_err(|e| stage_error(&name)(&e))?;
+        add_time(layout, &name, start)?;
+        for r in &rows {
+            if let Actor::Net { t, k, depth, .. } = r.actor
+                && trains(r)
+            {
+                let run_key = r.run_key().expect("a network row");
+                let name = format!("train {run_key}-{}", c.key);
+                let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
+                announce(format!("train {run_key} on {} ({steps} steps)", c.label));
+                let start = Instant::now();
+                train_row(plan, layout, r, c, steps, device).map_err(|e| stage_error(&name)(&e))?;
+                add_time(layout, &name, start)?;
+            }
+            let name = format!("eval {}-{}", r.key, c.key);
+            announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
+            let start = Instant::now();
+            let report = eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
+            println!("  {}", report.headline());
+            add_time(layout, &name, start)?;
+            // The table so far, after every evaluation.
+            write_results(plan, layout, results)?;
+        }
+    }
+    write_results(plan, layout, results)
+}
+
+fn add_time(layout: &Layout, stage: &str, start: Instant) -> Result<(), ReproduceError> {
+    Times::add(&layout.times(), stage, start.elapsed().as_secs_f64()).map_err(|e| stage_error("record wall times")(&e))
+}
+
+/// Writes the table as the reports on disk make it, and returns it.
+fn write_results(plan: &Plan, layout: &Layout, path: &Path) -> Result<String, ReproduceError> {
+    let times = Times::load(&layout.times()).map_err(|e| stage_error("read wall times")(&e))?;
+    let table = results_markdown(plan, layout, &times);
+    crate::files::atomic_write(path, table.as_bytes()).map_err(|e| stage_error("write the results")(&e))?;
+    Ok(table)
+}
+
+fn collect_column(
+    plan: &Plan,
+    layout: &Layout,
+    c: &Column,
+    servers: &[String],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let task: tissue_scan_core::Task = c.task.parse()?;
+    let recording = Recording {
+        task: c.task.into(),
+        tissue: c.tissue.into(),
+        dynamic: false,
+        image_size: plan.image_size,
+        episode_steps: task.default_max_episode_steps(),
+        seed: 0,
+    };
+    let dir = layout.data(c);
+    if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {
+        println!("  kept {} (complete)", dir.display());
+        return Ok(());
+    }
+    let options = CollectOptions { recording, episodes: plan.demonstrations, workers: 2, progress: true };
+    collect(servers, &dir, &options)?;
+    Ok(())
+}
+
+fn train_row(
+    plan: &Plan,
+    layout: &Layout,
+    r: &Row,
+    c: &Column,
+    steps: u64,
+    device: &burn::prelude::Device,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let dir = layout.run(&r.run_key().expect("network row"), c);
+    let run = RunDir(dir.clone());
+    if run.state().is_some_and(|s| s.step >= steps) {
+        println!("  kept {} ({steps} steps done)", dir.display());
+        return Ok(());
+    }
+    let options = TrainOptions { resume: true, progress: true, device: device.clone() };
+    let summary = train(&dir, row_config(plan, layout, r, c, steps), &options)?;
+    println!(
+        "  {} steps, train L1 {:.4} -> {:.4}, validation L1 {}",
+        summary.steps,
+        summary.first_l1,
+        summary.last_l1,
+        summary.val_l1.map_or("-".into(), |v| format!("{v:.4}"))
+    );
+    Ok(())
+}
+
+fn eval_row(
+    plan: &Plan,
+    layout: &Layout,
+    r: &Row,
+    c: &Column,
+    servers: &[String],
+    device: &burn::prelude::Device,
+) -> Result<Report, Box<dyn std::error::Error>> {
+    let job = row_job(plan, layout, r, c)?;
+    let dir = layout.eval(r, c);
+    if let Ok(part) = read_part(&dir)
+        && part.job == job
+        && part.missing.is_empty()
+    {
+        println!("  kept {} (same job, complete)", dir.display());
+        return Ok(Report::new(part)?);
+    }
+    let spec = row_spec(plan, layout, r, c);
+    let options = JobOptions {
+        workers_per_server: 1,
+        client: ClientOptions { streaming: true, ..ClientOptions::default() },
+        progress: true,
+        pictures: 2,
+        pictures_dir: Some(dir.join("pictures")),
+    };
+    let part = run_job(&job, Shard::WHOLE, servers, &|| spec.agent(device), &options, &|_| ())?;
+    if !part.missing.is_empty() {
+        return Err(format!("episodes {:?} found no server", part.missing).into());
+    }
+    let report = Report::new(part)?;
+    report.write(&dir)?;
+    Ok(report)
+}

@@ -1,0 +1,138 @@
+//! The rows and columns of the paper's Table I, with the paper's figures.
+
+/// A column of Table I: a task and its demonstrations.
+#[derive(Clone, Copy, Debug)]
+pub struct Column {
+    /// Folder and report name.
+    pub key: &'static str,
+    /// Header.
+    pub label: &'static str,
+    /// contour or raster.
+    pub task: &'static str,
+    /// Tissue name or "all".
+    pub tissue: &'static str,
+}
+
+/// The paper's three simulated settings.
+pub const COLUMNS: [Column; 3] = [
+    Column { key: "contour_1", label: "Contour, 1 tissue", task: "contour", tissue: "liver" },
+    Column { key: "raster_1", label: "Raster, 1 tissue", task: "raster", tissue: "liver" },
+    Column { key: "raster_5", label: "Raster, 5 tissues", task: "raster", tissue: "all" },
+];
+
+/// Who acts in a row.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Actor {
+    /// The scripted expert.
+    Script,
+    /// A policy that stays where it starts (our floor).
+    Still,
+    /// A trained network.
+    Net {
+        /// Frames of history.
+        t: usize,
+        /// Chunk length.
+        k: usize,
+        /// With the depth backbone.
+        depth: bool,
+        /// Executed with the temporal ensemble.
+        te: bool,
+        /// With the temporal positional embedding (the PosEmb ablation drops it).
+        posemb: bool,
+    },
+}
+
+/// A row of the table.
+#[derive(Clone, Copy, Debug)]
+pub struct Row {
+    /// Report name.
+    pub key: &'static str,
+    /// Method as the paper names it.
+    pub method: &'static str,
+    /// Who acts.
+    pub actor: Actor,
+    /// The paper's Table I figures per column (None: not in Table I).
+    pub paper: [Option<f64>; 3],
+}
+
+impl Row {
+    /// The training run a network row evaluates (the TE row shares the depth row's network).
+    pub fn run_key(&self) -> Option<String> {
+        match self.actor {
+            Actor::Net { t, k, depth, posemb, .. } => Some(format!(
+                "{}_t{t}_k{k}{}{}",
+                if t == 1 { "act" } else { "mact" },
+                if depth { "_depth" } else { "" },
+                if posemb { "" } else { "_noposemb" }
+            )),
+            _ => None,
+        }
+    }
+}
+
+const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
+    Actor::Net { t, k, depth, te, posemb: true }
+}
+
+/// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
+/// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
+/// ablation and our still floor.
+pub const ROWS: [Row; 12] = [
+    Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)] },
+    Row {
+        key: "act_t1_k5",
+        method: "ACT",
+        actor: net(1, 5, false, false),
+        paper: [Some(53.1), Some(28.1), Some(15.6)],
+    },
+    Row {
+        key: "mact_t5_k5",
+        method: "MACT",
+        actor: net(5, 5, false, false),
+        paper: [Some(71.2), Some(33.1), Some(25.9)],
+    },
+    Row { key: "mact_t5_k5_te", method: "MACT (ours: + TE)", actor: net(5, 5, false, true), paper: [None; 3] },
+    Row {
+        key: "mact_t15_k5",
+        method: "MACT*",
+        actor: net(15, 5, false, false),
+        paper: [Some(71.5), Some(46.8), Some(58.5)],
+    },
+    Row {
+        key: "mact_t30_k5",
+        method: "MACT",
+        actor: net(30, 5, false, false),
+        paper: [Some(69.7), Some(62.9), Some(52.3)],
+    },
+    Row {
+        key: "mact_t15_k5_depth",
+        method: "MACT",
+        actor: net(15, 5, true, false),
+        paper: [Some(85.9), Some(55.6), Some(60.5)],
+    },
+    Row {
+        key: "mact_t15_k5_depth_te",
+        method: "MACT",
+        actor: net(15, 5, true, true),
+        paper: [Some(72.6), Some(41.7), Some(66.3)],
+    },
+    Row {
+        key: "mact_t15_k30_depth_te",
+        method: "MACT",
+        actor: net(15, 30, true, true),
+        paper: [Some(80.6), Some(56.4), Some(57.6)],
+    },
+    Row {
+        key: "act_t1_k20",
+        method: "ACT (K = 20, real-world table)",
+        actor: net(1, 20, false, false),
+        paper: [None; 3],
+    },
+    Row {
+        key: "mact_t15_k5_noposemb",
+        method: "MACT* without temporal PosEmb",
+        actor: Actor::Net { t: 15, k: 5, depth: false, te: false, posemb: false },
+        paper: [None; 3],
+    },
+    Row { key: "still", method: "Stay still (floor)", actor: Actor::Still, paper: [None; 3] },
+];

@@ -1,0 +1,101 @@
+//! A run's `config.json`: every hyperparameter of the network and of its training, the data it
+//! trained on and the normalisation, saved before the first step and read by everything that
+//! uses the run (resuming, the policy, reproduce); and the named starting points ([`Preset`]).
+
+use crate::learn::data::normalise::Normalisation;
+use crate::learn::model::MactConfig;
+use crate::learn::model::resnet::{NormKind, ResNetConfig};
+use burn::prelude::*;
+use std::path::PathBuf;
+
+/// The named starting points.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+pub enum Preset {
+    /// 240 px, ResNet-18, d = 512, T = 15, K = 5, batch 6 (the paper's, for a GPU).
+    Paper,
+    /// 64 px, ResNet-18 layout at width 16, d = 128, batch 16: minutes on 2 CPU cores.
+    Cpu,
+}
+
+/// Everything a run needs (saved as `config.json`).
+#[derive(Config, Debug)]
+pub struct TrainConfig {
+    /// The network.
+    pub model: MactConfig,
+    /// Windows per batch.
+    pub batch_size: usize,
+    /// AdamW learning rate.
+    #[config(default = 1e-4)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[config(default = 1e-4)]
+    pub weight_decay: f64,
+    /// KL weight (ACT and the paper: 10).
+    #[config(default = 10.0)]
+    pub kl_weight: f64,
+    /// Epochs (one epoch = as many windows as training frames).
+    #[config(default = 100)]
+    pub epochs: usize,
+    /// Stop after this many minutes of training (0: no limit); resumable like any stop.
+    #[config(default = 0.0)]
+    pub max_minutes: f64,
+    /// Stop after this many optimizer steps in total (0: no limit); a fixed budget that,
+    /// unlike minutes, gives the same run on any machine.
+    #[config(default = 0)]
+    pub max_steps: u64,
+    /// Augmentation strength, 0-1 (0: none).
+    #[config(default = 0.5)]
+    pub augment: f32,
+    /// Consecutive windows per group in a batch (1: independent random windows).
+    #[config(default = 1)]
+    pub window_group: usize,
+    /// Run frames that overlapping windows share through the backbone once.
+    #[config(default = true)]
+    pub share_frames: bool,
+    /// Share of episodes held out for validation.
+    #[config(default = 0.1)]
+    pub val_fraction: f64,
+    /// Seed of initialisation, split, sampling and augmentation.
+    #[config(default = 0)]
+    pub seed: u64,
+    /// Checkpoint every this many seconds (and at every epoch end).
+    #[config(default = 120.0)]
+    pub checkpoint_seconds: f64,
+    /// Dataset folders.
+    pub data: Vec<PathBuf>,
+    /// Side the datasets were recorded at (what the environment must render for this policy).
+    pub source_image_size: usize,
+    /// Position normalisation.
+    pub normalisation: Option<Normalisation>,
+}
+
+impl Preset {
+    /// The name `--preset` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Cpu => "cpu",
+        }
+    }
+
+    /// The preset's network for `history` T and `chunk` K.
+    pub fn model(self, history: usize, chunk: usize, depth: bool) -> MactConfig {
+        match self {
+            Preset::Paper => MactConfig::new(240, history, chunk, 512, 3200, ResNetConfig::new(64))
+                .with_decoder_layers(1)
+                .with_depth(depth),
+            Preset::Cpu => {
+                MactConfig::new(64, history, chunk, 128, 512, ResNetConfig::new(16).with_norm(NormKind::Batch))
+                    .with_depth(depth)
+            }
+        }
+    }
+
+    /// Windows per batch.
+    pub fn batch_size(self) -> usize {
+        match self {
+            Preset::Paper => 6,
+            Preset::Cpu => 16,
+        }
+    }
+}

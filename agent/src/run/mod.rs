@@ -1,0 +1,173 @@
+//! A training run's folder, and the one place that knows its files:
+//!
+//! ```text
+//! config.json     every hyperparameter, the data, the normalisation (config::TrainConfig)
+//! checkpoint/     model.bpk, optimizer.bpk, state.json of the newest checkpoint
+//! metrics.csv     the training log (metrics)
+//! loss.png        its curves (learn::plot)
+//! ```
+//!
+//! Training writes a run; the policy, evaluation jobs and reproduce read it through [`RunDir`]
+//! without importing the training loop.
+
+pub mod config;
+pub mod metrics;
+
+use crate::learn::model::{Mact, MactConfig};
+use burn::prelude::*;
+use config::TrainConfig;
+use std::path::{Path, PathBuf};
+
+/// A run file that cannot be read or written, or does not fit: the file and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {reason}")]
+pub struct RunError {
+    /// The file.
+    pub path: PathBuf,
+    /// What went wrong.
+    pub reason: String,
+}
+
+/// A [`RunError`] about `path`.
+pub fn run_error(path: &Path, reason: impl std::fmt::Display) -> RunError {
+    RunError { path: path.to_path_buf(), reason: reason.to_string() }
+}
+
+/// Loop state saved with each checkpoint.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct LoopState {
+    /// Optimizer steps taken.
+    pub step: u64,
+    /// Epochs finished.
+    pub epoch: usize,
+    /// Training seconds so far (over all sessions of the run).
+    pub seconds: f64,
+    /// Best validation L1 so far.
+    pub best_val_l1: Option<f64>,
+}
+
+/// Files of a run folder.
+pub struct RunDir(pub PathBuf);
+
+impl RunDir {
+    /// `config.json`.
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.json")
+    }
+    /// The newest checkpoint's folder.
+    pub fn checkpoint(&self) -> PathBuf {
+        self.0.join("checkpoint")
+    }
+    /// The model weights of the newest checkpoint.
+    pub fn model(&self) -> PathBuf {
+        self.checkpoint().join("model.bpk")
+    }
+    /// The loop state of the newest checkpoint, if there is one.
+    pub fn state(&self) -> Option<LoopState> {
+        let text = std::fs::read_to_string(self.checkpoint().join("state.json")).ok()?;
+        serde_json::from_str(&text).ok()
+    }
+    /// A fingerprint of the newest checkpoint's weights (`fnv1a:` and 16 hex digits).
+    pub fn fingerprint(&self) -> Result<String, RunError> {
+        let path = self.model();
+        let bytes = std::fs::read(&path).map_err(|e| run_error(&path, e))?;
+        Ok(format!("fnv1a:{:016x}", crate::files::fnv1a(&bytes)))
+    }
+    /// `metrics.csv`.
+    pub fn metrics(&self) -> PathBuf {
+        self.0.join("metrics.csv")
+    }
+
+    /// The run's plot of `metrics.csv`.
+    pub fn loss_plot(&self) -> PathBuf {
+        self.0.join("loss.png")
+    }
+
+    /// Whether the folder holds a run's config (a run was started here).
+    pub fn exists(&self) -> bool {
+        self.config().exists()
+    }
+
+    /// Reads `config.json`.
+    pub fn load_config(&self) -> Result<TrainConfig, RunError> {
+        let path = self.config();
+        let text = std::fs::read_to_string(&path).map_err(|e| run_error(&path, format!("not a training run ({e})")))?;
+        serde_json::from_str(&text).map_err(|e| run_error(&path, format!("not a MACT training config: {e}")))
+    }
+
+    /// Writes `config.json` (atomically), creating the folder.
+    pub fn save_config(&self, config: &TrainConfig) -> Result<(), RunError> {
+        std::fs::create_dir_all(&self.0).map_err(|e| run_error(&self.0, e))?;
+        crate::files::atomic_write(&self.config(), config.to_string().as_bytes())
+            .map_err(|e| run_error(&self.config(), e))
+    }
+
+    /// Loads the newest checkpoint's model onto `device`; the error names the file and says
+    /// when it was made for another config.
+    pub fn load_model(&self, config: &MactConfig, device: &Device) -> Result<Mact, RunError> {
+        self.recover_interrupted_save()?;
+        let path = self.model();
+        if !path.exists() {
+            return Err(run_error(&path, "no checkpoint yet (train first)"));
+        }
+        config
+            .init(device)
+            .try_load_file(&path)
+            .map_err(|e| run_error(&path, format!("does not fit the run's config.json (another config?): {e}")))
+    }
+
+    /// The newest checkpoint's optimizer state, loaded into `optim`.
+    pub fn load_optimizer(
+        &self,
+        optim: burn::optim::ModuleOptimizer,
+    ) -> Result<burn::optim::ModuleOptimizer, RunError> {
+        let path = self.checkpoint().join("optimizer.bpk");
+        optim.load(&path).map_err(|e| run_error(&path, e))
+    }
+
+    /// The newest checkpoint's loop state, or an error naming `state.json`.
+    pub fn load_state(&self) -> Result<LoopState, RunError> {
+        self.recover_interrupted_save()?;
+        let path = self.checkpoint().join("state.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| run_error(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| run_error(&path, e))
+    }
+
+    /// Whether a checkpoint exists to resume from.
+    pub fn has_checkpoint(&self) -> bool {
+        self.checkpoint().join("state.json").exists() || self.0.join("checkpoint.old/state.json").exists()
+    }
+
+    /// A save stopped between moving the old checkpoint aside and moving the new one in leaves
+    /// only `checkpoint.old`: put it back.
+    fn recover_interrupted_save(&self) -> Result<(), RunError> {
+        let (current, old) = (self.checkpoint(), self.0.join("checkpoint.old"));
+        if !current.exists() && old.join("state.json").exists() {
+            std::fs::rename(&old, &current).map_err(|e| run_error(&current, e))?;
+        }
+        Ok(())
+    }
+
+    /// Writes the checkpoint atomically: into a fresh folder (every file fsynced), then renamed
+    /// over the old one.
+    pub fn save(&self, model: &Mact, optim: &burn::optim::ModuleOptimizer, state: &LoopState) -> Result<(), RunError> {
+        let tmp = self.0.join("checkpoint.tmp");
+        let old = self.0.join("checkpoint.old");
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| run_error(&tmp, e))?;
+        model.clone().save_file(tmp.join("model.bpk")).map_err(|e| run_error(&tmp, e))?;
+        optim.save(tmp.join("optimizer.bpk")).map_err(|e| run_error(&tmp, e))?;
+        std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state).expect("loop state serialises"))
+            .map_err(|e| run_error(&tmp, e))?;
+        crate::files::sync_tree(&tmp).map_err(|e| run_error(&tmp, e))?;
+        let current = self.checkpoint();
+        let _ = std::fs::remove_dir_all(&old);
+        if current.exists() {
+            std::fs::rename(&current, &old).map_err(|e| run_error(&current, e))?;
+        }
+        std::fs::rename(&tmp, &current).map_err(|e| run_error(&current, e))?;
+        crate::files::sync_dir(&self.0).map_err(|e| run_error(&self.0, e))?;
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(())
+    }
+}
