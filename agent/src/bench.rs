@@ -6,7 +6,7 @@ use crate::eval::policy::{Execution, Policy, PolicyInput};
 use crate::learn::data::frames::FrameStore;
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::windows::WindowSampler;
-use crate::learn::training::train_step;
+use crate::learn::step::{Workers, train_step};
 use crate::run::config::{Preset, TrainConfig};
 use burn::optim::AdamWConfig;
 use burn::prelude::*;
@@ -22,6 +22,9 @@ pub struct BenchResult {
     pub history: usize,
     /// Batching ("naive", "shared" or "adjacent-pairs"), empty for the policy.
     pub batching: String,
+    /// Data-parallel workers (training; 0 for the policy).
+    #[serde(default)]
+    pub workers: usize,
     /// Windows per second (training).
     pub samples_per_s: Option<f64>,
     /// Distinct frames per batch through the backbone (training).
@@ -34,8 +37,9 @@ fn unit_norm() -> Normalisation {
     Normalisation { state_mean: [0.0; 3], state_std: [0.05; 3], offset_mean: [0.0; 3], offset_std: [0.01; 3] }
 }
 
-/// Training throughput: `steps` optimizer steps after one warm-up step.
-pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device) -> BenchResult {
+/// Training throughput: `steps` optimizer steps after one warm-up step, on `workers`
+/// data-parallel workers.
+pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, device: &Device) -> BenchResult {
     let preset = Preset::Cpu;
     let model_config = preset.model(history, 5, false);
     let store = FrameStore::synthetic(model_config.image_size, 20, 150, 1);
@@ -61,22 +65,24 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, device: &Device)
     let mut rng = Rng::new(2);
     let batch_size = preset.batch_size();
     let (mut windows, mut frames) = (0usize, 0usize);
+    let pool = Workers::new(workers);
     let mut start = Instant::now();
     for i in 0..=steps {
         if i == 1 {
             (start, windows, frames) = (Instant::now(), 0, 0);
         }
         let w = sampler.sample(&episodes, batch_size, group, &mut rng);
-        let (next, _, _, n) = train_step(model, &mut optim, &sampler, &w, 1e-4, 10.0, &mut rng, &device);
+        let (next, stats) = train_step(model, &mut optim, &sampler, &w, 1e-4, 10.0, &mut rng, i as u64, &pool, &device);
         model = next;
         windows += w.len();
-        frames += n;
+        frames += stats.frames;
     }
     let secs = start.elapsed().as_secs_f64();
     BenchResult {
         what: "train".into(),
         history,
         batching: batching.into(),
+        workers,
         samples_per_s: Some(windows as f64 / secs),
         frames_per_batch: Some(frames as f64 / steps as f64),
         ms_per_step: None,
@@ -103,8 +109,46 @@ pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchRes
         what: "policy".into(),
         history,
         batching: String::new(),
+        workers: 0,
         samples_per_s: None,
         frames_per_batch: None,
         ms_per_step: Some(start.elapsed().as_secs_f64() * 1000.0 / steps as f64),
     }
+}
+
+/// The PyTorch twin of the `cpu` preset network (`scripts/pytorch_twin.py`, run by `python` from
+/// its own venv, `scripts/setup-pytorch.sh`): its training windows/s over `steps` steps (after
+/// warm-up) or its policy's ms per step, at `history` T, with 2 threads.
+pub fn pytorch(
+    python: &std::path::Path,
+    script: &std::path::Path,
+    what: &str,
+    history: usize,
+    steps: usize,
+) -> Result<BenchResult, String> {
+    let mut command = std::process::Command::new(python);
+    command.arg(script).arg(what).args(["--T", &history.to_string(), "--json"]);
+    if what == "train" {
+        command.args(["--steps", &steps.to_string(), "--warmup", "2"]);
+    }
+    let out = command.output().map_err(|e| format!("{}: {e} (run scripts/setup-pytorch.sh)", python.display()))?;
+    if !out.status.success() {
+        return Err(format!("{} {what}: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim()));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .ok_or_else(|| format!("{}: no JSON line in {text:?}", script.display()))?;
+    let v: serde_json::Value = serde_json::from_str(line).map_err(|e| format!("{}: {e}: {line}", script.display()))?;
+    Ok(BenchResult {
+        what: format!("pytorch-{what}"),
+        history,
+        batching: if what == "train" { "naive".into() } else { String::new() },
+        workers: 0,
+        samples_per_s: v["samples_per_s"].as_f64(),
+        frames_per_batch: None,
+        ms_per_step: v["ms_per_step"].as_f64(),
+    })
 }

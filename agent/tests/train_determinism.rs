@@ -1,23 +1,45 @@
-//! Training is reproducible: one seed, one run, also when the run is stopped and resumed. Its own
-//! test binary, so no other test draws from the backend's (process-wide) generator meanwhile.
+//! Training is reproducible: one seed, one run, also when the run is stopped and resumed, with
+//! two data-parallel workers, dropout and augmentations all drawing; and a data-parallel step is
+//! the single-worker step. Its own test binary, its tests one at a time ([`SERIAL`]), so no other
+//! test draws from the backend's (process-wide) generator meanwhile.
 
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::SgdConfig;
 use burn::prelude::Device;
+use burn::prelude::*;
+use mact::learn::data::frames::FrameStore;
+use mact::learn::data::normalise::Normalisation;
+use mact::learn::data::windows::WindowSampler;
+use mact::learn::model::resnet::{NormKind, ResNetConfig};
+use mact::learn::model::{Mact, MactConfig};
+use mact::learn::step::{Workers, train_step};
 use mact::learn::training::{TrainOptions, train};
-use mact::run::RunDir;
+use mact::run::config::TrainConfig;
+use mact::run::{RunDir, metrics};
+use std::sync::Mutex;
 mod common;
 
-use common::{temp_dir, tiny_config};
+use common::temp_dir;
 
 /// `metrics.csv` without its wall-clock column: every loss, to the last digit written.
 fn losses(run: &std::path::Path) -> Vec<String> {
-    let text = std::fs::read_to_string(RunDir(run.to_path_buf()).metrics()).unwrap();
-    let drop_seconds =
-        |l: &str| l.split(',').enumerate().filter(|(i, _)| *i != 2).map(|(_, f)| f).collect::<Vec<_>>().join(",");
-    text.lines().skip(1).map(drop_seconds).collect()
+    let rows = metrics::read(&RunDir(run.to_path_buf()).metrics()).unwrap();
+    rows.iter().map(|r| format!("{} {} {} {} {:?}", r.epoch, r.step, r.train_l1, r.train_kl, r.val_l1)).collect()
 }
+
+/// The tiny run with everything random switched on: dropout, augmentations, two workers.
+fn tiny_config(epochs: usize) -> TrainConfig {
+    let mut config = common::tiny_config(epochs).with_augment(0.5).with_workers(2);
+    config.model.dropout = 0.1;
+    config
+}
+
+/// Held by each test: the backend's generator is the process's.
+static SERIAL: Mutex<()> = Mutex::new(());
 
 #[test]
 fn a_resumed_run_repeats_an_uninterrupted_one_and_the_seed_decides() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let options = |resume| TrainOptions { resume, progress: false, device: Device::flex() };
     let fresh = options(false);
     let whole = temp_dir("determinism-whole");
@@ -34,4 +56,71 @@ fn a_resumed_run_repeats_an_uninterrupted_one_and_the_seed_decides() {
     for dir in [whole, split, other_seed] {
         std::fs::remove_dir_all(dir).unwrap();
     }
+}
+
+struct Flatten(Vec<f32>);
+
+impl ModuleVisitor for Flatten {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+    }
+}
+
+fn flatten(model: &Mact) -> Vec<f32> {
+    let mut f = Flatten(Vec::new());
+    model.visit(&mut f);
+    f.0
+}
+
+#[test]
+fn a_data_parallel_step_takes_the_single_worker_step() {
+    // GroupNorm and no dropout: nothing depends on how the batch is split, so two workers must
+    // give the one-worker gradients (the parts' losses add up to the batch's).
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let device = Device::flex().autodiff();
+    let config = MactConfig::new(32, 3, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
+        .with_n_heads(4)
+        .with_encoder_layers(1)
+        .with_cvae_layers(1)
+        .with_dropout(0.0);
+    let store = FrameStore::synthetic(32, 2, 12, 9);
+    let norm = Normalisation {
+        state_mean: [0.02, 0.0, 0.05],
+        state_std: [0.02, 0.01, 0.01],
+        offset_mean: [0.005, 0.0, 0.0],
+        offset_std: [0.005; 3],
+    };
+    let sampler = WindowSampler {
+        store: &store,
+        norm: &norm,
+        history: 3,
+        chunk: 3,
+        depth: false,
+        share_frames: true,
+        augment: 0.0,
+    };
+    // Uneven parts (4 + 3) and padded chunks at episode ends.
+    let windows = [(0, 1), (0, 2), (0, 11), (1, 0), (1, 5), (1, 10), (1, 11)];
+    let step = |workers: usize| {
+        device.seed(7);
+        let model = config.init(&device);
+        // burn initialises parameters lazily, at first use: make both start from these weights.
+        flatten(&model);
+        let mut sgd = SgdConfig::new().init();
+        device.seed(8);
+        let mut rng = tissue_scan_core::rng::Rng::new(1);
+        let pool = Workers::new(workers);
+        let (model, stats) = train_step(model, &mut sgd, &sampler, &windows, 1.0, 10.0, &mut rng, 3, &pool, &device);
+        (flatten(&model), stats)
+    };
+    let (one, one_stats) = step(1);
+    let (two, two_stats) = step(2);
+    assert!((one_stats.l1 - two_stats.l1).abs() < 1e-5, "l1 {} vs {}", one_stats.l1, two_stats.l1);
+    assert!((one_stats.kl - two_stats.kl).abs() < 1e-4, "kl {} vs {}", one_stats.kl, two_stats.kl);
+    let worst = one.iter().zip(&two).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "parameters after one SGD step differ by up to {worst}");
+    device.seed(7);
+    let untouched = flatten(&config.init(&device));
+    assert_eq!(untouched.len(), one.len());
+    assert!(one.iter().zip(&untouched).any(|(a, b)| (a - b).abs() > 1e-3), "the step moved the parameters");
 }

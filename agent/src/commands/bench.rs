@@ -1,7 +1,8 @@
 //! `mact bench`.
 
 use burn::prelude::Device;
-use mact::bench::{BenchResult, policy_latency, train_rate};
+use mact::bench::{BenchResult, policy_latency, pytorch, train_rate};
+use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -14,6 +15,19 @@ pub struct Args {
     /// The T values to measure.
     #[arg(long = "T", value_delimiter = ',', default_values_t = [1, 5, 15])]
     history: Vec<usize>,
+    /// Data-parallel training workers to measure (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [2])]
+    workers: Vec<usize>,
+    /// Beside each of our figures, the PyTorch twin's (same network, batch, data sizes, 2
+    /// threads; independent windows, no shared frames), interleaved, and the ratio.
+    #[arg(long)]
+    vs_pytorch: bool,
+    /// Python with torch for --vs-pytorch (scripts/setup-pytorch.sh makes it).
+    #[arg(long, default_value = ".venv-torch/bin/python")]
+    python: PathBuf,
+    /// The twin.
+    #[arg(long, default_value = "scripts/pytorch_twin.py")]
+    twin: PathBuf,
     /// One JSON object per measurement.
     #[arg(long)]
     json: bool,
@@ -21,28 +35,58 @@ pub struct Args {
 
 pub fn run(a: Args) -> super::Result {
     let device = Device::default();
+    let batchings: &[&str] = if a.vs_pytorch { &["naive"] } else { &["naive", "shared", "adjacent-pairs"] };
     for &history in &a.history {
-        for batching in ["naive", "shared", "adjacent-pairs"] {
-            print(&train_rate(history, batching, a.steps, &device), a.json);
+        for &workers in &a.workers {
+            for batching in batchings {
+                let ours = train_rate(history, batching, a.steps, workers, &device);
+                print(&ours, a.json);
+                if a.vs_pytorch {
+                    compare(&ours, &pytorch(&a.python, &a.twin, "train", history, a.steps)?, a.json);
+                }
+            }
         }
     }
     for &history in &a.history {
-        print(&policy_latency(history, a.policy_steps, &device), a.json);
+        let ours = policy_latency(history, a.policy_steps, &device);
+        print(&ours, a.json);
+        if a.vs_pytorch {
+            compare(&ours, &pytorch(&a.python, &a.twin, "policy", history, a.policy_steps)?, a.json);
+        }
     }
     Ok(())
 }
 
+/// Prints the twin's figure and ours as a multiple of it (training: our rate / theirs; policy:
+/// their latency / ours, so above 1 is faster for both).
+fn compare(ours: &BenchResult, theirs: &BenchResult, json: bool) {
+    print(theirs, json);
+    let ratio = match (ours.samples_per_s, theirs.samples_per_s, ours.ms_per_step, theirs.ms_per_step) {
+        (Some(a), Some(b), ..) => a / b,
+        (_, _, Some(a), Some(b)) => b / a,
+        _ => f64::NAN,
+    };
+    if json {
+        let v = serde_json::json!({"what": "ratio", "of": ours.what, "history": ours.history, "workers": ours.workers, "ours_over_pytorch": ratio});
+        println!("{v}");
+    } else {
+        println!("       T={:<2} ours / PyTorch {ratio:.2}x", ours.history);
+    }
+}
+
 fn print(r: &BenchResult, json: bool) {
+    let who = if r.what.starts_with("pytorch") { "pytorch" } else { "ours" };
     if json {
         println!("{}", serde_json::to_string(r).expect("bench results serialise"));
     } else if let Some(rate) = r.samples_per_s {
         println!(
-            "train  T={:<2} {:<15} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone)",
+            "train  {who:<7} T={:<2} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone)",
             r.history,
             r.batching,
+            r.workers,
             r.frames_per_batch.unwrap_or(0.0)
         );
     } else {
-        println!("policy T={:<2} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
+        println!("policy {who:<7} T={:<2} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
     }
 }

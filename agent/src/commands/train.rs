@@ -66,6 +66,9 @@ pub struct Args {
     /// Run every window's frames through the backbone, even when windows share them.
     #[arg(long)]
     no_shared_frames: bool,
+    /// Data-parallel workers per step (one core each).
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
     /// GroupNorm instead of BatchNorm in the backbone.
     #[arg(long)]
     group_norm: bool,
@@ -104,6 +107,7 @@ pub fn run(a: Args) -> super::Result {
         .with_augment(a.augment)
         .with_window_group(a.window_group)
         .with_share_frames(!a.no_shared_frames)
+        .with_workers(a.workers)
         .with_seed(a.seed);
     let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
     let summary = train(&a.out, config, &options)?;

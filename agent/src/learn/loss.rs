@@ -23,13 +23,43 @@ pub fn loss_with_noise(
     kl_weight: f64,
     noise: Tensor<2>,
 ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    loss_of_part(model, batch, kl_weight, noise, Whole::of(batch))
+}
+
+/// The batch a part belongs to, when a batch is split over data-parallel workers.
+#[derive(Clone, Copy, Debug)]
+pub struct Whole {
+    /// Windows of the whole batch.
+    pub windows: usize,
+    /// Real chunk steps of the whole batch.
+    pub real_actions: usize,
+}
+
+impl Whole {
+    /// `batch` as a whole.
+    pub fn of(batch: &Batch) -> Whole {
+        Whole { windows: batch.windows, real_actions: batch.real_actions }
+    }
+}
+
+/// The share of part `batch` in the loss of `whole`: the L1 summed over the part and divided by
+/// the whole's real actions, the KL weighted by the part's share of windows. The parts' losses
+/// (and so their gradients) add up to the whole batch's.
+pub fn loss_of_part(
+    model: &Mact,
+    batch: &Batch,
+    kl_weight: f64,
+    noise: Tensor<2>,
+    whole: Whole,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
     let features = model.encode_frames(batch.rgb.clone(), batch.depth.clone());
     let windows = features.windows(batch.index.clone(), batch.windows);
     let (mu, logvar) = model.posterior(batch.state.clone(), batch.actions.clone(), batch.pad.clone());
     let z = mu.clone() + (logvar.clone() * 0.5).exp() * noise;
     let pred = model.decode(windows, batch.state.clone(), z);
-    let l1 = masked_l1(pred, batch.actions.clone(), batch.mask.clone());
-    let kl = kl_divergence(mu, logvar);
+    let err = (pred - batch.actions.clone()).abs() * batch.mask.clone();
+    let l1 = err.sum() / (whole.real_actions.max(1) as f64 * 3.0);
+    let kl = kl_divergence(mu, logvar) * (batch.windows as f64 / whole.windows as f64);
     (l1.clone() + kl.clone() * kl_weight, l1, kl)
 }
 

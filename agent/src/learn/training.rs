@@ -6,12 +6,13 @@
 use super::data::frames::{DataError, FrameStore};
 use super::data::normalise::Normalisation;
 use super::data::windows::{Window, WindowSampler};
-use super::loss::{inference_l1, loss, scalar};
+use super::loss::inference_l1;
 use super::model::Mact;
+use super::step::{Workers, train_step};
 use crate::run::config::TrainConfig;
 use crate::run::metrics::{MetricsRow, MetricsWriter};
 use crate::run::{LoopState, RunDir, RunError, run_error};
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::AdamWConfig;
 use burn::prelude::*;
 use std::path::Path;
 use std::time::Instant;
@@ -46,26 +47,6 @@ pub fn split(episodes: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<
     val.sort_unstable();
     train.sort_unstable();
     (train, val)
-}
-
-/// One optimizer step on `windows`. Returns the model and the batch's `(l1, kl, distinct
-/// frames)`. (Splitting the batch over threads deadlocks in burn 0.22.1's autodiff: two
-/// backward passes over one model's parameters take its graph locks in opposite orders.)
-#[allow(clippy::too_many_arguments)]
-pub fn train_step(
-    model: Mact,
-    optim: &mut burn::optim::ModuleOptimizer,
-    sampler: &WindowSampler,
-    windows: &[Window],
-    lr: f64,
-    kl_weight: f64,
-    rng: &mut Rng,
-    device: &Device,
-) -> (Mact, f64, f64, usize) {
-    let batch = sampler.batch(windows, Some(rng), device);
-    let (total, l1, kl) = loss(&model, &batch, kl_weight);
-    let grads = GradientsParams::from_grads(total.backward(), &model);
-    (optim.step(lr, model, grads), scalar(l1), scalar(kl), batch.frames)
 }
 
 /// What `train` reports.
@@ -190,6 +171,7 @@ pub struct Trainer<'a> {
     seconds_before: f64,
     last_checkpoint: Instant,
     samples: usize,
+    workers: Workers,
     bar: indicatif::ProgressBar,
     /// The model being trained (taken and put back by each step).
     pub model: Option<Mact>,
@@ -231,7 +213,7 @@ impl Trainer<'_> {
             let mut rng = Rng::new(seed);
             let windows = self.sampler.sample(self.train_episodes, config.batch_size, config.window_group, &mut rng);
             let model = self.model.take().expect("a model between steps");
-            let (next, l1, kl, _) = train_step(
+            let (next, stats) = train_step(
                 model,
                 &mut self.optim,
                 &self.sampler,
@@ -239,8 +221,11 @@ impl Trainer<'_> {
                 config.lr,
                 config.kl_weight,
                 &mut rng,
+                seed,
+                &self.workers,
                 &self.device,
             );
+            let (l1, kl) = (stats.l1, stats.kl);
             self.model = Some(next);
             sum_l1 += l1;
             sum_kl += kl;
@@ -354,6 +339,7 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         seconds_before: state.seconds,
         last_checkpoint: Instant::now(),
         samples: 0,
+        workers: Workers::new(config.workers),
         bar,
         model: Some(model),
         optim,

@@ -52,6 +52,10 @@ pub struct TrainConfig {
     /// Run frames that overlapping windows share through the backbone once.
     #[config(default = true)]
     pub share_frames: bool,
+    /// Data-parallel workers per step (the batch split over forked copies of the model, one
+    /// core each; BatchNorm statistics per worker's part).
+    #[config(default = 2)]
+    pub workers: usize,
     /// Share of episodes held out for validation.
     #[config(default = 0.1)]
     pub val_fraction: f64,

@@ -30,6 +30,8 @@ pub struct Batch {
     pub windows: usize,
     /// Distinct frames run through the backbone.
     pub frames: usize,
+    /// Real (unpadded) chunk steps over all windows.
+    pub real_actions: usize,
 }
 
 /// A window: episode and the step it ends at.
@@ -145,6 +147,7 @@ impl WindowSampler<'_> {
         }
         let n = order.len();
         let mask: Vec<f32> = pad.iter().map(|&p| if p { 0.0 } else { 1.0 }).collect();
+        let real_actions = pad.iter().filter(|&&p| !p).count();
         Batch {
             rgb: Tensor::from_data(TensorData::new(rgb, [n, 3, s, s]), device),
             depth: self.depth.then(|| Tensor::from_data(TensorData::new(depth, [n, 3, s, s]), device)),
@@ -155,6 +158,7 @@ impl WindowSampler<'_> {
             mask: Tensor::from_data(TensorData::new(mask, [b, k, 1]), device),
             windows: b,
             frames: n,
+            real_actions,
         }
     }
 }

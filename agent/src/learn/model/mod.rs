@@ -10,7 +10,9 @@
 //! K learned queries -> decoder (cross-attends to memory) -> linear -> K x 3 tip offsets
 //! ```
 
+pub mod attention;
 pub mod cvae;
+pub mod dropout;
 pub mod posemb;
 pub mod resnet;
 pub mod transformer;

@@ -1,9 +1,11 @@
 //! DETR/ACT-style transformer layers: post-norm, ReLU, and positional embeddings added to the
 //! queries and keys of every attention (not only to the input), as ACT does. burn's own
-//! transformer adds nothing per layer, so the layers are written here over its attention.
+//! transformer adds nothing per layer, so the layers are written here, over [`Attention`] and
+//! [`Dropout`] (reproducible masks under data-parallel training).
 
-use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
-use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use super::attention::Attention;
+use super::dropout::Dropout;
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 
@@ -21,8 +23,8 @@ pub struct LayerConfig {
     pub dropout: f64,
 }
 
-fn attention(c: &LayerConfig, device: &Device) -> MultiHeadAttention {
-    MultiHeadAttentionConfig::new(c.d_model, c.n_heads).with_dropout(c.dropout).init(device)
+fn attention(c: &LayerConfig, device: &Device) -> Attention {
+    Attention::new(c.d_model, c.n_heads, c.dropout, device)
 }
 
 /// Position-wise feed-forward: linear, relu, dropout, linear.
@@ -38,7 +40,7 @@ impl FeedForward {
         FeedForward {
             linear1: LinearConfig::new(c.d_model, c.d_ff).init(device),
             linear2: LinearConfig::new(c.d_ff, c.d_model).init(device),
-            dropout: DropoutConfig::new(c.dropout).init(),
+            dropout: Dropout::new(c.dropout),
         }
     }
 
@@ -50,7 +52,7 @@ impl FeedForward {
 /// Self-attention and feed-forward, each followed by residual and LayerNorm.
 #[derive(Module, Debug)]
 pub struct EncoderLayer {
-    attn: MultiHeadAttention,
+    attn: Attention,
     ff: FeedForward,
     norm1: LayerNorm,
     norm2: LayerNorm,
@@ -65,7 +67,7 @@ impl LayerConfig {
             ff: FeedForward::new(self, device),
             norm1: LayerNormConfig::new(self.d_model).init(device),
             norm2: LayerNormConfig::new(self.d_model).init(device),
-            dropout: DropoutConfig::new(self.dropout).init(),
+            dropout: Dropout::new(self.dropout),
         }
     }
 
@@ -78,7 +80,7 @@ impl LayerConfig {
             norm1: LayerNormConfig::new(self.d_model).init(device),
             norm2: LayerNormConfig::new(self.d_model).init(device),
             norm3: LayerNormConfig::new(self.d_model).init(device),
-            dropout: DropoutConfig::new(self.dropout).init(),
+            dropout: Dropout::new(self.dropout),
         }
     }
 }
@@ -88,11 +90,8 @@ impl EncoderLayer {
     /// `pad`: `[B, L]`, true for tokens to ignore as keys.
     pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
         let qk = x.clone() + pos;
-        let mut input = MhaInput::new(qk.clone(), qk, x.clone());
-        if let Some(pad) = pad {
-            input = input.mask_pad(pad);
-        }
-        let x = self.norm1.forward(x + self.dropout.forward(self.attn.forward(input).context));
+        let a = self.attn.forward(qk.clone(), qk, x.clone(), pad);
+        let x = self.norm1.forward(x + self.dropout.forward(a));
         self.norm2.forward(x.clone() + self.dropout.forward(self.ff.forward(x)))
     }
 }
@@ -100,8 +99,8 @@ impl EncoderLayer {
 /// Self-attention over the queries, cross-attention into the encoder's memory, feed-forward.
 #[derive(Module, Debug)]
 pub struct DecoderLayer {
-    self_attn: MultiHeadAttention,
-    cross_attn: MultiHeadAttention,
+    self_attn: Attention,
+    cross_attn: Attention,
     ff: FeedForward,
     norm1: LayerNorm,
     norm2: LayerNorm,
@@ -113,10 +112,9 @@ impl DecoderLayer {
     /// `tgt`: `[B, K, d]`, `query_pos`: `[1, K, d]`, `memory`/`memory_pos`: `[B, L, d]`.
     pub fn forward(&self, tgt: Tensor<3>, query_pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
         let qk = tgt.clone() + query_pos.clone();
-        let a = self.self_attn.forward(MhaInput::new(qk.clone(), qk, tgt.clone())).context;
+        let a = self.self_attn.forward(qk.clone(), qk, tgt.clone(), None);
         let tgt = self.norm1.forward(tgt + self.dropout.forward(a));
-        let cross = MhaInput::new(tgt.clone() + query_pos, memory.clone() + memory_pos, memory);
-        let a = self.cross_attn.forward(cross).context;
+        let a = self.cross_attn.forward(tgt.clone() + query_pos, memory.clone() + memory_pos, memory, None);
         let tgt = self.norm2.forward(tgt + self.dropout.forward(a));
         self.norm3.forward(tgt.clone() + self.dropout.forward(self.ff.forward(tgt)))
     }

@@ -1,0 +1,163 @@
+//! One optimizer step, data-parallel: the batch is split over `workers` forked copies of the
+//! model, each on its own one-thread rayon pool (so two workers never stack on two threads),
+//! whose gradients add up to the whole batch's (see [`super::loss::loss_of_part`]) before one
+//! AdamW step, as burn's own multi-device training does. Every random draw follows from the
+//! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn on
+//! the calling thread before the workers start, and each worker seeds its dropout masks
+//! ([`super::model::dropout`]). BatchNorm normalises each worker's part by its own statistics;
+//! the running statistics are shared by the copies and averaged (burn's `RunningState`).
+
+use super::data::windows::{Batch, Window, WindowSampler};
+use super::loss::{Whole, loss_of_part, scalar};
+use super::model::Mact;
+use super::model::dropout;
+use burn::module::Module;
+use burn::optim::{GradientsAccumulator, GradientsParams};
+use burn::prelude::*;
+use tissue_scan_core::rng::Rng;
+
+/// The data-parallel workers: one single-thread rayon pool each (none for a single worker, which
+/// runs on the calling thread with the global pool, as training did before workers).
+pub struct Workers {
+    count: usize,
+    pools: Vec<rayon::ThreadPool>,
+}
+
+impl Workers {
+    /// `n` workers (at least one).
+    pub fn new(n: usize) -> Workers {
+        let count = n.max(1);
+        let pools = (0..if count > 1 { count } else { 0 })
+            .map(|i| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(move |_| format!("mact-worker-{i}"))
+                    .build()
+                    .expect("a one-thread pool")
+            })
+            .collect();
+        Workers { count, pools }
+    }
+
+    /// Workers.
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    /// Never: there is at least one.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+}
+
+/// What one step did: the batch's L1 and KL (as the whole batch's loss terms) and the distinct
+/// frames it ran through the backbones.
+#[derive(Clone, Copy, Debug)]
+pub struct StepStats {
+    /// Masked L1 of the batch.
+    pub l1: f64,
+    /// KL of the batch.
+    pub kl: f64,
+    /// Distinct frames through the backbone.
+    pub frames: usize,
+}
+
+/// The parts of `windows` for `n` workers: contiguous, sizes differing by at most one, none
+/// empty.
+fn parts(windows: &[Window], n: usize) -> Vec<&[Window]> {
+    let n = n.clamp(1, windows.len().max(1));
+    let (base, extra) = (windows.len() / n, windows.len() % n);
+    let mut out = Vec::with_capacity(n);
+    let mut at = 0;
+    for i in 0..n {
+        let len = base + usize::from(i < extra);
+        out.push(&windows[at..at + len]);
+        at += len;
+    }
+    out
+}
+
+/// One optimizer step on `windows` with learning rate `lr`. `seed` seeds the workers' dropout;
+/// `rng` draws the augmentations.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: Mact,
+    optim: &mut burn::optim::ModuleOptimizer,
+    sampler: &WindowSampler,
+    windows: &[Window],
+    lr: f64,
+    kl_weight: f64,
+    rng: &mut Rng,
+    seed: u64,
+    workers: &Workers,
+    device: &Device,
+) -> (Mact, StepStats) {
+    let batches: Vec<Batch> =
+        parts(windows, workers.len()).into_iter().map(|p| sampler.batch(p, Some(rng), device)).collect();
+    let whole = Whole {
+        windows: batches.iter().map(|b| b.windows).sum(),
+        real_actions: batches.iter().map(|b| b.real_actions).sum(),
+    };
+    // One draw for the whole batch, sliced per part: the split changes no draw.
+    let noise =
+        Tensor::<2>::random([whole.windows, model.latent_dim()], burn::tensor::Distribution::Normal(0.0, 1.0), device);
+    let mut start = 0;
+    let noises: Vec<Tensor<2>> = batches
+        .iter()
+        .map(|b| {
+            start += b.windows;
+            noise.clone().narrow(0, start - b.windows, b.windows)
+        })
+        .collect();
+    let frames = batches.iter().map(|b| b.frames).sum();
+    let work = |w: usize, part: &Mact, batch: &Batch, noise: Tensor<2>| {
+        dropout::seed_thread(Rng::new(seed ^ (w as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64());
+        let (total, l1, kl) = loss_of_part(part, batch, kl_weight, noise, whole);
+        (GradientsParams::from_grads(total.backward(), part), scalar(l1), scalar(kl))
+    };
+    let results: Vec<(GradientsParams, f64, f64)> = if batches.len() == 1 {
+        let noise = noises.into_iter().next().expect("one part");
+        vec![work(0, &model, &batches[0], noise)]
+    } else {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = batches
+                .iter()
+                .zip(noises)
+                .enumerate()
+                .map(|(w, (batch, noise))| {
+                    // A fork: fresh autodiff nodes over the same parameters (same ids), so the
+                    // workers' graphs never merge.
+                    let part = model.clone().fork(device);
+                    let pool = &workers.pools[w];
+                    s.spawn(move || pool.install(|| work(w, &part, batch, noise)))
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().expect("a training worker panicked")).collect()
+        })
+    };
+    let (mut l1, mut kl) = (0.0, 0.0);
+    let mut accumulator = GradientsAccumulator::<Mact>::new();
+    for (grads, part_l1, part_kl) in results {
+        accumulator.accumulate(&model, grads);
+        l1 += part_l1;
+        kl += part_kl;
+    }
+    let model = optim.step(lr, model, accumulator.grads());
+    (model, StepStats { l1, kl, frames })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_batch_splits_into_near_equal_contiguous_parts() {
+        let windows: Vec<Window> = (0..7).map(|t| (0, t)).collect();
+        let sizes = |n| parts(&windows, n).iter().map(|p| p.len()).collect::<Vec<_>>();
+        assert_eq!(sizes(1), [7]);
+        assert_eq!(sizes(2), [4, 3]);
+        assert_eq!(sizes(3), [3, 2, 2]);
+        assert_eq!(sizes(9), [1; 7], "never an empty part");
+        assert_eq!(parts(&windows, 2).concat(), windows);
+    }
+}
