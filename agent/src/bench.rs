@@ -5,7 +5,7 @@
 use crate::eval::policy::{Execution, Policy, PolicyInput};
 use crate::learn::data::frames::FrameStore;
 use crate::learn::data::normalise::Normalisation;
-use crate::learn::data::windows::WindowSampler;
+use crate::learn::data::windows::{AugmentScope, WindowSampler};
 use crate::learn::step::{Workers, train_step};
 use crate::run::config::{Preset, TrainConfig};
 use burn::optim::AdamWConfig;
@@ -57,6 +57,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
         depth: false,
         share_frames: share,
         augment: 0.5,
+        augment_scope: AugmentScope::Window,
     };
     let device = device.clone().autodiff();
     let mut model = model_config.init(&device);

@@ -7,6 +7,7 @@ use mact::eval::part::{EpisodeRecord, Job, Part, Shard};
 use mact::eval::policy::Execution;
 use mact::eval::report::{Report, merge};
 use mact::learn::training::{TrainOptions, train};
+use mact::run::Weights;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -38,7 +39,8 @@ fn options(timeout: Duration) -> JobOptions {
 }
 
 fn policy_job(episodes: usize) -> (PolicySpec, Job) {
-    let spec = PolicySpec::Run { dir: policy_run().to_path_buf(), execution: Execution::FirstAction };
+    let spec =
+        PolicySpec::Run { dir: policy_run().to_path_buf(), weights: Weights::Last, execution: Execution::FirstAction };
     let mut job = spec.job(("raster", "liver", false), None, episodes, 2000).unwrap();
     job.max_episode_steps = Some(STEPS / 3);
     (spec, job)

@@ -6,7 +6,7 @@ use burn::optim::{GradientsParams, SgdConfig};
 use burn::prelude::*;
 use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
-use mact::learn::data::windows::WindowSampler;
+use mact::learn::data::windows::{AugmentScope, WindowSampler};
 use mact::learn::loss::{inference_l1, loss_with_noise, scalar};
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
 use mact::learn::model::{Mact, MactConfig};
@@ -64,6 +64,7 @@ fn shared_frame_batches_give_the_naive_loss_and_gradients() {
         depth: true,
         share_frames: share,
         augment: 0.0,
+        augment_scope: AugmentScope::Window,
     };
     let naive = sampler(false).batch(&windows, None, &device);
     let shared = sampler(true).batch(&windows, None, &device);
@@ -108,6 +109,7 @@ fn history_before_the_episode_start_repeats_its_first_frame() {
         depth: false,
         share_frames: false,
         augment: 0.0,
+        augment_scope: AugmentScope::Window,
     };
     let batch = sampler.batch(&[(1, 1)], None, &device);
     let rows: Vec<Vec<f32>> =
@@ -142,6 +144,7 @@ fn a_saved_model_loads_to_identical_outputs() {
         depth: false,
         share_frames: true,
         augment: 0.0,
+        augment_scope: AugmentScope::Window,
     };
     let batch = sampler.batch(&[(0, 2), (1, 9)], None, &device);
     let fresh = config.init(&device);

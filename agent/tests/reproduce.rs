@@ -17,6 +17,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let mut plan = Plan::new(Preset::Cpu, true);
     plan.rows = vec!["script", "act_t1_k5", "still"];
     (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
+    (plan.rollout_checks, plan.rollout_episodes) = (2, 2);
     let results = root.join("RESULTS.md");
     let servers = [server().to_string()];
     let table = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
@@ -27,15 +28,25 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert!(table.contains("(88.1)") && table.contains("(28.1)"), "the paper's figures beside ours:\n{table}");
     assert!(!table.contains("pending"), "{table}");
     assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
-    // Networks with memory train on groups of consecutive windows, ACT on independent ones.
+    // Every network trains on independent windows with validation rollouts over its budget.
     let row = |key: &str| mact::reproduce::table::ROWS.iter().find(|r| r.key == key).unwrap();
     let column = &mact::reproduce::table::COLUMNS[1];
     let layout = Layout(root.clone());
-    assert_eq!(mact::reproduce::layout::row_config(&plan, &layout, row("mact_t5_k5"), column, 10).window_group, 4);
-    assert_eq!(mact::reproduce::layout::row_config(&plan, &layout, row("act_t1_k5"), column, 10).window_group, 1);
+    for key in ["mact_t5_k5", "act_t1_k5"] {
+        let config = mact::reproduce::layout::row_config(&plan, &layout, row(key), column, 10);
+        assert_eq!((config.window_group, config.rollout_every), (1, 5), "{key}");
+    }
     let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
     let steps = run.state().unwrap().step;
     assert_eq!(steps, mact::reproduce::plan::budget_steps(Preset::Cpu, 0.02, 1, 5, false));
+    // The rollout scores are in the log, the best weights kept and evaluated, and the table says so.
+    let best = run.best_record().expect("best weights by validation rollouts");
+    assert!(best.step >= 1 && best.step <= steps && best.episodes == 2, "{best:?}");
+    let logged: Vec<f64> =
+        mact::run::metrics::read(&run.metrics()).unwrap().iter().filter_map(|r| r.rollout_score).collect();
+    assert!(logged.len() >= 2 && logged.iter().any(|s| (s - best.score).abs() < 1e-3), "{logged:?} vs {best:?}");
+    let part = mact::eval::report::read_part(&root.join("eval/act_t1_k5-raster_1")).unwrap();
+    assert!(part.job.weights.as_deref().is_some_and(|w| w.starts_with("best (step")), "{:?}", part.job.weights);
     let report = root.join("eval/act_t1_k5-raster_1/report.json");
     let modified = std::fs::metadata(&report).unwrap().modified().unwrap();
     assert!(root.join("eval/script-raster_1/pictures/episode_000_wrist.gif").exists());

@@ -5,10 +5,11 @@ use burn::prelude::Device;
 use mact::eval::jobs::{JobOptions, PolicySpec};
 use mact::eval::part::Shard;
 use mact::eval::policy::{Execution, Policy};
+use mact::eval::validation::ValidationRollouts;
 use mact::learn::data::frames::cache_path;
-use mact::learn::training::{TrainError, TrainOptions, train};
-use mact::run::RunDir;
+use mact::learn::training::{TrainError, TrainOptions, prepare, train, train_judged};
 use mact::run::config::TrainConfig;
+use mact::run::{RunDir, Weights};
 use tissue_scan_client::ClientOptions;
 mod common;
 
@@ -34,9 +35,8 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     );
     assert!(ratio >= 5.0, "L1 fell only {ratio:.2}x");
     let dir = RunDir(run.clone());
-    let metrics = std::fs::read_to_string(dir.metrics()).unwrap();
-    let with_val = |text: &str| text.lines().skip(1).filter(|l| !l.ends_with(',')).count();
-    assert_eq!(with_val(&metrics), 60, "one row with the validation L1 per epoch");
+    let with_val = || mact::run::metrics::read(&dir.metrics()).unwrap().iter().filter(|r| r.val_l1.is_some()).count();
+    assert_eq!(with_val(), 60, "one row with the validation L1 per epoch");
     assert!(run.join("loss.png").exists() && dir.model().exists() && cache_path(dataset(), 32).exists());
     let saved = dir.load_config().unwrap();
     assert_eq!(saved.model.history, 2);
@@ -46,7 +46,7 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     // Resuming continues the same run where it stopped.
     let resumed = train(&run, config(62), &TrainOptions { resume: true, ..options() }).unwrap();
     assert_eq!(resumed.epochs, 62);
-    assert_eq!(with_val(&std::fs::read_to_string(dir.metrics()).unwrap()), 62);
+    assert_eq!(with_val(), 62);
     // Without --resume an existing run is refused, not overwritten.
     let err = train(&run, config(1), &options()).unwrap_err().to_string();
     assert!(err.contains("--resume"), "{err}");
@@ -60,7 +60,7 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
         pictures_dir: None,
     };
     for execution in [Execution::FirstAction, Execution::TemporalEnsemble { alpha: 0.1 }] {
-        let spec = PolicySpec::Run { dir: run.clone(), execution };
+        let spec = PolicySpec::Run { dir: run.clone(), weights: Weights::Last, execution };
         let mut job = spec.job(("raster", "liver", false), None, 1, 1000).unwrap();
         job.max_episode_steps = Some(STEPS);
         assert_eq!(job.image_size, SIZE, "the environment renders what the policy was trained on");
@@ -72,7 +72,7 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     }
 
     // An image size the checkpoint was not trained on: a clear error, no episode.
-    let spec = PolicySpec::Run { dir: run.clone(), execution: Execution::FirstAction };
+    let spec = PolicySpec::Run { dir: run.clone(), weights: Weights::Last, execution: Execution::FirstAction };
     let err = spec.job(("raster", "liver", false), Some(64), 1, 1000).unwrap_err().to_string();
     assert!(err.contains("--image-size") && err.contains("48 px"), "{err}");
 
@@ -80,7 +80,7 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     let mut other = saved.clone();
     other.model.d_model = 64;
     std::fs::write(dir.config(), serde_json::to_string(&other).unwrap()).unwrap();
-    let err = Policy::load(&run, Execution::FirstAction, &Device::flex()).err().unwrap().to_string();
+    let err = Policy::load(&run, Weights::Last, Execution::FirstAction, &Device::flex()).err().unwrap().to_string();
     assert!(err.contains("model.bpk") && err.contains("config"), "{err}");
     std::fs::remove_dir_all(run).unwrap();
 }
@@ -102,6 +102,49 @@ fn missing_or_foreign_dataset_folders_are_named() {
     assert!(err.contains("notes.txt") || err.contains(&foreign.display().to_string()), "{err}");
     let not_a_run = temp_dir("train-not-a-run");
     std::fs::create_dir_all(&not_a_run).unwrap();
-    let err = Policy::load(&not_a_run, Execution::FirstAction, &Device::flex()).err().unwrap().to_string();
+    let err =
+        Policy::load(&not_a_run, Weights::Last, Execution::FirstAction, &Device::flex()).err().unwrap().to_string();
     assert!(err.contains("config.json"), "{err}");
+}
+
+#[test]
+fn validation_rollouts_log_a_score_and_keep_the_best_weights() {
+    let run = temp_dir("train-rollouts");
+    let servers = [server().to_string()];
+    let options = options();
+    // Validation seeds over the demonstrations' (0..4) are refused, naming the flag and the data.
+    let overlapping = config(1).with_rollout_every(10).with_rollout_seed(2).with_rollout_episodes(2);
+    let prepared = prepare(&temp_dir("train-rollouts-overlap"), overlapping, &options).unwrap();
+    let err = ValidationRollouts::new(&prepared.config, &servers, &options.device).err().unwrap();
+    assert!(err.contains("--rollout-seed") && err.contains("seed 2"), "{err}");
+    let into_evaluation = config(1).with_rollout_every(10).with_rollout_seed(995).with_rollout_episodes(10);
+    let prepared = prepare(&temp_dir("train-rollouts-eval"), into_evaluation, &options).unwrap();
+    let err = ValidationRollouts::new(&prepared.config, &servers, &options.device).err().unwrap();
+    assert!(err.contains("--rollout-seed") && err.contains("1000"), "{err}");
+
+    // Two epochs of 12 steps, a check every 10 steps and at the end: steps 10, 20 and 24.
+    let config = config(2).with_rollout_every(10).with_rollout_episodes(2).with_rollout_execution("chunk".into());
+    let prepared = prepare(&run, config, &options).unwrap();
+    let mut judge = ValidationRollouts::new(&prepared.config, &servers, &options.device).unwrap();
+    let summary = train_judged(prepared, &options, Some(&mut judge)).unwrap();
+    let dir = RunDir(run.clone());
+    let rows = mact::run::metrics::read(&dir.metrics()).unwrap();
+    let scored: Vec<(u64, f64)> = rows.iter().filter_map(|r| Some((r.step, r.rollout_score?))).collect();
+    assert_eq!(scored.iter().map(|s| s.0).collect::<Vec<_>>(), [10, 20, 24], "{rows:?}");
+    let best = dir.best_record().expect("best/ written");
+    let top = scored.iter().map(|s| s.1).fold(f64::NEG_INFINITY, f64::max);
+    assert!((best.score - top).abs() < 1e-3 && summary.best_rollout_score == Some(best.score), "{best:?} {scored:?}");
+    assert_eq!((best.episodes, best.seed, best.execution.as_str()), (2, 700, "chunk"));
+    // The rollouts' time is training time.
+    assert!(rows.last().unwrap().seconds > 0.0);
+
+    // Evaluation takes the best weights by default and says so; `last` the newest checkpoint.
+    let spec = |weights| PolicySpec::Run { dir: run.clone(), weights, execution: Execution::Chunk };
+    let job = spec(Weights::Best).job(("raster", "liver", false), None, 1, 1000).unwrap();
+    assert!(job.weights.as_deref().unwrap().starts_with(&format!("best (step {}", best.step)), "{:?}", job.weights);
+    let last = spec(Weights::Last).job(("raster", "liver", false), None, 1, 1000).unwrap();
+    assert_eq!(last.weights.as_deref(), Some("last (step 24)"));
+    assert_eq!(last.checkpoint.as_deref(), Some(dir.fingerprint().unwrap().as_str()));
+    Policy::load(&run, Weights::Best, Execution::Chunk, &Device::flex()).unwrap();
+    std::fs::remove_dir_all(run).unwrap();
 }

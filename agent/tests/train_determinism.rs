@@ -9,7 +9,7 @@ use burn::prelude::Device;
 use burn::prelude::*;
 use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
-use mact::learn::data::windows::WindowSampler;
+use mact::learn::data::windows::{AugmentScope, WindowSampler};
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
 use mact::learn::model::{Mact, MactConfig};
 use mact::learn::step::{Workers, train_step};
@@ -98,6 +98,7 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
         depth: false,
         share_frames: true,
         augment: 0.0,
+        augment_scope: AugmentScope::Window,
     };
     // Uneven parts (4 + 3) and padded chunks at episode ends.
     let windows = [(0, 1), (0, 2), (0, 11), (1, 0), (1, 5), (1, 10), (1, 11)];

@@ -7,6 +7,7 @@ use mact::eval::part::Shard;
 use mact::eval::policy::Execution;
 use mact::eval::report::{Report, merge_into};
 use mact::eval::servers::{Servers, client_options};
+use mact::run::Weights;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -61,8 +62,21 @@ struct Args {
     /// Seconds a server may take to answer one request before it counts as hung.
     #[arg(long, default_value_t = 30.0)]
     timeout: f64,
-    /// Temporal ensemble with this alpha (default: the newest chunk's first action).
-    #[arg(long)]
+    /// How chunks are executed: first (the newest chunk's first action, a chunk every step),
+    /// chunk (ACT's open loop: a chunk every K steps, executed whole) or ensemble (ACT's temporal
+    /// ensemble of every chunk covering the step).
+    #[arg(long, default_value = "first")]
+    execution: String,
+    /// The temporal ensemble's decay alpha (weights exp(-alpha i), i = 0 the oldest chunk); ACT's
+    /// default.
+    #[arg(long, default_value_t = 0.01)]
+    ensemble_decay: f64,
+    /// Which weights of a run: best (by validation rollout score, when the run kept one) or last
+    /// (the newest checkpoint's).
+    #[arg(long, value_enum, default_value = "best")]
+    weights: Weights,
+    /// The temporal ensemble with this alpha (the same as --execution ensemble --ensemble-decay A).
+    #[arg(long, hide = true)]
     temporal_ensemble: Option<f64>,
     /// Side of the wrist images the environment renders (default: what the checkpoint's
     /// recordings were made at; a trained policy accepts only that).
@@ -92,10 +106,10 @@ pub fn run(command: Command) -> super::Result {
     };
     let device = Device::default();
     let execution = match a.temporal_ensemble {
-        Some(alpha) => Execution::TemporalEnsemble { alpha },
-        None => Execution::FirstAction,
+        Some(alpha) => Execution::parse("ensemble", alpha)?,
+        None => Execution::parse(&a.execution, a.ensemble_decay)?,
     };
-    let spec = PolicySpec::parse(a.policy.as_deref().expect("required by clap"), execution);
+    let spec = PolicySpec::parse(a.policy.as_deref().expect("required by clap"), a.weights, execution);
     let TaskArgs { task, tissue, dynamic } = &a.scene;
     let job = spec.job((task, tissue, *dynamic), a.image_size, a.episodes, a.seed)?;
     let shard = Shard::resolve(a.shard.as_deref())?;

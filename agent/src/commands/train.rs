@@ -1,8 +1,10 @@
 //! `mact train`.
 
 use burn::prelude::Device;
+use mact::eval::validation::ValidationRollouts;
+use mact::learn::data::windows::AugmentScope;
 use mact::learn::model::resnet::NormKind;
-use mact::learn::training::{TrainOptions, train};
+use mact::learn::training::{RolloutJudge, TrainOptions, prepare, train_judged};
 use mact::run::config::{Preset, TrainConfig};
 use std::path::PathBuf;
 
@@ -60,6 +62,9 @@ pub struct Args {
     /// Augmentation strength 0-1.
     #[arg(long, default_value_t = 0.5)]
     augment: f32,
+    /// One augmentation per window (the same transform on its T frames) or per frame.
+    #[arg(long, value_enum, default_value = "window")]
+    augment_scope: AugmentScope,
     /// Consecutive windows per batch group (1: independent random windows).
     #[arg(long, default_value_t = 1)]
     window_group: usize,
@@ -75,6 +80,23 @@ pub struct Args {
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Roll the network out on validation seeds every this many steps and at the end, logging
+    /// the score and keeping the best weights in OUT/best (0: never). Starts local servers.
+    #[arg(long, default_value_t = 500)]
+    rollout_every: u64,
+    /// Validation episodes per rollout check.
+    #[arg(long, default_value_t = 10)]
+    rollout_episodes: usize,
+    /// Seed of the first validation episode (disjoint from the demonstrations' and from
+    /// evaluation's, 1000 on).
+    #[arg(long, default_value_t = 700)]
+    rollout_seed: u64,
+    /// How validation rollouts execute chunks: first, chunk or ensemble.
+    #[arg(long, default_value = "ensemble")]
+    rollout_execution: String,
+    /// The temporal ensemble's decay alpha in validation rollouts (ACT's default).
+    #[arg(long, default_value_t = 0.01)]
+    ensemble_decay: f64,
     /// Continue the run in --out from its newest checkpoint.
     #[arg(long)]
     resume: bool,
@@ -105,12 +127,23 @@ pub fn run(a: Args) -> super::Result {
         .with_lr(a.lr)
         .with_kl_weight(a.kl_weight)
         .with_augment(a.augment)
+        .with_augment_scope(a.augment_scope)
         .with_window_group(a.window_group)
         .with_share_frames(!a.no_shared_frames)
         .with_workers(a.workers)
-        .with_seed(a.seed);
+        .with_seed(a.seed)
+        .with_rollout_every(a.rollout_every)
+        .with_rollout_episodes(a.rollout_episodes)
+        .with_rollout_seed(a.rollout_seed)
+        .with_rollout_execution(a.rollout_execution)
+        .with_ensemble_decay(a.ensemble_decay);
     let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
-    let summary = train(&a.out, config, &options)?;
+    let prepared = prepare(&a.out, config, &options)?;
+    let mut judge = match prepared.config.rollout_every {
+        0 => None,
+        _ => Some(ValidationRollouts::new(&prepared.config, &[], &options.device)?),
+    };
+    let summary = train_judged(prepared, &options, judge.as_mut().map(|j| j as &mut dyn RolloutJudge))?;
     if a.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -124,6 +157,9 @@ pub fn run(a: Args) -> super::Result {
             summary.val_l1.map_or("-".into(), |v| format!("{v:.4}")),
             summary.samples_per_s
         );
+        if let Some(best) = summary.best_rollout_score {
+            println!("best validation rollout score {best:.1}: weights in {}", a.out.join("best").display());
+        }
     }
     Ok(())
 }

@@ -9,7 +9,7 @@ use super::part::{EpisodeRecord, FailedTry, Job, Part, ServerFailure, Shard};
 use super::pictures;
 use super::policy::{Execution, Policy, PolicyError};
 use super::rollout::{Agent, RolloutError, rollout};
-use crate::run::RunDir;
+use crate::run::{RunDir, Weights, fingerprint_of};
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::{Condvar, Mutex};
@@ -23,6 +23,8 @@ pub enum PolicySpec {
     Run {
         /// The folder.
         dir: PathBuf,
+        /// Which of its weights.
+        weights: Weights,
         /// How its chunks are executed.
         execution: Execution,
     },
@@ -34,11 +36,11 @@ pub enum PolicySpec {
 
 impl PolicySpec {
     /// `expert`, `still`, or a run folder.
-    pub fn parse(name: &str, execution: Execution) -> PolicySpec {
+    pub fn parse(name: &str, weights: Weights, execution: Execution) -> PolicySpec {
         match name {
             "expert" => PolicySpec::Expert,
             "still" => PolicySpec::StayStill,
-            dir => PolicySpec::Run { dir: PathBuf::from(dir), execution },
+            dir => PolicySpec::Run { dir: PathBuf::from(dir), weights, execution },
         }
     }
 
@@ -55,6 +57,7 @@ impl PolicySpec {
         let mut job = Job {
             policy: String::new(),
             checkpoint: None,
+            weights: None,
             execution: None,
             task: task.to_string(),
             tissue: tissue.to_string(),
@@ -67,7 +70,7 @@ impl PolicySpec {
         match self {
             PolicySpec::Expert => job.policy = "expert".into(),
             PolicySpec::StayStill => job.policy = "still".into(),
-            PolicySpec::Run { dir, execution } => {
+            PolicySpec::Run { dir, weights, execution } => {
                 let run = RunDir(dir.clone());
                 let trained = run.load_config()?.source_image_size as u32;
                 if let Some(asked) = image_size.filter(|s| *s != trained) {
@@ -76,7 +79,9 @@ impl PolicySpec {
                     )));
                 }
                 job.policy = dir.display().to_string();
-                job.checkpoint = Some(run.fingerprint()?);
+                let (file, about) = run.weights_file(*weights)?;
+                job.checkpoint = Some(fingerprint_of(&file)?);
+                job.weights = Some(about);
                 job.execution = Some(*execution);
                 job.image_size = trained;
             }
@@ -90,7 +95,9 @@ impl PolicySpec {
         Ok(match self {
             PolicySpec::Expert => Agent::Expert,
             PolicySpec::StayStill => Agent::StayStill,
-            PolicySpec::Run { dir, execution } => Agent::Policy(Box::new(Policy::load(dir, *execution, device)?)),
+            PolicySpec::Run { dir, weights, execution } => {
+                Agent::Policy(Box::new(Policy::load(dir, *weights, *execution, device)?))
+            }
         })
     }
 }

@@ -10,3 +10,4 @@ pub mod policy;
 pub mod report;
 pub mod rollout;
 pub mod servers;
+pub mod validation;

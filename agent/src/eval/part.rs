@@ -12,6 +12,9 @@ pub struct Job {
     pub policy: String,
     /// Fingerprint of the checkpoint (its model file), for a trained policy.
     pub checkpoint: Option<String>,
+    /// Which weights of a trained run ("best (step S, score X ...)" or "last (step S)").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<String>,
     /// How a trained policy executes its chunks.
     pub execution: Option<Execution>,
     /// contour or raster.

@@ -1,13 +1,14 @@
 //! The trained policy as a controller: keeps the image history (the backbone features of the
-//! last T frames, so each step encodes only the newest frame), predicts a K-step chunk every
-//! step and executes either the newest chunk's first action or the temporal ensemble of every
-//! chunk that covers this step. Actions are absolute tip positions (metres).
+//! last T frames, so each step encodes only the newest frame) and executes its K-step chunks in
+//! one of three ways ([`Execution`]): the newest chunk's first action (a chunk every step), ACT's
+//! open-loop chunk (a chunk every K steps, executed whole), or the temporal ensemble of every
+//! chunk that covers this step (a chunk every step). Actions are absolute tip positions (metres).
 
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::pixels::{push_depth, push_rgb, resize_depth_mm, resize_rgb};
 use crate::learn::model::{FrameFeatures, Mact};
 use crate::run::config::TrainConfig;
-use crate::run::{RunDir, RunError};
+use crate::run::{RunDir, RunError, Weights};
 use burn::prelude::*;
 use std::collections::VecDeque;
 use std::path::Path;
@@ -15,8 +16,11 @@ use std::path::Path;
 /// How the executed action is chosen from the predicted chunks.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Execution {
-    /// The first action of the newest chunk.
+    /// The first action of the newest chunk (a chunk predicted every step).
     FirstAction,
+    /// ACT without temporal aggregation: a chunk predicted every K steps and executed open loop,
+    /// the image history still updated every step.
+    Chunk,
     /// ACT's temporal ensemble: weights `exp(-alpha * i)` with `i = 0` the oldest chunk that
     /// still covers this step.
     TemporalEnsemble {
@@ -70,11 +74,12 @@ pub struct Policy {
 }
 
 impl Policy {
-    /// Loads the newest checkpoint of the run in `dir`.
-    pub fn load(dir: &Path, execution: Execution, device: &Device) -> Result<Self, PolicyError> {
+    /// Loads `weights` (best or last) of the run in `dir`.
+    pub fn load(dir: &Path, weights: Weights, execution: Execution, device: &Device) -> Result<Self, PolicyError> {
         let run = RunDir(dir.to_path_buf());
         let config = run.load_config()?;
-        let model = run.load_model(&config.model, device)?;
+        let (file, _) = run.weights_file(weights)?;
+        let model = run.load_model_file(&config.model, &file, device)?;
         let norm = config
             .normalisation
             .clone()
@@ -99,6 +104,11 @@ impl Policy {
     /// The run's config.
     pub fn config(&self) -> &TrainConfig {
         &self.config
+    }
+
+    /// The newest predicted chunk (K absolute tip targets), once a step was taken.
+    pub fn last_chunk(&self) -> Option<&[[f32; 3]]> {
+        self.chunks.back().map(|(_, c)| c.as_slice())
     }
 
     /// Forgets the episode (call at every reset).
@@ -148,6 +158,14 @@ impl Policy {
         while self.history.len() > m.history {
             self.history.pop_front();
         }
+        let k = m.chunk;
+        if self.execution == Execution::Chunk && !self.step.is_multiple_of(k) {
+            // Open loop: the rest of the chunk predicted at the last multiple of K.
+            let (t, chunk) = self.chunks.back().expect("a chunk at step 0");
+            let action = chunk[self.step - t];
+            self.step += 1;
+            return Ok(action);
+        }
         // Pad missing history with the earliest frame of the episode.
         let missing = m.history - self.history.len();
         let frames: Vec<&FrameFeatures> =
@@ -166,12 +184,11 @@ impl Policy {
         let chunk: Vec<[f32; 3]> =
             pred.chunks_exact(3).map(|o| self.norm.target([o[0], o[1], o[2]], input.position)).collect();
         self.chunks.push_back((self.step, chunk));
-        let k = m.chunk;
         while self.chunks.front().is_some_and(|(t, _)| t + k <= self.step) {
             self.chunks.pop_front();
         }
         let action = match self.execution {
-            Execution::FirstAction => self.chunks.back().expect("just pushed").1[0],
+            Execution::FirstAction | Execution::Chunk => self.chunks.back().expect("just pushed").1[0],
             Execution::TemporalEnsemble { alpha } => {
                 let weights = ensemble_weights(self.chunks.len(), alpha);
                 let mut a = [0.0f64; 3];
@@ -187,6 +204,19 @@ impl Policy {
     }
 }
 
+impl Execution {
+    /// `first`, `chunk` or `ensemble` (with `decay` as its alpha).
+    pub fn parse(name: &str, decay: f64) -> Result<Execution, String> {
+        match name {
+            "first" => Ok(Execution::FirstAction),
+            "chunk" => Ok(Execution::Chunk),
+            "ensemble" if decay >= 0.0 && decay.is_finite() => Ok(Execution::TemporalEnsemble { alpha: decay }),
+            "ensemble" => Err(format!("invalid `--ensemble-decay` {decay}: a number >= 0")),
+            other => Err(format!("invalid `--execution` {other:?}: first, chunk or ensemble")),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -199,5 +229,54 @@ mod tests {
         assert!((w[1] / w[0] - (-0.1f64).exp()).abs() < 1e-12);
         assert_eq!(ensemble_weights(1, 0.3), vec![1.0]);
         assert!(ensemble_weights(4, 0.0).iter().all(|&x| (x - 0.25).abs() < 1e-12));
+    }
+}
+
+#[cfg(test)]
+mod execution_tests {
+    use super::*;
+    use crate::learn::model::MactConfig;
+    use crate::learn::model::resnet::{NormKind, ResNetConfig};
+
+    /// Policies over one model (cloned: the backend's generator is shared by parallel tests).
+    fn policies(executions: [Execution; 2]) -> [Policy; 2] {
+        let device = Device::flex();
+        let model_config =
+            MactConfig::new(32, 2, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
+                .with_n_heads(4)
+                .with_encoder_layers(1)
+                .with_cvae_layers(1);
+        let model = model_config.init(&device);
+        let config = TrainConfig::new(model_config, 4, vec![], 32);
+        let norm =
+            Normalisation { state_mean: [0.0; 3], state_std: [0.05; 3], offset_mean: [0.0; 3], offset_std: [0.01; 3] };
+        executions.map(|e| Policy::new(model.clone(), config.clone(), norm.clone(), e, &device))
+    }
+
+    /// Actions of `steps` steps along a fixed path, the wrist image of step t all `grey(t)`.
+    fn actions(policy: &mut Policy, steps: usize, grey: impl Fn(usize) -> u8) -> Vec<[f32; 3]> {
+        (0..steps)
+            .map(|t| {
+                let rgb = vec![grey(t); 32 * 32 * 3];
+                let input = PolicyInput { position: [t as f32 * 0.005, 0.0, 0.05], rgb: &rgb, depth: None, side: 32 };
+                policy.act(&input).unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn chunk_execution_replans_every_k_steps_and_first_action_every_step() {
+        assert_eq!(Execution::parse("chunk", 0.01), Ok(Execution::Chunk));
+        assert_eq!(Execution::parse("ensemble", 0.01), Ok(Execution::TemporalEnsemble { alpha: 0.01 }));
+        assert!(Execution::parse("greedy", 0.01).unwrap_err().contains("--execution"));
+        // Two episodes whose images agree at steps 0 and 3 but not in between (K = 3, T = 2).
+        let same = |_| 128;
+        let other = |t: usize| if t.is_multiple_of(3) { 128 } else { 20 };
+        let [mut a, mut b] = policies([Execution::Chunk; 2]);
+        let (run_a, run_b) = (actions(&mut a, 5, same), actions(&mut b, 5, other));
+        assert_eq!(run_a[..3], run_b[..3], "steps 1 and 2 execute the chunk of step 0 whatever they see");
+        assert_ne!(run_a[3], run_b[3], "step 3 plans anew, from a history (step 2's frame) that differs");
+        let [mut c, mut d] = policies([Execution::FirstAction; 2]);
+        assert_ne!(actions(&mut c, 3, same)[1], actions(&mut d, 3, other)[1], "first action re-plans every step");
     }
 }

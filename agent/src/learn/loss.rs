@@ -69,13 +69,18 @@ pub fn masked_l1(pred: Tensor<3>, target: Tensor<3>, mask: Tensor<3>) -> Tensor<
     err.sum() / (mask.sum() * 3.0)
 }
 
-/// The L1 with z = 0 (what the policy sees), no gradients: validation.
-pub fn inference_l1(model: &Mact, batch: &Batch) -> f64 {
+/// The chunks the policy would predict for the batch's windows (z = 0), as normalised offsets
+/// `[B, K, 3]`: the training path's inference, which `Policy::act` must agree with.
+pub fn inference_chunks(model: &Mact, batch: &Batch) -> Tensor<3> {
     let features = model.encode_frames(batch.rgb.clone(), batch.depth.clone());
     let windows = features.windows(batch.index.clone(), batch.windows);
     let z = Tensor::zeros([batch.windows, model.latent_dim()], &batch.state.device());
-    let pred = model.decode(windows, batch.state.clone(), z);
-    scalar(masked_l1(pred, batch.actions.clone(), batch.mask.clone()))
+    model.decode(windows, batch.state.clone(), z)
+}
+
+/// The L1 with z = 0 (what the policy sees), no gradients: validation.
+pub fn inference_l1(model: &Mact, batch: &Batch) -> f64 {
+    scalar(masked_l1(inference_chunks(model, batch), batch.actions.clone(), batch.mask.clone()))
 }
 
 /// A one-element tensor's value.

@@ -1,4 +1,5 @@
-//! The loss curve of a run (`loss.png`): training L1 and KL, validation L1, over optimizer steps.
+//! The loss curve of a run (`loss.png`): training L1 and KL, validation L1, and (right axis)
+//! the validation rollout score, over optimizer steps.
 
 use crate::run::metrics::MetricsRow;
 use plotters::prelude::*;
@@ -46,7 +47,18 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
         if labels {
             builder.caption("MACT training loss", ("sans-serif", 20));
         }
-        let mut chart = builder.build_cartesian_2d(0f64..x_max, (lo..hi).log_scale()).map_err(|e| e.to_string())?;
+        let scores: Vec<(f64, f64)> =
+            rows.iter().filter_map(|r| Some((r.step as f64, r.rollout_score.filter(|v| v.is_finite())?))).collect();
+        // Scores are -100..100 at most; the axis spans what was seen, and at least 0..100.
+        let s_lo = scores.iter().map(|p| p.1).fold(0.0f64, f64::min).floor();
+        let s_hi = scores.iter().map(|p| p.1).fold(100.0f64, f64::max).ceil();
+        if labels && !scores.is_empty() {
+            builder.right_y_label_area_size(50);
+        }
+        let mut chart = builder
+            .build_cartesian_2d(0f64..x_max, (lo..hi).log_scale())
+            .map_err(|e| e.to_string())?
+            .set_secondary_coord(0f64..x_max, s_lo..s_hi);
         if labels {
             chart
                 .configure_mesh()
@@ -55,6 +67,25 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
                 .y_label_formatter(&|v| format!("{v:.3}"))
                 .draw()
                 .map_err(|e| e.to_string())?;
+        }
+        if !scores.is_empty() {
+            if labels {
+                chart
+                    .configure_secondary_axes()
+                    .y_desc("validation rollout score")
+                    .draw()
+                    .map_err(|e| e.to_string())?;
+            }
+            let color = RGBColor(160, 80, 0);
+            let line = LineSeries::new(scores.clone(), color.stroke_width(2));
+            let drawn = chart.draw_secondary_series(line).map_err(|e| e.to_string())?;
+            if labels {
+                drawn
+                    .label("validation rollout score (right)")
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
+            }
+            let dots = scores.iter().map(|&p| Circle::new(p, 3, color.filled()));
+            chart.draw_secondary_series(dots).map_err(|e| e.to_string())?;
         }
         for (value, name, color) in series {
             let points: Vec<(f64, f64)> =

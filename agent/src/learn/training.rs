@@ -64,6 +64,29 @@ pub struct TrainSummary {
     pub val_l1: Option<f64>,
     /// Windows per second in this session.
     pub samples_per_s: f64,
+    /// Best validation rollout score so far (the weights in `best/`).
+    pub best_rollout_score: Option<f64>,
+}
+
+/// The mean outcome of one round of validation rollouts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RolloutScore {
+    /// Mean score.
+    pub score: f64,
+    /// Share of episodes that succeeded.
+    pub success: f64,
+    /// Episodes that finished.
+    pub episodes: usize,
+}
+
+/// Scores the network being trained by rolling it out (in inference mode): given by the caller,
+/// since the rollouts (servers, the policy) live above training. `Err` is reported and the
+/// training goes on.
+pub trait RolloutJudge {
+    /// Rolls `model` out and scores it.
+    fn judge(&mut self, model: &Mact) -> Result<RolloutScore, String>;
+    /// The validation seeds and execution, for `best/best.json`: `(first seed, execution)`.
+    fn describe(&self) -> (u64, String);
 }
 
 /// Options of one `train` call that are not part of the run's config.
@@ -157,7 +180,7 @@ pub fn resume(
 }
 
 /// The loop's working state over one session.
-pub struct Trainer<'a> {
+pub struct Trainer<'a, 'j> {
     config: &'a TrainConfig,
     run: &'a RunDir,
     sampler: WindowSampler<'a>,
@@ -172,6 +195,8 @@ pub struct Trainer<'a> {
     last_checkpoint: Instant,
     samples: usize,
     workers: Workers,
+    judge: Option<&'j mut dyn RolloutJudge>,
+    last_row_step: u64,
     bar: indicatif::ProgressBar,
     /// The model being trained (taken and put back by each step).
     pub model: Option<Mact>,
@@ -187,7 +212,7 @@ pub struct Trainer<'a> {
     pub val_l1: Option<f64>,
 }
 
-impl Trainer<'_> {
+impl Trainer<'_, '_> {
     fn out_of_time(&self) -> bool {
         (self.config.max_minutes > 0.0 && self.state.seconds >= self.config.max_minutes * 60.0)
             || (self.config.max_steps > 0 && self.state.step >= self.config.max_steps)
@@ -234,25 +259,30 @@ impl Trainer<'_> {
             // validation L1)
             let closing = (self.state.step as usize + 1).is_multiple_of(steps_per_epoch)
                 || (config.max_steps > 0 && self.state.step + 1 >= config.max_steps);
-            if n == LOG_EVERY && !closing {
+            // A row also where validation rollouts are due, so they run at their step.
+            let rollouts_due = config.rollout_every > 0 && (self.state.step + 1).is_multiple_of(config.rollout_every);
+            if (n == LOG_EVERY || rollouts_due) && !closing {
                 let epoch = self.state.epoch as f64
                     + (self.state.step as usize % steps_per_epoch + 1) as f64 / steps_per_epoch as f64;
                 let (train_l1, train_kl) = (sum_l1 / n as f64, sum_kl / n as f64);
                 self.first_l1.get_or_insert(train_l1);
+                let step = self.state.step + 1;
+                let rollout_score = self.judge_if_due(step, false)?;
                 let row = MetricsRow {
                     epoch,
-                    step: self.state.step + 1,
-                    seconds: self.state.seconds,
+                    step,
+                    seconds: self.seconds_now(),
                     train_l1,
                     train_kl,
                     val_l1: None,
+                    rollout_score,
                 };
                 self.metrics.write(&row)?;
                 (sum_l1, sum_kl, n) = (0.0, 0.0, 0);
             }
             self.samples += windows.len();
             self.state.step += 1;
-            self.state.seconds = self.seconds_before + self.session.elapsed().as_secs_f64();
+            self.state.seconds = self.seconds_now();
             self.bar.inc(1);
             self.bar.set_message(format!(
                 "epoch {} l1 {l1:.4} kl {kl:.3} {:.1} samples/s",
@@ -279,19 +309,69 @@ impl Trainer<'_> {
             if let Some(v) = v {
                 self.state.best_val_l1 = Some(self.state.best_val_l1.map_or(v, |b: f64| b.min(v)));
             }
+            // The run's last row always has rollouts (when they are on), so `best/` has seen
+            // the final weights.
+            let rollout_score = self.judge_if_due(self.state.step, !self.more())?;
             // A run stopped mid-epoch (minutes or steps) logs the fraction it reached.
             let into_epoch = (self.state.step as usize % steps_per_epoch) as f64 / steps_per_epoch as f64;
             let row = MetricsRow {
                 epoch: self.state.epoch as f64 + into_epoch,
                 step: self.state.step,
-                seconds: self.state.seconds,
+                seconds: self.seconds_now(),
                 train_l1,
                 train_kl: sum_kl / n as f64,
                 val_l1: v,
+                rollout_score,
             };
             self.metrics.write(&row)?;
         }
         self.checkpoint()
+    }
+
+    /// Training seconds of the run so far (rollout validation included: it is part of the cost).
+    fn seconds_now(&self) -> f64 {
+        self.seconds_before + self.session.elapsed().as_secs_f64()
+    }
+
+    /// Rolls the network out when a multiple of `rollout_every` was passed since the last row
+    /// (or `last`), keeps it in `best/` when it beats the best so far; its score.
+    fn judge_if_due(&mut self, step: u64, last: bool) -> Result<Option<f64>, TrainError> {
+        let every = self.config.rollout_every;
+        let previous = std::mem::replace(&mut self.last_row_step, step);
+        let due = every > 0 && (last || step / every > previous / every);
+        let Some(judge) = self.judge.as_deref_mut().filter(|_| due) else {
+            return Ok(None);
+        };
+        let model = self.model.as_ref().expect("a model between steps").valid();
+        self.bar.set_message(format!("step {step}: validation rollouts"));
+        let result = match judge.judge(&model) {
+            Ok(r) => r,
+            Err(e) => {
+                self.bar.println(format!("mact: validation rollouts at step {step} failed: {e}"));
+                return Ok(None);
+            }
+        };
+        if self.state.best_rollout_score.is_none_or(|b| result.score > b) {
+            let (seed, execution) = judge.describe();
+            let record = crate::run::BestRecord {
+                step,
+                score: result.score,
+                success: result.success,
+                episodes: result.episodes,
+                seed,
+                execution,
+            };
+            self.run.save_best(&model, &record)?;
+            self.state.best_rollout_score = Some(result.score);
+        }
+        self.bar.println(format!(
+            "step {step}: validation rollouts score {:.1} (success {:.0}%, {} episodes; best {:.1})",
+            result.score,
+            result.success * 100.0,
+            result.episodes,
+            self.state.best_rollout_score.unwrap_or(f64::NAN)
+        ));
+        Ok(Some(result.score))
     }
 
     fn checkpoint(&mut self) -> Result<(), TrainError> {
@@ -301,9 +381,18 @@ impl Trainer<'_> {
     }
 }
 
-/// Trains (or resumes) the run in `out`.
+/// Trains (or resumes) the run in `out`, without rollout validation.
 pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<TrainSummary, TrainError> {
-    let prepared = prepare(out, config, options)?;
+    train_judged(prepare(out, config, options)?, options, None)
+}
+
+/// Trains a prepared run; with a judge (and `rollout_every > 0`), rolls the network out every
+/// `rollout_every` steps and at the end, and keeps the best weights in `best/`.
+pub fn train_judged(
+    prepared: Prepared,
+    options: &TrainOptions,
+    judge: Option<&mut dyn RolloutJudge>,
+) -> Result<TrainSummary, TrainError> {
     let device = options.device.clone().autodiff();
     let (model, optim, state) = resume(&prepared, &device)?;
     let config = &prepared.config;
@@ -316,6 +405,7 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         depth: config.model.depth,
         share_frames: config.share_frames,
         augment: config.augment,
+        augment_scope: config.augment_scope,
     };
     let train_frames: usize = prepared.train_episodes.iter().map(|&e| prepared.store.episodes[e].len()).sum();
     let steps_per_epoch = train_frames.div_ceil(config.batch_size).max(1);
@@ -340,6 +430,8 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         last_checkpoint: Instant::now(),
         samples: 0,
         workers: Workers::new(config.workers),
+        judge,
+        last_row_step: state.step,
         bar,
         model: Some(model),
         optim,
@@ -361,6 +453,7 @@ pub fn train(out: &Path, config: TrainConfig, options: &TrainOptions) -> Result<
         last_l1: trainer.last_l1,
         val_l1: trainer.val_l1,
         samples_per_s: trainer.samples as f64 / trainer.session.elapsed().as_secs_f64().max(1e-9),
+        best_rollout_score: trainer.state.best_rollout_score,
     })
 }
 

@@ -1,11 +1,12 @@
 //! Where a reproduction keeps its parts (datasets, runs, evaluations, wall times) and what
 //! each cell is: its evaluation job and its network's training config.
 
-use super::plan::{MEMORY_WINDOW_GROUP, Plan};
+use super::plan::Plan;
 use super::table::{Actor, Column, Row};
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::Job;
 use crate::eval::policy::Execution;
+use crate::run::Weights;
 use crate::run::config::TrainConfig;
 use std::path::{Path, PathBuf};
 
@@ -86,7 +87,9 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
         Actor::Still => PolicySpec::StayStill,
         Actor::Net { te, .. } => PolicySpec::Run {
             dir: layout.run(&r.run_key().expect("network row"), c),
-            execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::FirstAction },
+            weights: Weights::Best,
+            // ACT's two settings: the temporal ensemble, or (no TE) each chunk executed whole.
+            execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
     }
 }
@@ -97,11 +100,21 @@ pub fn row_job(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Result<Job,
     Ok(row_spec(plan, layout, r, c).job((c.task, c.tissue, false), image_size, plan.eval_episodes, plan.eval_seed)?)
 }
 
-/// The training config of a network row (what `mact train` with the row's flags builds).
+/// The training config of a network row (what `mact train` with the row's flags builds):
+/// independent windows, validation rollouts (with the temporal ensemble) `rollout_checks` times
+/// over the budget.
 pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
     let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
     let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
     TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
         .with_max_steps(steps)
-        .with_window_group(if t > 1 { MEMORY_WINDOW_GROUP } else { 1 })
+        .with_rollout_every(rollout_every(steps, plan.rollout_checks))
+        .with_rollout_episodes(plan.rollout_episodes)
+        .with_rollout_execution("ensemble".into())
+        .with_ensemble_decay(plan.te_alpha)
+}
+
+/// Steps between validation rollouts for `checks` of them over `steps` (0: none).
+pub fn rollout_every(steps: u64, checks: u64) -> u64 {
+    if checks == 0 { 0 } else { steps.div_ceil(checks).max(1) }
 }

@@ -1,8 +1,9 @@
 //! `docs/RESULTS.md`: Table I as the reports on disk make it, with the paper's findings checked,
 //! the training budgets, the commands and the machine.
 
+use super::layout::rollout_every;
 use super::layout::{Layout, Times, row_job};
-use super::plan::{MEMORY_WINDOW_GROUP, Plan, budget_steps};
+use super::plan::{Plan, budget_steps};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
 use crate::run::{RunDir, metrics};
@@ -22,9 +23,10 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
          confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
          episodes per setting (seeds 0..{}), {} px wrist images. Every network trained for the same \
          compute, {} minutes of 2 CPU cores, fixed as a step count from measured rates (below); \
-         networks with memory train on groups of {MEMORY_WINDOW_GROUP} consecutive windows that share their frames, \
-         ACT on independent windows. FA: first action of the newest chunk; TE: temporal ensemble, \
-         alpha {}.\n\n",
+         every network trains on independent random windows, one augmentation per window, and is \
+         rolled out on {} validation seeds (700 on) {} times over its training, the best-scoring weights \
+         evaluated. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
+         temporal ensemble, alpha {}.\n\n",
         plan.preset.name(),
         if plan.quick { ", quick subset" } else { "" },
         plan.eval_episodes,
@@ -34,6 +36,8 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         plan.demonstrations - 1,
         plan.image_size,
         plan.budget_minutes,
+        plan.rollout_episodes,
+        plan.rollout_checks,
         plan.te_alpha,
     );
     out += "| Methods | T | K | Depth | TE |";
@@ -78,7 +82,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         );
     }
     out += &aims(&columns, &scores);
-    out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | training wall time |\n|---|---|---:|---:|---:|---:|---:|\n";
+    out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | weights evaluated (validation rollouts) | training wall time |\n|---|---|---:|---:|---:|---:|---|---:|\n";
     for c in &columns {
         for r in plan.training_rows() {
             let key = r.run_key().expect("network row");
@@ -89,8 +93,11 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
             let (l1, val) = last_losses(&run);
             // The run's own clock: it counts every resumed session, also interrupted ones.
             let wall = run.state().map_or(0.0, |s| s.seconds);
+            let weights = run.best_record().map_or("last".into(), |b| {
+                format!("best: step {}, score {:.1} on {} seeds", b.step, b.score, b.episodes)
+            });
             out += &format!(
-                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {:.1} min |\n",
+                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",
                 c.key,
                 done * plan.preset.batch_size() as u64,
                 wall / 60.0
@@ -111,16 +118,19 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         );
         if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
             let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
+            let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
             out += &format!(
-                "mact train --preset {} --T {t} --K {k}{} --window-group {MEMORY_WINDOW_GROUP} --max-steps {} --data {} --out {}\n",
+                "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --rollout-every {} --rollout-episodes {} --ensemble-decay {} --data {} --out {}\n",
                 plan.preset.name(),
                 if depth { " --depth" } else { "" },
-                budget_steps(plan.preset, plan.budget_minutes, t, k, depth),
+                rollout_every(steps, plan.rollout_checks),
+                plan.rollout_episodes,
+                plan.te_alpha,
                 layout.data(c).display(),
                 layout.run(&r.run_key().expect("network row"), c).display()
             );
             out += &format!(
-                "mact eval --policy {} --task {} --tissue {} --episodes {} --seed {} --out {}   # TE rows add --temporal-ensemble {}\n",
+                "mact eval --policy {} --task {} --tissue {} --episodes {} --seed {} --execution chunk --out {}   # TE rows: --execution ensemble --ensemble-decay {}\n",
                 layout.run(&r.run_key().expect("network row"), c).display(),
                 c.task,
                 c.tissue,

@@ -26,8 +26,13 @@ pub struct Plan {
     /// Training budget per network, minutes of this machine's compute (turned into steps with
     /// [`measured_rate`]).
     pub budget_minutes: f64,
-    /// Temporal-ensemble alpha of the TE rows.
+    /// Temporal-ensemble alpha of the TE rows (and of the validation rollouts).
     pub te_alpha: f64,
+    /// Validation rollout checks per network over its training (the last at its end); the
+    /// best-scoring weights are the ones evaluated.
+    pub rollout_checks: u64,
+    /// Validation episodes per check.
+    pub rollout_episodes: usize,
     /// Wrist image side of the recordings.
     pub image_size: u32,
 }
@@ -48,7 +53,9 @@ impl Plan {
                 eval_episodes: 20,
                 eval_seed: 1000,
                 budget_minutes: 4.5,
-                te_alpha: 0.1,
+                te_alpha: 0.01,
+                rollout_checks: 3,
+                rollout_episodes: 10,
                 image_size: 240,
             }
         } else {
@@ -61,7 +68,9 @@ impl Plan {
                 eval_episodes: 50,
                 eval_seed: 1000,
                 budget_minutes: 10.0,
-                te_alpha: 0.1,
+                te_alpha: 0.01,
+                rollout_checks: 5,
+                rollout_episodes: 10,
                 image_size: 240,
             }
         }
@@ -172,14 +181,8 @@ impl Plan {
     }
 }
 
-/// Consecutive windows per batch group for networks with memory: overlapping windows share
-/// their frames through the backbone (2.2x the windows per second at T = 15), while 4
-/// independent places per batch of 16 keep the batches varied. ACT trains on independent
-/// windows (it has nothing to share).
-pub const MEMORY_WINDOW_GROUP: usize = 4;
-
 /// Training windows per second of the `cpu` preset on this 2-core machine (`mact train --json`,
-/// 64 px, batch 16, shared frames, groups of [`MEMORY_WINDOW_GROUP`] for T > 1), measured
+/// 64 px, batch 16, shared frames, groups of 4 windows for T > 1), measured
 /// 2026-12-15; in between and beyond the measured T, interpolated linearly in the cost per
 /// window. Fixing budgets with these (rather than minutes) makes every rerun train the same.
 pub fn measured_rate(t: usize, k: usize, depth: bool) -> f64 {

@@ -12,7 +12,8 @@ use crate::demos::dataset::{Dataset, Recording};
 use crate::eval::jobs::{JobOptions, run as run_job};
 use crate::eval::part::Shard;
 use crate::eval::report::{Report, read_part};
-use crate::learn::training::{TrainOptions, train};
+use crate::eval::validation::ValidationRollouts;
+use crate::learn::training::{TrainOptions, prepare, train_judged};
 use crate::run::RunDir;
 use std::path::Path;
 use std::time::Instant;
@@ -68,7 +69,7 @@ pub fn reproduce(
                 let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
                 let start = Instant::now();
-                train_row(plan, layout, r, c, steps, device).map_err(|e| stage_error(&name)(&e))?;
+                train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
                 add_time(layout, &name, start)?;
             }
             let name = format!("eval {}-{}", r.key, c.key);
@@ -127,6 +128,7 @@ fn train_row(
     r: &Row,
     c: &Column,
     steps: u64,
+    servers: &[String],
     device: &burn::prelude::Device,
 ) -> Result<(), Box<dyn std::error::Error>> {
     let dir = layout.run(&r.run_key().expect("network row"), c);
@@ -136,13 +138,16 @@ fn train_row(
         return Ok(());
     }
     let options = TrainOptions { resume: true, progress: true, device: device.clone() };
-    let summary = train(&dir, row_config(plan, layout, r, c, steps), &options)?;
+    let prepared = prepare(&dir, row_config(plan, layout, r, c, steps), &options)?;
+    let mut judge = ValidationRollouts::new(&prepared.config, servers, device)?;
+    let summary = train_judged(prepared, &options, Some(&mut judge))?;
     println!(
-        "  {} steps, train L1 {:.4} -> {:.4}, validation L1 {}",
+        "  {} steps, train L1 {:.4} -> {:.4}, validation L1 {}, best validation rollout score {}",
         summary.steps,
         summary.first_l1,
         summary.last_l1,
-        summary.val_l1.map_or("-".into(), |v| format!("{v:.4}"))
+        summary.val_l1.map_or("-".into(), |v| format!("{v:.4}")),
+        summary.best_rollout_score.map_or("-".into(), |v| format!("{v:.1}"))
     );
     Ok(())
 }

@@ -3,6 +3,7 @@
 //! uses the run (resuming, the policy, reproduce); and the named starting points ([`Preset`]).
 
 use crate::learn::data::normalise::Normalisation;
+use crate::learn::data::windows::AugmentScope;
 use crate::learn::model::MactConfig;
 use crate::learn::model::resnet::{NormKind, ResNetConfig};
 use burn::prelude::*;
@@ -46,6 +47,9 @@ pub struct TrainConfig {
     /// Augmentation strength, 0-1 (0: none).
     #[config(default = 0.5)]
     pub augment: f32,
+    /// One augmentation per window (all T frames alike) or one per frame.
+    #[config(default = "AugmentScope::Window")]
+    pub augment_scope: AugmentScope,
     /// Consecutive windows per group in a batch (1: independent random windows).
     #[config(default = 1)]
     pub window_group: usize,
@@ -62,6 +66,24 @@ pub struct TrainConfig {
     /// Seed of initialisation, split, sampling and augmentation.
     #[config(default = 0)]
     pub seed: u64,
+    /// Roll the network out every this many optimizer steps (and at the end) on held-out
+    /// validation seeds, keeping the best checkpoint by score (0: never; a run saved before
+    /// rollout validation reads as 0).
+    #[config(default = 0)]
+    pub rollout_every: u64,
+    /// Validation episodes per rollout check.
+    #[config(default = 10)]
+    pub rollout_episodes: usize,
+    /// Seed of the first validation episode (episode i: seed + i); disjoint from the datasets'
+    /// seeds and from evaluation's (1000 on).
+    #[config(default = 700)]
+    pub rollout_seed: u64,
+    /// How the rollouts execute chunks: first, chunk or ensemble.
+    #[config(default = "String::from(\"ensemble\")")]
+    pub rollout_execution: String,
+    /// The temporal ensemble's decay alpha (ensemble rollouts).
+    #[config(default = 0.01)]
+    pub ensemble_decay: f64,
     /// Checkpoint every this many seconds (and at every epoch end).
     #[config(default = 120.0)]
     pub checkpoint_seconds: f64,

@@ -8,7 +8,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The columns, in the order they are written.
-pub const COLUMNS: [&str; 6] = ["epoch", "step", "seconds", "train_l1", "train_kl", "val_l1"];
+pub const COLUMNS: [&str; 7] = ["epoch", "step", "seconds", "train_l1", "train_kl", "val_l1", "rollout_score"];
 
 /// One row of `metrics.csv`.
 #[derive(Clone, Debug, PartialEq)]
@@ -25,12 +25,18 @@ pub struct MetricsRow {
     pub train_kl: f64,
     /// Validation L1 (z = 0), on the rows that close an epoch or the run.
     pub val_l1: Option<f64>,
+    /// Mean score of the validation rollouts, on the rows where they ran.
+    pub rollout_score: Option<f64>,
 }
 
 impl MetricsRow {
     fn line(&self) -> String {
         let val = self.val_l1.map_or(String::new(), |v| format!("{v:.6}"));
-        format!("{:.3},{},{:.1},{:.6},{:.6},{val}", self.epoch, self.step, self.seconds, self.train_l1, self.train_kl)
+        let score = self.rollout_score.map_or(String::new(), |v| format!("{v:.3}"));
+        format!(
+            "{:.3},{},{:.1},{:.6},{:.6},{val},{score}",
+            self.epoch, self.step, self.seconds, self.train_l1, self.train_kl
+        )
     }
 }
 
@@ -81,7 +87,7 @@ fn parse(path: &Path, text: &str) -> Result<Vec<MetricsRow>, RunError> {
     };
     let (epoch, step, seconds, l1, kl) =
         (required("epoch")?, required("step")?, required("seconds")?, required("train_l1")?, required("train_kl")?);
-    let val = find("val_l1");
+    let (val, score) = (find("val_l1"), find("rollout_score"));
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate().filter(|(_, l)| !l.trim().is_empty()) {
         let cells: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -90,10 +96,11 @@ fn parse(path: &Path, text: &str) -> Result<Vec<MetricsRow>, RunError> {
             cell.parse()
                 .map_err(|_| run_error(path, format!("line {}: `{}` is {cell:?}, not a number", i + 2, header[column])))
         };
-        let val_l1 = match val.and_then(|c| cells.get(c)).filter(|c| !c.is_empty()) {
-            Some(_) => Some(number(val.expect("found"))?),
-            None => None,
+        let optional = |column: Option<usize>| match column.and_then(|c| cells.get(c)).filter(|c| !c.is_empty()) {
+            Some(_) => number(column.expect("found")).map(Some),
+            None => Ok(None),
         };
+        let (val_l1, rollout_score) = (optional(val)?, optional(score)?);
         rows.push(MetricsRow {
             epoch: number(epoch)?,
             step: number(step)? as u64,
@@ -101,6 +108,7 @@ fn parse(path: &Path, text: &str) -> Result<Vec<MetricsRow>, RunError> {
             train_l1: number(l1)?,
             train_kl: number(kl)?,
             val_l1,
+            rollout_score,
         });
     }
     Ok(rows)
@@ -118,7 +126,16 @@ mod tests {
     }
 
     fn row(step: u64, val_l1: Option<f64>) -> MetricsRow {
-        MetricsRow { epoch: step as f64 / 10.0, step, seconds: step as f64, train_l1: 0.5, train_kl: 0.25, val_l1 }
+        let rollout_score = val_l1.map(|v| 100.0 * v - 20.0);
+        MetricsRow {
+            epoch: step as f64 / 10.0,
+            step,
+            seconds: step as f64,
+            train_l1: 0.5,
+            train_kl: 0.25,
+            val_l1,
+            rollout_score,
+        }
     }
 
     #[test]
@@ -136,8 +153,15 @@ mod tests {
     fn columns_are_found_by_name_and_a_renamed_one_is_named_in_the_error() {
         let path = temp("renamed");
         // Reordered columns: the reader follows the header.
-        std::fs::write(&path, "step,train_kl,train_l1,val_l1,seconds,epoch\n100,0.25,0.5,0.125,100.0,10.0\n").unwrap();
+        std::fs::write(
+            &path,
+            "step,rollout_score,train_kl,train_l1,val_l1,seconds,epoch\n100,-7.5,0.25,0.5,0.125,100.0,10.0\n",
+        )
+        .unwrap();
         assert_eq!(read(&path).unwrap(), vec![row(100, Some(0.125))]);
+        // A file from before rollout validation reads with no scores.
+        std::fs::write(&path, "epoch,step,seconds,train_l1,train_kl,val_l1\n10.0,100,100.0,0.5,0.25,0.125\n").unwrap();
+        assert_eq!(read(&path).unwrap(), vec![MetricsRow { rollout_score: None, ..row(100, Some(0.125)) }]);
         // A renamed column: an error naming the column it looked for, not a wrong number.
         std::fs::write(&path, "epoch,step,seconds,l1,train_kl,val_l1\n10.0,100,100.0,0.5,0.25,\n").unwrap();
         let error = read(&path).unwrap_err().to_string();

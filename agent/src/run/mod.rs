@@ -3,6 +3,7 @@
 //! ```text
 //! config.json     every hyperparameter, the data, the normalisation (config::TrainConfig)
 //! checkpoint/     model.bpk, optimizer.bpk, state.json of the newest checkpoint
+//! best/           model.bpk, best.json: the best weights by validation rollout score
 //! metrics.csv     the training log (metrics)
 //! loss.png        its curves (learn::plot)
 //! ```
@@ -33,6 +34,12 @@ pub fn run_error(path: &Path, reason: impl std::fmt::Display) -> RunError {
     RunError { path: path.to_path_buf(), reason: reason.to_string() }
 }
 
+/// A fingerprint of the model file at `path` (`fnv1a:` and 16 hex digits).
+pub fn fingerprint_of(path: &Path) -> Result<String, RunError> {
+    let bytes = std::fs::read(path).map_err(|e| run_error(path, e))?;
+    Ok(format!("fnv1a:{:016x}", crate::files::fnv1a(&bytes)))
+}
+
 /// Loop state saved with each checkpoint.
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct LoopState {
@@ -44,6 +51,36 @@ pub struct LoopState {
     pub seconds: f64,
     /// Best validation L1 so far.
     pub best_val_l1: Option<f64>,
+    /// Best validation rollout score so far (the weights in `best/`).
+    #[serde(default)]
+    pub best_rollout_score: Option<f64>,
+}
+
+/// Which weights of a run a policy uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+pub enum Weights {
+    /// The best by validation rollout score (`best/`), or the newest checkpoint's when the run
+    /// has none (trained without rollout validation).
+    Best,
+    /// The newest checkpoint's.
+    Last,
+}
+
+/// What `best/best.json` says of the weights beside it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BestRecord {
+    /// Optimizer step the weights are from.
+    pub step: u64,
+    /// Their mean validation rollout score.
+    pub score: f64,
+    /// Share of validation episodes that succeeded.
+    pub success: f64,
+    /// Validation episodes (seeds `seed ..`).
+    pub episodes: usize,
+    /// Seed of the first validation episode.
+    pub seed: u64,
+    /// How the rollouts executed chunks.
+    pub execution: String,
 }
 
 /// Files of a run folder.
@@ -67,11 +104,51 @@ impl RunDir {
         let text = std::fs::read_to_string(self.checkpoint().join("state.json")).ok()?;
         serde_json::from_str(&text).ok()
     }
-    /// A fingerprint of the newest checkpoint's weights (`fnv1a:` and 16 hex digits).
+    /// The folder of the best weights by validation rollout score.
+    pub fn best(&self) -> PathBuf {
+        self.0.join("best")
+    }
+    /// What `best/best.json` says, if the run has best weights.
+    pub fn best_record(&self) -> Option<BestRecord> {
+        let text = std::fs::read_to_string(self.best().join("best.json")).ok()?;
+        serde_json::from_str(&text).ok().filter(|_| self.best().join("model.bpk").exists())
+    }
+    /// The model file `weights` resolves to, and its description for reports ("best (step S,
+    /// score X on N validation seeds)" or "last (step S)").
+    pub fn weights_file(&self, weights: Weights) -> Result<(PathBuf, String), RunError> {
+        if weights == Weights::Best
+            && let Some(b) = self.best_record()
+        {
+            let about = format!(
+                "best (step {}, score {:.1} on {} validation seeds from {}, {})",
+                b.step, b.score, b.episodes, b.seed, b.execution
+            );
+            return Ok((self.best().join("model.bpk"), about));
+        }
+        self.recover_interrupted_save()?;
+        let step = self.state().map_or("?".to_string(), |s| s.step.to_string());
+        let about = match weights {
+            Weights::Best => format!("last (step {step}; the run has no rollout-validated best)"),
+            Weights::Last => format!("last (step {step})"),
+        };
+        Ok((self.model(), about))
+    }
+    /// Saves `model` as the best weights (atomically: a fresh folder renamed over the old).
+    pub fn save_best(&self, model: &Mact, record: &BestRecord) -> Result<(), RunError> {
+        let (tmp, best) = (self.0.join("best.tmp"), self.best());
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| run_error(&tmp, e))?;
+        model.clone().save_file(tmp.join("model.bpk")).map_err(|e| run_error(&tmp, e))?;
+        let json = serde_json::to_string_pretty(record).expect("best record serialises");
+        std::fs::write(tmp.join("best.json"), json).map_err(|e| run_error(&tmp, e))?;
+        crate::files::sync_tree(&tmp).map_err(|e| run_error(&tmp, e))?;
+        let _ = std::fs::remove_dir_all(&best);
+        std::fs::rename(&tmp, &best).map_err(|e| run_error(&best, e))?;
+        crate::files::sync_dir(&self.0).map_err(|e| run_error(&self.0, e))
+    }
+    /// A fingerprint of the newest checkpoint's weights.
     pub fn fingerprint(&self) -> Result<String, RunError> {
-        let path = self.model();
-        let bytes = std::fs::read(&path).map_err(|e| run_error(&path, e))?;
-        Ok(format!("fnv1a:{:016x}", crate::files::fnv1a(&bytes)))
+        fingerprint_of(&self.model())
     }
     /// `metrics.csv`.
     pub fn metrics(&self) -> PathBuf {
@@ -106,7 +183,12 @@ impl RunDir {
     /// when it was made for another config.
     pub fn load_model(&self, config: &MactConfig, device: &Device) -> Result<Mact, RunError> {
         self.recover_interrupted_save()?;
-        let path = self.model();
+        self.load_model_file(config, &self.model(), device)
+    }
+
+    /// Loads the model file at `path` (a checkpoint's or the best weights).
+    pub fn load_model_file(&self, config: &MactConfig, path: &Path, device: &Device) -> Result<Mact, RunError> {
+        let path = path.to_path_buf();
         if !path.exists() {
             return Err(run_error(&path, "no checkpoint yet (train first)"));
         }

@@ -53,6 +53,19 @@ pub struct WindowSampler<'a> {
     pub share_frames: bool,
     /// Augmentation strength (0 = none).
     pub augment: f32,
+    /// One augmentation per window (the same transform on its T frames) or one per frame.
+    pub augment_scope: AugmentScope,
+}
+
+/// What one augmentation draw covers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+pub enum AugmentScope {
+    /// All T frames of a window get the same transform, so the motion between them, which the
+    /// memory reads, stays what the camera saw.
+    Window,
+    /// Each distinct frame gets its own draw (frames shared by overlapping windows are
+    /// augmented once).
+    Frame,
 }
 
 impl WindowSampler<'_> {
@@ -98,13 +111,19 @@ impl WindowSampler<'_> {
     /// The tensors of `windows`; augmentations drawn from `rng` (None: no augmentation).
     pub fn batch(&self, windows: &[Window], rng: Option<&mut Rng>, device: &Device) -> Batch {
         let s = self.store.size;
-        let mut slot: HashMap<(usize, usize), i64> = HashMap::new();
-        let mut order: Vec<(usize, usize)> = Vec::new();
+        let augmenting = rng.is_some() && self.augment > 0.0;
+        let per_window = augmenting && self.augment_scope == AugmentScope::Window;
+        // With `share_frames`, a frame's row is shared by every window that shows it with the
+        // same pixels: within a window (the padding repeats the first frame), and across windows
+        // unless each window has its own augmentation.
+        let mut slot: HashMap<(usize, usize, usize), i64> = HashMap::new();
+        let mut order: Vec<(usize, usize, usize)> = Vec::new();
         let mut index = Vec::with_capacity(windows.len() * self.history);
-        for &(e, t) in windows {
+        for (w, &(e, t)) in windows.iter().enumerate() {
+            let owner = if per_window { w } else { 0 };
             for j in 0..self.history {
                 // History oldest first; before the episode's start, its first frame.
-                let frame = (e, (t + j + 1).saturating_sub(self.history));
+                let frame = (owner, e, (t + j + 1).saturating_sub(self.history));
                 let row = if self.share_frames {
                     *slot.entry(frame).or_insert_with(|| {
                         order.push(frame);
@@ -117,13 +136,21 @@ impl WindowSampler<'_> {
                 index.push(row);
             }
         }
+        // Per window: one seed per window, replayed for each of its frames (same draws, same
+        // transform). Per frame: one stream of draws over the distinct frames.
         let mut rng = rng;
+        let window_seeds: Vec<u64> = match rng.as_deref_mut() {
+            Some(rng) if per_window => windows.iter().map(|_| rng.next_u64()).collect(),
+            _ => Vec::new(),
+        };
         let (mut rgb, mut depth) = (Vec::with_capacity(order.len() * 3 * s * s), Vec::new());
         let mut scratch = vec![0u8; s * s * 3];
-        for &(e, t) in &order {
+        for &(owner, e, t) in &order {
             let ep = &self.store.episodes[e];
             scratch.copy_from_slice(&ep.rgb[t * s * s * 3..(t + 1) * s * s * 3]);
-            if let Some(rng) = rng.as_deref_mut().filter(|_| self.augment > 0.0) {
+            if per_window {
+                augment(&mut scratch, s, self.augment, &mut Rng::new(window_seeds[owner]));
+            } else if let Some(rng) = rng.as_deref_mut().filter(|_| augmenting) {
                 augment(&mut scratch, s, self.augment, rng);
             }
             push_rgb(&mut rgb, &scratch, s);

@@ -1,0 +1,108 @@
+//! Rollout validation for training ([`RolloutJudge`]): the network being trained rolled out on
+//! held-out validation seeds through servers (given, or local ones started for it), as
+//! `mact eval` rolls out a saved run, so training can keep the weights that score best rather
+//! than the ones with the lowest loss.
+
+use super::jobs::{JobOptions, run};
+use super::part::{Job, Shard};
+use super::policy::{Execution, Policy};
+use super::rollout::Agent;
+use super::servers::{Servers, client_options};
+use crate::demos::dataset::Dataset;
+use crate::learn::model::Mact;
+use crate::learn::training::{RolloutJudge, RolloutScore};
+use crate::run::config::TrainConfig;
+use burn::prelude::*;
+
+/// Seeds from here on are evaluation's (`mact eval --seed` defaults to 1000).
+pub const EVALUATION_SEEDS: u64 = 1000;
+
+/// Validation rollouts of a run's network on servers.
+pub struct ValidationRollouts {
+    job: Job,
+    config: TrainConfig,
+    execution: Execution,
+    servers: Servers,
+    device: Device,
+}
+
+impl ValidationRollouts {
+    /// The judge of a run with `config` (its scene read from its first dataset's `info.json`), on
+    /// `servers` (none: local ones, one per core, started once). Refuses validation seeds that
+    /// overlap a dataset's seeds or evaluation's, naming the flag.
+    pub fn new(config: &TrainConfig, servers: &[String], device: &Device) -> Result<ValidationRollouts, String> {
+        let execution = Execution::parse(&config.rollout_execution, config.ensemble_decay)
+            .map_err(|e| e.replace("--execution", "--rollout-execution"))?;
+        let first = config.data.first().ok_or("no dataset given (--data DIR[,DIR])")?;
+        let recording = Dataset::open(first).map_err(|e| e.to_string())?.recording().clone();
+        let seeds = config.rollout_seed..config.rollout_seed + config.rollout_episodes as u64;
+        if seeds.end > EVALUATION_SEEDS {
+            return Err(format!(
+                "invalid `--rollout-seed` {}: validation seeds {}..{} reach evaluation's ({EVALUATION_SEEDS} on)",
+                config.rollout_seed, seeds.start, seeds.end
+            ));
+        }
+        for dir in &config.data {
+            let dataset = Dataset::open(dir).map_err(|e| e.to_string())?;
+            if let Some(e) = dataset.episodes().iter().find(|e| seeds.contains(&e.seed)) {
+                return Err(format!(
+                    "invalid `--rollout-seed` {}: validation seeds {}..{} include seed {} of {}'s episode {}",
+                    config.rollout_seed,
+                    seeds.start,
+                    seeds.end,
+                    e.seed,
+                    dir.display(),
+                    e.index
+                ));
+            }
+        }
+        let job = Job {
+            policy: "validation rollouts".into(),
+            checkpoint: None,
+            weights: None,
+            execution: Some(execution),
+            task: recording.task.clone(),
+            tissue: recording.tissue.clone(),
+            dynamic: recording.dynamic,
+            image_size: config.source_image_size as u32,
+            seed: config.rollout_seed,
+            episodes: config.rollout_episodes,
+            max_episode_steps: None,
+        };
+        job.env_config()?;
+        let servers = Servers::from_flags(servers, None)?;
+        Ok(ValidationRollouts { job, config: config.clone(), execution, servers, device: device.clone() })
+    }
+}
+
+impl RolloutJudge for ValidationRollouts {
+    fn judge(&mut self, model: &Mact) -> Result<RolloutScore, String> {
+        let norm = self.config.normalisation.clone().ok_or("the run has no normalisation yet")?;
+        let options = JobOptions {
+            workers_per_server: 1,
+            client: client_options(60.0)?,
+            progress: false,
+            pictures: 0,
+            pictures_dir: None,
+        };
+        let make_agent = || {
+            let policy = Policy::new(model.clone(), self.config.clone(), norm.clone(), self.execution, &self.device);
+            Ok(Agent::Policy(Box::new(policy)))
+        };
+        let part = run(&self.job, Shard::WHOLE, &self.servers.addresses, &make_agent, &options, &|_| ())
+            .map_err(|e| e.to_string())?;
+        let n = part.episodes.len();
+        if n == 0 {
+            return Err(format!("no validation episode finished (servers: {:?})", part.server_failures));
+        }
+        Ok(RolloutScore {
+            score: part.episodes.iter().map(|e| e.score).sum::<f64>() / n as f64,
+            success: part.episodes.iter().filter(|e| e.success).count() as f64 / n as f64,
+            episodes: n,
+        })
+    }
+
+    fn describe(&self) -> (u64, String) {
+        (self.job.seed, self.config.rollout_execution.clone())
+    }
+}

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Recipe ablations at equal optimiser steps, judged by rollout score on held-out seeds: one
+# training per variant on the same 50 demonstrations, each evaluated with every execution mode
+# (first, chunk, ensemble). Resumable: a finished run or report is kept. The table is made from
+# the reports on disk: python3 scripts/ablation_table.py out/ablation/TASK
+#
+#   bash scripts/ablate.sh [TASK] [STEPS] [VARIANT ...]     (defaults: raster 1000, all variants)
+#
+# A variant is NAME=FLAGS (flags of `mact train`); the built-in ones are below.
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
+cd "$repo"
+task="${1:-raster}"; steps="${2:-1000}"; shift 2 || true
+root="out/ablation/$task"
+variants=("$@")
+if [ ${#variants[@]} -eq 0 ]; then
+  variants=(
+    "mact5=--T 5"
+    "mact5_aug_frame=--T 5 --augment-scope frame"
+    "mact5_aug_none=--T 5 --augment 0"
+    "mact5_group4=--T 5 --window-group 4"
+    "act=--T 1"
+  )
+fi
+mact collect --task "$task" --tissue liver --episodes 50 --image-size 240 --out "$root/data"
+for v in "${variants[@]}"; do
+  name="${v%%=*}"; flags="${v#*=}"
+  run="$root/runs/$name"
+  if [ -f "$run/checkpoint/state.json" ] && python3 -c "import json,sys; sys.exit(json.load(open('$run/checkpoint/state.json'))['step'] < $steps)"; then
+    echo "kept $run"
+  else
+    resume=""; [ -f "$run/config.json" ] && resume="--resume"
+    # shellcheck disable=SC2086
+    mact train --data "$root/data" --out "$run" --preset cpu $flags --max-steps "$steps" $resume --json | tee "$run.train.json"
+  fi
+  for e in first chunk ensemble; do
+    out="$root/eval/$name-$e"
+    [ -f "$out/report.json" ] && { echo "kept $out"; continue; }
+    mact eval --policy "$run" --task "$task" --tissue liver --episodes 20 --seed 1000 --weights last \
+      --execution "$e" --pictures 0 --out "$out"
+  done
+done
+python3 scripts/ablation_table.py "$root"

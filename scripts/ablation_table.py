@@ -1,0 +1,34 @@
+"""The ablation table of scripts/ablate.sh, made from the reports on disk (never by hand).
+
+    python3 scripts/ablation_table.py out/ablation/raster
+
+One row per trained variant: its training config (T, steps, window group, augmentation) and the
+mean score (95% CI half-width) of each execution mode on the held-out seeds.
+"""
+import json
+import pathlib
+import sys
+
+root = pathlib.Path(sys.argv[1])
+modes = ["first", "chunk", "ensemble"]
+print(f"Ablations on {root.name} (20 held-out seeds from 1000, `mact eval --weights last`):\n")
+print("| variant | T | steps | window group | augment | " + " | ".join(modes) + " | train windows/s |")
+print("|---|---|---|---|---|" + "---|" * len(modes) + "---|")
+for run in sorted((root / "runs").iterdir()):
+    if not (run / "config.json").exists():
+        continue
+    config = json.loads((run / "config.json").read_text())
+    state = json.loads((run / "checkpoint" / "state.json").read_text())
+    augment = f"{config['augment']} per {config.get('augment_scope', 'Frame').lower()}" if config["augment"] else "none"
+    cells = []
+    for mode in modes:
+        report = root / "eval" / f"{run.name}-{mode}" / "report.json"
+        if report.exists():
+            r = json.loads(report.read_text())
+            cells.append(f"{r['summary']['mean_score']:.1f} ± {r['ci95']['score']['high'] - r['summary']['mean_score']:.1f}")
+        else:
+            cells.append("pending")
+    summary = run.with_suffix(".train.json")
+    rate = f"{json.loads(summary.read_text().splitlines()[-1])['samples_per_s']:.0f}" if summary.exists() else "-"
+    print(f"| {run.name} | {config['model']['history']} | {state['step']} | {config['window_group']} | {augment} | "
+          + " | ".join(cells) + f" | {rate} |")
