@@ -22,6 +22,7 @@ if [ ${#variants[@]} -eq 0 ]; then
     "act=--T 1"
   )
 fi
+mkdir -p "$root/runs"
 mact collect --task "$task" --tissue liver --episodes 50 --image-size 240 --out "$root/data"
 for v in "${variants[@]}"; do
   name="${v%%=*}"; flags="${v#*=}"

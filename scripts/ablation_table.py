@@ -18,17 +18,19 @@ for run in sorted((root / "runs").iterdir()):
     if not (run / "config.json").exists():
         continue
     config = json.loads((run / "config.json").read_text())
-    state = json.loads((run / "checkpoint" / "state.json").read_text())
+    state_file = run / "checkpoint" / "state.json"
+    state = json.loads(state_file.read_text()) if state_file.exists() else {"step": "training"}
     augment = f"{config['augment']} per {config.get('augment_scope', 'Frame').lower()}" if config["augment"] else "none"
     cells = []
     for mode in modes:
         report = root / "eval" / f"{run.name}-{mode}" / "report.json"
         if report.exists():
             r = json.loads(report.read_text())
-            cells.append(f"{r['summary']['mean_score']:.1f} ± {r['ci95']['score']['high'] - r['summary']['mean_score']:.1f}")
+            cells.append(f"{r['mean_score']:.1f} ± {(r['ci95']['score']['high'] - r['ci95']['score']['low']) / 2:.1f}")
         else:
             cells.append("pending")
     summary = run.with_suffix(".train.json")
-    rate = f"{json.loads(summary.read_text().splitlines()[-1])['samples_per_s']:.0f}" if summary.exists() else "-"
+    lines = summary.read_text().splitlines() if summary.exists() else []
+    rate = f"{json.loads(lines[-1])['samples_per_s']:.0f}" if lines else "-"
     print(f"| {run.name} | {config['model']['history']} | {state['step']} | {config['window_group']} | {augment} | "
           + " | ".join(cells) + f" | {rate} |")

@@ -37,6 +37,10 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
     let dir = RunDir(run.clone());
     let with_val = || mact::run::metrics::read(&dir.metrics()).unwrap().iter().filter(|r| r.val_l1.is_some()).count();
     assert_eq!(with_val(), 60, "one row with the validation L1 per epoch");
+    // ... and its error per chunk step in millimetres, K = 3 of them.
+    let rows = mact::run::metrics::read(&dir.metrics()).unwrap();
+    let last = rows.iter().rfind(|r| r.val_l1.is_some()).unwrap();
+    assert!(last.val_mm.len() == 3 && last.val_mm.iter().all(|v| v.is_finite() && *v > 0.0), "{last:?}");
     assert!(run.join("loss.png").exists() && dir.model().exists() && cache_path(dataset(), 32).exists());
     let saved = dir.load_config().unwrap();
     assert_eq!(saved.model.history, 2);

@@ -6,7 +6,7 @@
 use super::data::frames::{DataError, FrameStore};
 use super::data::normalise::Normalisation;
 use super::data::windows::{Window, WindowSampler};
-use super::loss::inference_l1;
+use super::loss::{inference_chunks, masked_l1, scalar};
 use super::model::Mact;
 use super::step::{Workers, train_step};
 use crate::run::config::TrainConfig;
@@ -276,6 +276,7 @@ impl Trainer<'_, '_> {
                     train_kl,
                     val_l1: None,
                     rollout_score,
+                    val_mm: Vec::new(),
                 };
                 self.metrics.write(&row)?;
                 (sum_l1, sum_kl, n) = (0.0, 0.0, 0);
@@ -304,7 +305,11 @@ impl Trainer<'_, '_> {
             self.first_l1.get_or_insert(train_l1);
             self.last_l1 = train_l1;
             let model = self.model.as_ref().expect("a model between steps").valid();
-            let v = validate(&model, &self.sampler, &self.val_windows, &self.inference_device);
+            let validation = validate(&model, &self.sampler, &self.val_windows, &self.inference_device);
+            let (v, val_mm) = match validation {
+                Some((l1, per_k)) => (Some(l1), per_k),
+                None => (None, Vec::new()),
+            };
             self.val_l1 = v;
             if let Some(v) = v {
                 self.state.best_val_l1 = Some(self.state.best_val_l1.map_or(v, |b: f64| b.min(v)));
@@ -322,6 +327,7 @@ impl Trainer<'_, '_> {
                 train_kl: sum_kl / n as f64,
                 val_l1: v,
                 rollout_score,
+                val_mm,
             };
             self.metrics.write(&row)?;
         }
@@ -422,7 +428,7 @@ pub fn train_judged(
         sampler,
         train_episodes: &prepared.train_episodes,
         steps_per_epoch,
-        metrics: MetricsWriter::open(&prepared.run.metrics(), prepared.resuming)?,
+        metrics: MetricsWriter::open(&prepared.run.metrics(), prepared.resuming, config.model.chunk)?,
         device,
         inference_device: options.device.clone(),
         session: Instant::now(),
@@ -462,17 +468,33 @@ fn step_seed(seed: u64, step: u64) -> u64 {
     Rng::new(seed ^ step.wrapping_mul(0xD1B5_4A32_D192_ED03)).next_u64()
 }
 
-/// Mean inference L1 over `windows` (batches of 32), or None without validation episodes.
-fn validate(model: &Mact, sampler: &WindowSampler, windows: &[Window], device: &Device) -> Option<f64> {
+/// Mean inference L1 over `windows` (batches of 32), and per chunk step k in millimetres of tip
+/// position (the normalised error times the offsets' scale, averaged over the axes); None
+/// without validation episodes.
+fn validate(model: &Mact, sampler: &WindowSampler, windows: &[Window], device: &Device) -> Option<(f64, Vec<f64>)> {
     if windows.is_empty() {
         return None;
     }
     let device = device.clone().without_autodiff();
+    let k = sampler.chunk;
+    let scale = sampler.norm.offset_std.map(|s| s as f64 * 1000.0);
     let (mut sum, mut n) = (0.0, 0usize);
+    let (mut mm, mut real) = (vec![0.0; k], vec![0usize; k]);
     for chunk in windows.chunks(32) {
         let batch = sampler.batch(chunk, None, &device);
-        sum += inference_l1(model, &batch) * chunk.len() as f64;
+        let pred = inference_chunks(model, &batch);
+        let floats = |t: Tensor<3>| t.into_data().convert::<f32>().to_vec::<f32>().expect("f32 data");
+        let (p, a, m) = (floats(pred.clone()), floats(batch.actions.clone()), floats(batch.mask.clone()));
+        sum += scalar(masked_l1(pred, batch.actions.clone(), batch.mask.clone())) * chunk.len() as f64;
         n += chunk.len();
+        // `m` has one entry per (window, chunk step); `p` and `a` three.
+        for i in (0..m.len()).filter(|&i| m[i] > 0.0) {
+            let step = i % k;
+            mm[step] +=
+                (0..3).map(|axis| (p[3 * i + axis] - a[3 * i + axis]).abs() as f64 * scale[axis]).sum::<f64>() / 3.0;
+            real[step] += 1;
+        }
     }
-    Some(sum / n as f64)
+    let per_k = mm.iter().zip(&real).map(|(e, &r)| e / r.max(1) as f64).collect();
+    Some((sum / n as f64, per_k))
 }
