@@ -483,7 +483,7 @@ fn validate(model: &Mact, sampler: &WindowSampler, windows: &[Window], device: &
     for chunk in windows.chunks(32) {
         let batch = sampler.batch(chunk, None, &device);
         let pred = inference_chunks(model, &batch);
-        let floats = |t: Tensor<3>| t.into_data().convert::<f32>().to_vec::<f32>().expect("f32 data");
+        let floats = |t: Tensor<3>| t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data");
         let (p, a, m) = (floats(pred.clone()), floats(batch.actions.clone()), floats(batch.mask.clone()));
         sum += scalar(masked_l1(pred, batch.actions.clone(), batch.mask.clone())) * chunk.len() as f64;
         n += chunk.len();
