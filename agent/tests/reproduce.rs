@@ -18,6 +18,8 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     plan.rows = vec!["script", "act_t1_k5", "still"];
     (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
     (plan.rollout_checks, plan.rollout_episodes) = (2, 2);
+    let archive = root.join("archive");
+    plan.archive = Some(archive.clone());
     let results = root.join("RESULTS.md");
     let servers = [server().to_string()];
     let table = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
@@ -59,5 +61,23 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
         t.lines().filter(|l| !l.starts_with("Machine:") && !l.contains(" min |")).collect::<Vec<_>>().join("\n")
     };
     assert_eq!(strip(&again), strip(&table));
+
+    // The archive holds every cell's report and each network's small files, no weights; with
+    // the working folder's runs and reports lost, the table is the same.
+    let reports = ["script", "still", "act_t1_k5"].map(|r| format!("eval/{r}-raster_1/report.json"));
+    let run_files = ["config.json", "metrics.csv", "checkpoint/state.json", "best/best.json"]
+        .map(|f| format!("runs/act_t1_k5-raster_1/{f}"));
+    for file in reports.iter().chain(&run_files) {
+        assert!(archive.join(file).exists(), "{file} not archived");
+    }
+    assert!(!archive.join("runs/act_t1_k5-raster_1/checkpoint/model.bpk").exists());
+    std::fs::remove_dir_all(root.join("eval")).unwrap();
+    std::fs::remove_dir_all(root.join("runs")).unwrap();
+    let restored = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
+    assert_eq!(strip(&restored), strip(&table));
+    // Without the archive those cells are pending.
+    plan.archive = None;
+    let lost = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
+    assert!(lost.contains("pending"), "{lost}");
     std::fs::remove_dir_all(root).unwrap();
 }

@@ -38,6 +38,17 @@ pub struct Args {
     /// Only these settings (raster_1, contour_1, raster_5), run in the order given.
     #[arg(long, value_delimiter = ',')]
     columns: Vec<String>,
+    /// Where each finished cell's small files (report.json; the run's config.json, metrics.csv,
+    /// state and best.json) are copied, to be committed: the table survives a lost machine and
+    /// parts run elsewhere merge. Default docs/results/PRESET (none for --quick).
+    #[arg(long)]
+    archive: Option<PathBuf>,
+    /// Keep no archive.
+    #[arg(long, conflicts_with = "archive")]
+    no_archive: bool,
+    /// Only write the table from the reports present (working folder, then archive); run nothing.
+    #[arg(long)]
+    table_only: bool,
 }
 
 pub fn run(a: Args) -> super::Result {
@@ -49,8 +60,19 @@ pub fn run(a: Args) -> super::Result {
     if let Some(n) = a.eval_episodes {
         plan.set_eval_episodes(n)?;
     }
+    if let Some(dir) = a.archive {
+        plan.archive = Some(dir);
+    }
+    if a.no_archive {
+        plan.archive = None;
+    }
     let out = a.out.unwrap_or_else(|| plan.default_out());
     let results = a.results.unwrap_or_else(|| plan.default_results(&out));
+    if a.table_only {
+        let table = mact::reproduce::run::write_results(&plan, &Layout(out), &results)?;
+        println!("{table}\ntable in {}", results.display());
+        return Ok(());
+    }
     let servers = Servers::from_flags(&[], a.local_servers)?;
     let start = std::time::Instant::now();
     let table =

@@ -1,6 +1,7 @@
 //! `docs/RESULTS.md`: Table I as the reports on disk make it, with the paper's findings checked,
 //! the training budgets, the commands and the machine.
 
+use super::archive::is_cell;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, row_job};
 use super::plan::{Plan, budget_steps};
@@ -12,10 +13,26 @@ use crate::run::{RunDir, metrics};
 /// the aims checked, the training budgets, the commands, the machine and the wall time.
 pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     let columns: Vec<&Column> = plan.columns().collect();
+    let archive = plan.archive.clone().map(Layout);
+    // A cell's report: the working folder's when it is this job's (the weights' fingerprint
+    // checked), else the archive's (see `archive::is_cell`).
     let report = |r: &Row, c: &Column| -> Option<Report> {
-        let part = read_part(&layout.eval(r, c)).ok()?;
-        let job = row_job(plan, layout, r, c).ok()?;
-        (part.job == job && part.missing.is_empty()).then(|| Report::new(part).ok()).flatten()
+        let current = read_part(&layout.eval(r, c))
+            .ok()
+            .filter(|part| row_job(plan, layout, r, c).is_ok_and(|job| part.job == job) && part.missing.is_empty());
+        let kept = || {
+            let part = read_part(&archive.as_ref()?.eval(r, c)).ok()?;
+            (is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
+        };
+        Report::new(current.or_else(kept)?).ok()
+    };
+    // A network's run: the working folder's, else the archive's small files.
+    let run_of = |key: &str, c: &Column| -> RunDir {
+        let here = RunDir(layout.run(key, c));
+        match &archive {
+            Some(a) if here.state().is_none() => RunDir(a.run(key, c)),
+            _ => here,
+        }
     };
     let mut out = format!(
         "# Table I in our simulator ({} preset{})\n\n\
@@ -86,7 +103,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     for c in &columns {
         for r in plan.training_rows() {
             let key = r.run_key().expect("network row");
-            let run = RunDir(layout.run(&key, c));
+            let run = run_of(&key, c);
             let Actor::Net { t, k, depth, .. } = r.actor else { continue };
             let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
             let done = run.state().map_or(0, |s| s.step);

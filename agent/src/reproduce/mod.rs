@@ -4,6 +4,7 @@
 //! selected, budgets, the command line it echoes), [`layout`] (where each part lives, what each
 //! cell is), [`run`] (the resumable stages) and [`markdown`] (`docs/RESULTS.md`).
 
+pub mod archive;
 pub mod layout;
 pub mod markdown;
 pub mod plan;

@@ -35,6 +35,8 @@ pub struct Plan {
     pub rollout_episodes: usize,
     /// Wrist image side of the recordings.
     pub image_size: u32,
+    /// Where each finished cell's small files are kept (see [`super::archive`]); None: nowhere.
+    pub archive: Option<PathBuf>,
 }
 
 impl Plan {
@@ -57,6 +59,7 @@ impl Plan {
                 rollout_checks: 3,
                 rollout_episodes: 10,
                 image_size: 240,
+                archive: None,
             }
         } else {
             Plan {
@@ -72,6 +75,7 @@ impl Plan {
                 rollout_checks: 5,
                 rollout_episodes: 10,
                 image_size: 240,
+                archive: Some(PathBuf::from("docs/results").join(preset.name())),
             }
         }
     }

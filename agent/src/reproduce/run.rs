@@ -3,6 +3,7 @@
 //! stage resumes: a dataset that is complete, a run that has its steps and a report of the same
 //! job are kept, so an interrupted reproduction continues where it stopped.
 
+use super::archive::keep_cell;
 use super::layout::{Layout, Times, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
 use super::plan::{Plan, budget_steps};
@@ -77,6 +78,9 @@ pub fn reproduce(
             let start = Instant::now();
             let report = eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
             println!("  {}", report.headline());
+            if let Some(archive) = &plan.archive {
+                keep_cell(layout, &Layout(archive.clone()), r, c).map_err(|e| stage_error(&name)(&e))?;
+            }
             add_time(layout, &name, start)?;
             // The table so far, after every evaluation.
             write_results(plan, layout, results)?;
@@ -89,8 +93,9 @@ fn add_time(layout: &Layout, stage: &str, start: Instant) -> Result<(), Reproduc
     Times::add(&layout.times(), stage, start.elapsed().as_secs_f64()).map_err(|e| stage_error("record wall times")(&e))
 }
 
-/// Writes the table as the reports on disk make it, and returns it.
-fn write_results(plan: &Plan, layout: &Layout, path: &Path) -> Result<String, ReproduceError> {
+/// Writes the table as the reports on disk make it (the working folder's, then the archive's),
+/// and returns it.
+pub fn write_results(plan: &Plan, layout: &Layout, path: &Path) -> Result<String, ReproduceError> {
     let times = Times::load(&layout.times()).map_err(|e| stage_error("read wall times")(&e))?;
     let table = results_markdown(plan, layout, &times);
     crate::files::atomic_write(path, table.as_bytes()).map_err(|e| stage_error("write the results")(&e))?;

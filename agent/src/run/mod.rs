@@ -108,16 +108,17 @@ impl RunDir {
     pub fn best(&self) -> PathBuf {
         self.0.join("best")
     }
-    /// What `best/best.json` says, if the run has best weights.
+    /// What `best/best.json` says, if the run has best weights (or, in an archive of the table's
+    /// small files, had them).
     pub fn best_record(&self) -> Option<BestRecord> {
         let text = std::fs::read_to_string(self.best().join("best.json")).ok()?;
-        serde_json::from_str(&text).ok().filter(|_| self.best().join("model.bpk").exists())
+        serde_json::from_str(&text).ok()
     }
     /// The model file `weights` resolves to, and its description for reports ("best (step S,
     /// score X on N validation seeds)" or "last (step S)").
     pub fn weights_file(&self, weights: Weights) -> Result<(PathBuf, String), RunError> {
         if weights == Weights::Best
-            && let Some(b) = self.best_record()
+            && let Some(b) = self.best_record().filter(|_| self.best().join("model.bpk").exists())
         {
             let about = format!(
                 "best (step {}, score {:.1} on {} validation seeds from {}, {})",

@@ -1,0 +1,55 @@
+//! The table's small files kept in the repository (`docs/results/PRESET/` by default for the
+//! whole table and its parts): each cell's `report.json` and its network's `config.json`,
+//! `metrics.csv`, `checkpoint/state.json` and `best/best.json`, laid out as the working folder
+//! is (a [`Layout`] without datasets, weights or pictures). A machine lost between sessions
+//! loses no finished cell, and parts of the table run on other machines are merged by
+//! committing their archives: `docs/RESULTS.md` is made from the working folder and the archive.
+
+use super::layout::{Layout, row_spec};
+use super::plan::Plan;
+use super::table::{Actor, Column, Row};
+use crate::eval::jobs::PolicySpec;
+use crate::eval::part::Job;
+use std::path::Path;
+
+/// A run's files worth keeping (relative to the run folder).
+const RUN_FILES: [&str; 4] = ["config.json", "metrics.csv", "checkpoint/state.json", "best/best.json"];
+
+/// Copies the cell's report (and its network's small files) from `layout` into `archive`.
+pub fn keep_cell(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> std::io::Result<()> {
+    copy(&layout.eval(r, c).join("report.json"), &archive.eval(r, c).join("report.json"))?;
+    if let Some(key) = r.run_key() {
+        let (from, to) = (layout.run(&key, c), archive.run(&key, c));
+        for file in RUN_FILES {
+            if from.join(file).exists() {
+                copy(&from.join(file), &to.join(file))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn copy(from: &Path, to: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(to.parent().expect("a file in a folder"))?;
+    crate::files::atomic_write(to, &std::fs::read(from)?)
+}
+
+/// Whether an archived part is this cell's evaluation: the same policy (folder name under the
+/// working folder), scene, seeds, episodes and execution. The weights' fingerprint cannot be
+/// checked (the archive holds no weights); it is in the report.
+pub fn is_cell(plan: &Plan, layout: &Layout, r: &Row, c: &Column, job: &Job) -> bool {
+    let policy = match row_spec(plan, layout, r, c) {
+        PolicySpec::Expert => "expert".to_string(),
+        PolicySpec::StayStill => "still".to_string(),
+        PolicySpec::Run { ref dir, .. } => dir.display().to_string(),
+    };
+    let execution = match (row_spec(plan, layout, r, c), r.actor) {
+        (PolicySpec::Run { execution, .. }, Actor::Net { .. }) => Some(execution),
+        _ => None,
+    };
+    job.policy == policy
+        && job.execution == execution
+        && (job.task.as_str(), job.tissue.as_str(), job.dynamic) == (c.task, c.tissue, false)
+        && (job.seed, job.episodes) == (plan.eval_seed, plan.eval_episodes)
+        && job.image_size == plan.image_size
+}
