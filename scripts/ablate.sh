@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Recipe ablations at equal optimiser steps, judged by rollout score on held-out seeds: one
 # training per variant on the same 50 demonstrations, each evaluated with every execution mode
-# (first, chunk, ensemble). Resumable: a finished run or report is kept. The table is made from
-# the reports on disk: python3 scripts/ablation_table.py out/ablation/TASK
+# (first, chunk, ensemble). Resumable: a finished run or report is kept. Each finished variant's
+# small files (reports, config, metrics, state; no weights) are copied to
+# docs/results/ablation/TASK/, and the table is made from them into docs/ablation-TASK.md
+# (python3 scripts/ablation_table.py DIR).
 #
 #   bash scripts/ablate.sh [TASK] [STEPS] [VARIANT ...]     (defaults: raster 1000, all variants)
 #
@@ -41,4 +43,9 @@ for v in "${variants[@]}"; do
       --execution "$e" --pictures 0 --out "$out"
   done
 done
-python3 scripts/ablation_table.py "$root"
+# Keep the small files in the repository and make the table from them.
+keep="docs/results/ablation/$task"
+(cd "$root" && find runs eval -name report.json -o -name config.json -o -name metrics.csv -o -name state.json -o -name best.json -o -name '*.train.json') |
+  while read -r f; do mkdir -p "$keep/$(dirname "$f")"; cp "$root/$f" "$keep/$f"; done
+python3 scripts/ablation_table.py "$keep" > "docs/ablation-$task.md"
+cat "docs/ablation-$task.md"
