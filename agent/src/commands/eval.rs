@@ -64,8 +64,9 @@ struct Args {
     timeout: f64,
     /// How chunks are executed: first (the newest chunk's first action, a chunk every step),
     /// chunk (ACT's open loop: a chunk every K steps, executed whole) or ensemble (ACT's temporal
-    /// ensemble of every chunk covering the step).
-    #[arg(long, default_value = "first")]
+    /// ensemble of every chunk covering the step). Default chunk: first scored worst in the
+    /// recipe ablations (docs/agent.md).
+    #[arg(long, default_value = "chunk")]
     execution: String,
     /// The temporal ensemble's decay alpha (weights exp(-alpha i), i = 0 the oldest chunk); ACT's
     /// default.

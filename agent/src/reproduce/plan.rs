@@ -186,29 +186,35 @@ impl Plan {
 }
 
 /// Training windows per second of the `cpu` preset on this 2-core machine (`mact train --json`,
-/// 64 px, batch 16, shared frames, groups of 4 windows for T > 1), measured
-/// 2026-12-15; in between and beyond the measured T, interpolated linearly in the cost per
-/// window. Fixing budgets with these (rather than minutes) makes every rerun train the same.
+/// 64 px, batch 16, independent windows augmented per window, 2 data-parallel workers, no
+/// rollout validation), measured 2026-12-16; in between and beyond the measured T, interpolated
+/// linearly in the cost per window. Fixing budgets with these (rather than minutes) makes every
+/// rerun train the same. Validation rollouts are on top (about 15 s per check of 10 episodes).
 pub fn measured_rate(t: usize, k: usize, depth: bool) -> f64 {
     // (T, windows/s) without depth, K = 5.
-    const RATES: [(usize, f64); 4] = [(1, 62.0), (5, 27.0), (15, 13.0), (30, 7.1)];
+    const RATES: [(usize, f64); 4] = [(1, 156.0), (5, 59.0), (15, 21.7), (30, 10.9)];
     let cost = |t: usize| -> f64 {
         let i = RATES.iter().position(|&(rt, _)| rt >= t).unwrap_or(RATES.len() - 1).max(1);
         let ((t0, r0), (t1, r1)) = (RATES[i - 1], RATES[i]);
         let f = (t as f64 - t0 as f64) / (t1 - t0) as f64;
         (1.0 / r0) + f * (1.0 / r1 - 1.0 / r0)
     };
-    // Depth: measured 6.6 windows/s at T = 15 (x1.97 the cost); K = 30: 5.9 at T = 15 with
-    // depth (x1.12); ACT with K = 20: 49 (x1.27).
+    // Relative costs measured with the 2026-12-15 trainer: depth x1.97 at T = 15 (6.6 against
+    // 13 windows/s); K = 30 with depth x1.12 at T = 15 (5.9 against 6.6); ACT with K = 20 x1.27
+    // (49 against 62).
     let mut seconds = cost(t);
     if depth {
-        seconds *= 13.0 / 6.6;
+        seconds *= DEPTH_COST;
     }
     if k > 5 {
-        seconds *= if t == 1 { 62.0 / 49.0 } else { 6.6 / 5.9 };
+        seconds *= if t == 1 { ACT_K20_COST } else { LONG_CHUNK_COST };
     }
     1.0 / seconds
 }
+
+const DEPTH_COST: f64 = 13.0 / 6.6;
+const ACT_K20_COST: f64 = 62.0 / 49.0;
+const LONG_CHUNK_COST: f64 = 6.6 / 5.9;
 
 /// Optimizer steps that take `minutes` of this machine for a `cpu`-preset network.
 pub fn budget_steps(preset: Preset, minutes: f64, t: usize, k: usize, depth: bool) -> u64 {
@@ -222,13 +228,13 @@ mod tests {
 
     #[test]
     fn budgets_follow_the_measured_rates() {
-        assert!((measured_rate(15, 5, false) - 13.0).abs() < 1e-9);
-        assert!((measured_rate(15, 5, true) - 6.6).abs() < 1e-9);
-        assert!((measured_rate(15, 30, true) - 5.9).abs() < 1e-9);
+        assert!((measured_rate(15, 5, false) - 21.7).abs() < 1e-9);
+        assert!((measured_rate(15, 5, true) - 21.7 / DEPTH_COST).abs() < 1e-9);
+        assert!((measured_rate(15, 30, true) - 21.7 / DEPTH_COST / LONG_CHUNK_COST).abs() < 1e-9);
         let rates: Vec<f64> = (1..=40).map(|t| measured_rate(t, 5, false)).collect();
         assert!(rates.windows(2).all(|w| w[1] < w[0]), "longer memories cost more: {rates:?}");
-        // 10 minutes: ACT 62 windows/s -> 37200 windows -> 2325 steps of 16.
-        assert_eq!(budget_steps(Preset::Cpu, 10.0, 1, 5, false), 2325);
+        // 10 minutes: ACT 156 windows/s -> 93600 windows -> 5850 steps of 16.
+        assert_eq!(budget_steps(Preset::Cpu, 10.0, 1, 5, false), 5850);
         assert_eq!(budget_steps(Preset::Cpu, 1e-6, 30, 30, true), 1, "at least one step");
     }
 
