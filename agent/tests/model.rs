@@ -1,15 +1,17 @@
 //! The network and its batches on the real burn backend: shared-frame batching is exact,
 //! history is padded with the earliest frame, a saved model loads to the same outputs.
 
-use burn::module::{ModuleVisitor, Param};
+mod common;
+
 use burn::optim::{GradientsParams, SgdConfig};
 use burn::prelude::*;
+use common::flatten;
 use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
 use mact::learn::data::windows::{AugmentScope, WindowSampler};
 use mact::learn::loss::{inference_l1, loss_with_noise, scalar};
+use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
-use mact::learn::model::{Mact, MactConfig};
 
 fn small(history: usize, depth: bool) -> MactConfig {
     MactConfig::new(32, history, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
@@ -31,20 +33,6 @@ fn norm() -> Normalisation {
         offset_mean: [0.005, 0.0, 0.0],
         offset_std: [0.005; 3],
     }
-}
-
-struct Flatten(Vec<f32>);
-
-impl ModuleVisitor for Flatten {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
-    }
-}
-
-fn flatten(model: &Mact) -> Vec<f32> {
-    let mut f = Flatten(Vec::new());
-    model.visit(&mut f);
-    f.0
 }
 
 #[test]

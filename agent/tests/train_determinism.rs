@@ -3,15 +3,13 @@
 //! the single-worker step. Its own test binary, its tests one at a time ([`SERIAL`]), so no other
 //! test draws from the backend's (process-wide) generator meanwhile.
 
-use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::SgdConfig;
 use burn::prelude::Device;
-use burn::prelude::*;
 use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
 use mact::learn::data::windows::{AugmentScope, WindowSampler};
+use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
-use mact::learn::model::{Mact, MactConfig};
 use mact::learn::step::{Workers, train_step};
 use mact::learn::training::{TrainOptions, train};
 use mact::run::config::TrainConfig;
@@ -19,7 +17,7 @@ use mact::run::{RunDir, metrics};
 use std::sync::Mutex;
 mod common;
 
-use common::temp_dir;
+use common::{flatten, temp_dir};
 
 /// `metrics.csv` without its wall-clock column: every loss, to the last digit written.
 fn losses(run: &std::path::Path) -> Vec<String> {
@@ -56,20 +54,6 @@ fn a_resumed_run_repeats_an_uninterrupted_one_and_the_seed_decides() {
     for dir in [whole, split, other_seed] {
         std::fs::remove_dir_all(dir).unwrap();
     }
-}
-
-struct Flatten(Vec<f32>);
-
-impl ModuleVisitor for Flatten {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
-    }
-}
-
-fn flatten(model: &Mact) -> Vec<f32> {
-    let mut f = Flatten(Vec::new());
-    model.visit(&mut f);
-    f.0
 }
 
 #[test]

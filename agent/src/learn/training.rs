@@ -196,7 +196,6 @@ pub struct Trainer<'a, 'j> {
     samples: usize,
     workers: Workers,
     judge: Option<&'j mut dyn RolloutJudge>,
-    last_row_step: u64,
     bar: indicatif::ProgressBar,
     /// The model being trained (taken and put back by each step).
     pub model: Option<Mact>,
@@ -339,12 +338,12 @@ impl Trainer<'_, '_> {
         self.seconds_before + self.session.elapsed().as_secs_f64()
     }
 
-    /// Rolls the network out when a multiple of `rollout_every` was passed since the last row
-    /// (or `last`), keeps it in `best/` when it beats the best so far; its score.
+    /// Rolls the network out at the rows of multiples of `rollout_every` (a row is written at
+    /// each) and at the run's `last` row, keeps it in `best/` when it beats the best so far;
+    /// its score.
     fn judge_if_due(&mut self, step: u64, last: bool) -> Result<Option<f64>, TrainError> {
         let every = self.config.rollout_every;
-        let previous = std::mem::replace(&mut self.last_row_step, step);
-        let due = every > 0 && (last || step / every > previous / every);
+        let due = every > 0 && (last || step.is_multiple_of(every));
         let Some(judge) = self.judge.as_deref_mut().filter(|_| due) else {
             return Ok(None);
         };
@@ -437,7 +436,6 @@ pub fn train_judged(
         samples: 0,
         workers: Workers::new(config.workers),
         judge,
-        last_row_step: state.step,
         bar,
         model: Some(model),
         optim,

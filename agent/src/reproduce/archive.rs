@@ -7,7 +7,7 @@
 
 use super::layout::{Layout, row_spec};
 use super::plan::Plan;
-use super::table::{Actor, Column, Row};
+use super::table::{Column, Row};
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::Job;
 use std::path::Path;
@@ -38,14 +38,10 @@ fn copy(from: &Path, to: &Path) -> std::io::Result<()> {
 /// working folder), scene, seeds, episodes and execution. The weights' fingerprint cannot be
 /// checked (the archive holds no weights); it is in the report.
 pub fn is_cell(plan: &Plan, layout: &Layout, r: &Row, c: &Column, job: &Job) -> bool {
-    let policy = match row_spec(plan, layout, r, c) {
-        PolicySpec::Expert => "expert".to_string(),
-        PolicySpec::StayStill => "still".to_string(),
-        PolicySpec::Run { ref dir, .. } => dir.display().to_string(),
-    };
-    let execution = match (row_spec(plan, layout, r, c), r.actor) {
-        (PolicySpec::Run { execution, .. }, Actor::Net { .. }) => Some(execution),
-        _ => None,
+    let (policy, execution) = match row_spec(plan, layout, r, c) {
+        PolicySpec::Expert => ("expert".to_string(), None),
+        PolicySpec::StayStill => ("still".to_string(), None),
+        PolicySpec::Run { dir, execution, .. } => (dir.display().to_string(), Some(execution)),
     };
     job.policy == policy
         && job.execution == execution

@@ -76,3 +76,19 @@ pub fn tiny_config(epochs: usize) -> TrainConfig {
         .with_augment(0.0)
         .with_val_fraction(0.25)
 }
+
+struct Flatten(Vec<f32>);
+
+impl burn::module::ModuleVisitor for Flatten {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<burn::prelude::Tensor<D>>) {
+        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+    }
+}
+
+/// Every float parameter of `model`, in visiting order.
+pub fn flatten(model: &mact::learn::model::Mact) -> Vec<f32> {
+    use burn::module::Module;
+    let mut f = Flatten(Vec::new());
+    model.visit(&mut f);
+    f.0
+}
