@@ -316,14 +316,18 @@ impl Sessions {
         Ok(convert::pb_vector_step(steps, depth_dtype))
     }
 
-    /// `ExpertAction`: the scripted expert's next action.
+    /// `ExpertAction`: the scripted expert's next action (`steps` 0), or its next `steps`
+    /// targets as `[steps, 3]`.
     pub async fn expert_action(
         self: &Arc<Self>,
         r: pb::ExpertActionRequest,
         tenant: &Tenant,
     ) -> Result<pb::ExpertActionResponse, Status> {
-        let action = self.with_env(&r.env_id, tenant, |env| env.expert_action()).await?;
-        Ok(pb::ExpertActionResponse { action: Some(convert::f32_tensor(&[3], &action)) })
+        let steps = r.steps as usize;
+        let targets = self.with_env(&r.env_id, tenant, move |env| env.expert_targets(steps.max(1))).await?;
+        let values: Vec<f32> = targets.iter().flatten().copied().collect();
+        let shape = if steps == 0 { vec![3] } else { vec![steps as i64, 3] };
+        Ok(pb::ExpertActionResponse { action: Some(convert::f32_tensor(&shape, &values)) })
     }
 
     /// `Render`: the overview image.

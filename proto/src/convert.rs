@@ -276,6 +276,15 @@ pub fn action3(t: Option<pb::Tensor>) -> Result<[f32; 3], Status> {
     values.try_into().map_err(|_| Status::internal("expert action is not 3 values"))
 }
 
+/// Expert targets from the wire: `[n, 3]` float32.
+pub fn targets(t: Option<pb::Tensor>, n: usize) -> Result<Vec<[f32; 3]>, Status> {
+    let t = t.unwrap_or_default();
+    if t.shape != [n as i64, 3] {
+        return Err(Status::internal(format!("expert targets of shape {:?}, expected [{n}, 3]", t.shape)));
+    }
+    Ok(floats(&t, "action")?.chunks_exact(3).map(|a| [a[0], a[1], a[2]]).collect())
+}
+
 /// The tissue override of reset options ("" = none).
 pub fn reset_tissue(o: Option<&pb::ResetOptions>) -> Result<Option<TissueChoice>, Status> {
     match o.map(|o| o.tissue.as_str()) {

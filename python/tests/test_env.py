@@ -168,6 +168,25 @@ def test_expert_through_python_scores_like_the_in_process_expert():
     assert info["score"] > 90
 
 
+def test_expert_chunk_labels_for_your_own_dagger():
+    """A policy drives (never exactly the expert's action); the expert labels each visited state
+    with its next K targets, the query changes nothing, and its own action moves it along."""
+    env = gym.make("TissueScan-v0", task="raster", tissue="liver", **SMALL).unwrapped
+    env.reset(seed=6)
+    for _ in range(5):
+        env.step(env.expert_action() + np.array([0.002, 0.0, 0.0], dtype=np.float32))
+    chunk = env.expert_action(steps=5)
+    assert chunk.shape == (5, 3) and chunk.dtype == np.float32
+    np.testing.assert_array_equal(env.expert_action(steps=5), chunk)
+    np.testing.assert_array_equal(env.expert_action(), chunk[0])
+    env.step(chunk[0])
+    np.testing.assert_array_equal(env.expert_action(steps=4), chunk[1:])
+    for bad in (0, 1001, 2.5, True):
+        with pytest.raises(ValueError, match="steps"):
+            env.expert_action(steps=bad)
+    env.close()
+
+
 def test_bad_inputs_raise_documented_exceptions_and_the_env_survives():
     env = gym.make("TissueScan-v0", **SMALL)
     env.reset(seed=1)

@@ -302,9 +302,16 @@ class TissueScanEnv(gymnasium.Env):
         r = self._call("Step", pb.StepRequest(env_id=self._env_id, action=tensor))
         return self._observation(r.observation), r.reward, r.terminated, r.truncated, _info(r.info)
 
-    def expert_action(self) -> np.ndarray:
-        """The scripted expert's next action for the current state (the server's geometry)."""
-        return _tensor(self._call("ExpertAction", pb.ExpertActionRequest(env_id=self._env_id)).action)
+    def expert_action(self, steps: int | None = None) -> np.ndarray:
+        """The scripted expert's answer at the current state (the server's geometry), whoever
+        drove the probe there: its next action, shape (3,), or with `steps` its next `steps`
+        targets if it took over now, shape (steps, 3) (a chunk label for DAgger-style
+        imitation). Changes nothing: stepping with exactly the action moves the expert along
+        its plan, any other step is tracked as visited path."""
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= 1000):
+            raise ValueError(f"invalid `steps`: {steps!r}, expected an integer from 1 to 1000")
+        request = pb.ExpertActionRequest(env_id=self._env_id, steps=steps or 0)
+        return _tensor(self._call("ExpertAction", request).action)
 
     def render(self):
         if self.render_mode == "rgb_array":

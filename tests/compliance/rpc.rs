@@ -167,6 +167,46 @@ fn uint16_depth_is_the_float32_depth_in_millimetres_at_half_the_bytes() {
 }
 
 #[test]
+fn expert_chunk_labels_come_as_k_by_3_change_nothing_and_name_a_bad_steps() {
+    for streaming in [false, true] {
+        let mut c = if streaming { streaming_client(shared()) } else { client(shared()) };
+        let env = c.create_env(&config("raster", "liver", 32)).unwrap().env_id;
+        c.reset(&env, Some(2), None).unwrap();
+        // A policy's moves (never exactly the expert's) are tracked; the labels follow the state.
+        for _ in 0..6 {
+            let a = c.expert_action(&env).unwrap();
+            c.step(&env, [a[0] + 0.002, a[1], a[2]]).unwrap();
+        }
+        let chunk = c.expert_targets(&env, 5).unwrap();
+        assert_eq!(chunk.len(), 5);
+        assert_eq!(c.expert_targets(&env, 5).unwrap(), chunk, "a query changes nothing");
+        assert_eq!(c.expert_action(&env).unwrap(), chunk[0]);
+        for bad in [1001u32, 100_000] {
+            let (status, message) = code(c.expert_targets(&env, bad as usize));
+            assert_eq!(status, Code::InvalidArgument, "{message}");
+            assert!(message.contains("`steps`"), "{message}");
+        }
+        c.step(&env, chunk[0]).unwrap();
+        assert_eq!(c.expert_targets(&env, 4).unwrap(), chunk[1..], "the expert's own step moves it along");
+        c.close_env(&env).unwrap();
+    }
+    // A raw request: steps 0 is the single action, shape [3]; [n, 3] otherwise.
+    let shapes = raw(async |raw| {
+        let config =
+            pb::EnvConfig { task: "contour".into(), tissue: "kidney".into(), image_size: 32, ..Default::default() };
+        let env = raw.create_env(pb::CreateEnvRequest { config: Some(config) }).await.unwrap().into_inner().env_id;
+        raw.reset(pb::ResetRequest { env_id: env.clone(), seed: Some(1), options: None }).await.unwrap();
+        let mut shapes = Vec::new();
+        for steps in [0, 1, 7] {
+            let r = raw.expert_action(pb::ExpertActionRequest { env_id: env.clone(), steps }).await.unwrap();
+            shapes.push(r.into_inner().action.unwrap().shape);
+        }
+        shapes
+    });
+    assert_eq!(shapes, [vec![3], vec![1, 3], vec![7, 3]]);
+}
+
+#[test]
 fn streaming_session_answers_in_order_survives_errors_and_cleans_up() {
     let mut s = streaming_client(shared());
     let env = s.create_env(&config("contour", "kidney", 96)).unwrap().env_id;

@@ -322,10 +322,19 @@ impl EnvClient {
         convert::vector_steps(self.call(request)?, env.num_envs).map_err(protocol)
     }
 
-    /// The scripted expert's next action.
+    /// The scripted expert's next action; changes nothing (stepping with exactly it moves the
+    /// expert along its plan).
     pub fn expert_action(&mut self, env_id: &str) -> Result<[f32; 3], ClientError> {
-        let r = self.call(pb::ExpertActionRequest { env_id: env_id.into() })?;
+        let r = self.call(pb::ExpertActionRequest { env_id: env_id.into(), steps: 0 })?;
         convert::action3(r.action).map_err(protocol)
+    }
+
+    /// The expert's next `steps` targets if it took over now (a chunk label at the current
+    /// state, whoever drove there); changes nothing. The first is [`EnvClient::expert_action`].
+    pub fn expert_targets(&mut self, env_id: &str, steps: usize) -> Result<Vec<[f32; 3]>, ClientError> {
+        let r = self
+            .call(pb::ExpertActionRequest { env_id: env_id.into(), steps: u32::try_from(steps).unwrap_or(u32::MAX) })?;
+        convert::targets(r.action, steps).map_err(protocol)
     }
 
     /// The overview image.

@@ -3,7 +3,7 @@
 use crate::augment::augment;
 use crate::camera::PinholeCamera;
 use crate::error::EnvError;
-use crate::expert::ScriptedExpert;
+use crate::expert::{Progress, ScriptedExpert};
 use crate::image_io::RgbImage;
 use crate::metric::EpisodeMetric;
 use crate::observation::{DepthDtype, Observation, StepInfo, StepResult};
@@ -22,6 +22,8 @@ use std::sync::Arc;
 pub const DEFAULT_MAX_STEP: f32 = 0.010;
 /// Largest supported image side (pixels).
 pub const MAX_IMAGE_SIZE: u32 = 1024;
+/// Most expert targets one query may ask for (a chunk label; episodes are shorter).
+pub const MAX_EXPERT_STEPS: usize = 1000;
 /// Start height of the tip above the surface (metres).
 const START_HEIGHT: (f64, f64) = (0.02, 0.05);
 /// Margin of the workspace box around the tissue in plan view, room for dynamic shifts (metres).
@@ -146,6 +148,10 @@ struct Episode {
     ended: bool,
     shift: Option<(u32, Pose3)>,
     expert: ScriptedExpert,
+    /// The expert's last answer: its first target and the progress once the tip gets there.
+    /// A step to exactly that target is the expert's own and moves it along its plan; any other
+    /// step is tracked as someone else's.
+    proposal: Option<(Vec3, Progress)>,
 }
 
 /// The tissue-scanning environment. See the crate docs and the README for the task.
@@ -235,6 +241,7 @@ impl TissueScanEnv {
             ended: false,
             shift,
             expert,
+            proposal: None,
         });
         let episode = self.episode.as_ref().unwrap();
         let observation = observe(episode, self.renderer.as_mut(), &self.config)?;
@@ -288,6 +295,10 @@ impl TissueScanEnv {
         }
         let target = parse_action(action)?;
         let (tip, clamped) = clamp_motion(episode.tip, target, max_step, &self.workspace);
+        match episode.proposal.take() {
+            Some((proposed, progress)) if proposed == target => episode.expert.advance(progress),
+            _ => episode.expert.track(&episode.scene, episode.tip, tip),
+        }
         episode.tip = tip;
         episode.scene.set_probe(tip);
         episode.path.push(tip);
@@ -327,10 +338,40 @@ impl TissueScanEnv {
         renderer.overview(episode.tip, &episode.path)
     }
 
-    /// The scripted expert's next action for the current state.
+    /// The scripted expert's next action for the current state. Changes nothing: stepping with
+    /// exactly this action moves the expert along its plan, any other action is tracked.
     pub fn expert_action(&mut self) -> Result<[f32; 3], EnvError> {
+        Ok(self.expert_targets(1)?[0])
+    }
+
+    /// The expert's next `steps` targets (world, metres) from the current state if it took
+    /// over now, the environment held still (no dynamic shift); changes nothing, like
+    /// [`TissueScanEnv::expert_action`], which is its first target.
+    pub fn expert_targets(&mut self, steps: usize) -> Result<Vec<[f32; 3]>, EnvError> {
+        if !(1..=MAX_EXPERT_STEPS).contains(&steps) {
+            return Err(EnvError::option(
+                "steps",
+                format!("{steps} expert steps asked; 1 to {MAX_EXPERT_STEPS} allowed"),
+            ));
+        }
+        let (max_step, workspace) = (self.config.max_step, self.workspace);
         let episode = self.episode.as_mut().ok_or(EnvError::NotReset)?;
-        Ok(episode.expert.act(&episode.scene, episode.tip).to_array())
+        let now = episode.expert.progress();
+        let expert = &mut episode.expert;
+        let mut tip = episode.tip;
+        let mut targets = Vec::with_capacity(steps);
+        for k in 0..steps {
+            let (target, progress) = expert.next(&episode.scene, tip);
+            if k == 0 {
+                episode.proposal = Some((target, progress));
+            }
+            expert.advance(progress);
+            tip = clamp_motion(tip, target, max_step, &workspace).0;
+            targets.push(target.to_array());
+        }
+        // Where it was: the query moved nothing.
+        expert.advance(now);
+        Ok(targets)
     }
 
     fn current(&self) -> Result<&Episode, EnvError> {

@@ -11,6 +11,11 @@
 //! The plan lives in the tissue's frame, so when a dynamic episode moves the tissue the expert
 //! replans implicitly: it heads for its next waypoint where the waypoint now is, sliding along
 //! the surface, and carries on.
+//!
+//! The expert can answer at any state, not only on its own path (interactive imitation labels
+//! the states a policy visits): [`ScriptedExpert::next`] is a pure query, and when someone else
+//! moved the probe, [`ScriptedExpert::track`] marks the path it passed as visited, so the expert
+//! heads for the next point nobody has visited yet.
 
 use crate::geom2d::{self, P2};
 use crate::region::{TargetRegion, lift};
@@ -33,6 +38,13 @@ pub struct ScriptedExpert {
     path: Vec<Vec3>,
     /// Path points that must be visited, not cut (raster line ends).
     corner: Vec<bool>,
+    /// How far along its path the expert is.
+    progress: Progress,
+}
+
+/// How far along its path the expert is: what one step changes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Progress {
     /// Index of the next path point to reach.
     cursor: usize,
     /// Whether the probe has reached the path (then it stays on the surface).
@@ -71,7 +83,7 @@ impl ScriptedExpert {
                 flags.push(c);
             }
         }
-        ScriptedExpert { path, corner: flags, cursor: 0, on_surface: false }
+        ScriptedExpert { path, corner: flags, progress: Progress { cursor: 0, on_surface: false } }
     }
 
     /// The planned path (tissue frame).
@@ -89,30 +101,71 @@ impl ScriptedExpert {
         approach + (length / STEP).ceil() as usize + corners
     }
 
-    /// Next tip target (world) for the tip at `tip` (world).
+    /// Next tip target (world) for the tip at `tip` (world), and moves along the plan.
     pub fn act(&mut self, scene: &Scene, tip: Vec3) -> Vec3 {
+        let (target, progress) = self.next(scene, tip);
+        self.progress = progress;
+        target
+    }
+
+    /// Next tip target (world) for the tip at `tip` (world) and the progress once it is reached;
+    /// changes nothing.
+    pub fn next(&self, scene: &Scene, tip: Vec3) -> (Vec3, Progress) {
+        let Progress { cursor, on_surface } = self.progress;
         let here = scene.to_local(tip);
-        let Some(&next) = self.path.get(self.cursor) else {
+        let Some(&next) = self.path.get(cursor) else {
             // Done: stay in contact where the probe is (the tissue may have moved under it).
-            return scene.surface_world(tip.x, tip.y).filter(|_| self.on_surface).unwrap_or(tip);
+            let stay = scene.surface_world(tip.x, tip.y).filter(|_| on_surface).unwrap_or(tip);
+            return (stay, self.progress);
         };
         if (next - here).length() > STEP {
             // Travel towards the path: descend onto it, or slide along the surface back to it.
             let mut p = here + (next - here).normalize() * STEP;
             if let Some(s) = scene.surface_local(p.x, p.y) {
-                p.z = if self.on_surface { s.z } else { p.z.max(s.z) };
+                p.z = if on_surface { s.z } else { p.z.max(s.z) };
             }
-            return scene.to_world(p);
+            return (scene.to_world(p), self.progress);
         }
         // On the path: the farthest point within one step, never cutting a corner.
-        let mut j = self.cursor;
+        let mut j = cursor;
         while j + 1 < self.path.len() && !self.corner[j] && (self.path[j + 1] - here).length() <= STEP {
             j += 1;
         }
-        self.cursor = j + 1;
-        self.on_surface = true;
-        scene.to_world(self.path[j])
+        (scene.to_world(self.path[j]), Progress { cursor: j + 1, on_surface: true })
     }
+
+    /// How far along its path the expert is.
+    pub fn progress(&self) -> Progress {
+        self.progress
+    }
+
+    /// Takes `progress` (from [`ScriptedExpert::next`]) as the expert's own.
+    pub fn advance(&mut self, progress: Progress) {
+        self.progress = progress;
+    }
+
+    /// Someone else moved the tip from `from` to `to` (world): the path points in order from
+    /// the next one that the move passed within one step of count as visited (not those still
+    /// ahead of `to`: the expert resumes where the probe is).
+    pub fn track(&mut self, scene: &Scene, from: Vec3, to: Vec3) {
+        let (a, b) = (scene.to_local(from), scene.to_local(to));
+        while self.path.get(self.progress.cursor).is_some_and(|&p| passed(p, a, b)) {
+            self.progress = Progress { cursor: self.progress.cursor + 1, on_surface: true };
+        }
+    }
+}
+
+/// Whether a move from `a` to `b` passed `p`: within one step of the segment, and not ahead of
+/// `b` by more than half the path's resolution.
+fn passed(p: Vec3, a: Vec3, b: Vec3) -> bool {
+    let ab = b - a;
+    let slack = 0.5 * PATH_RESOLUTION as f32;
+    if ab.length() < slack {
+        return (p - b).length() <= slack;
+    }
+    let along = (p - a).dot(ab) / ab.length();
+    let t = (along / ab.length()).clamp(0.0, 1.0);
+    along <= ab.length() + slack && (a + ab * t - p).length() <= STEP
 }
 
 /// The outline, starting at its point nearest `start` and closing the loop.

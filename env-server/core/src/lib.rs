@@ -45,9 +45,9 @@ pub mod tissue;
 pub mod vector;
 
 pub use camera::PinholeCamera;
-pub use env::{EnvConfig, ResetOptions, TissueScanEnv, Workspace};
+pub use env::{EnvConfig, MAX_EXPERT_STEPS, ResetOptions, TissueScanEnv, Workspace};
 pub use error::EnvError;
-pub use expert::ScriptedExpert;
+pub use expert::{Progress, ScriptedExpert};
 pub use image_io::RgbImage;
 pub use observation::{DepthDtype, Observation, StepInfo, StepResult, WristImages};
 pub use region::TargetRegion;

@@ -166,3 +166,77 @@ fn all_tissues_draws_every_model_and_options_override() {
     let options = ResetOptions { tissue: Some("colon".parse().unwrap()) };
     assert_eq!(env.reset(Some(1), &options).unwrap().1.tissue, "colon");
 }
+
+#[test]
+fn expert_targets_are_a_query_that_changes_nothing() {
+    let mut env = env("raster", "liver", false);
+    assert!(matches!(env.expert_targets(5), Err(EnvError::NotReset)));
+    env.reset(Some(3), &ResetOptions::default()).unwrap();
+    for bad in [0, tissue_scan_core::MAX_EXPERT_STEPS + 1] {
+        assert_eq!(field_of(env.expert_targets(bad).unwrap_err()), "steps");
+    }
+    for _ in 0..20 {
+        let chunk = env.expert_targets(5).unwrap();
+        assert_eq!(chunk.len(), 5);
+        // Asking again, or asking for one action, gives the same answer: nothing moved.
+        assert_eq!(env.expert_targets(5).unwrap(), chunk);
+        assert_eq!(env.expert_action().unwrap(), chunk[0]);
+        // Taking the first target, the rest is what the expert does next (a static episode).
+        env.step(&chunk[0]).unwrap();
+        assert_eq!(env.expert_targets(4).unwrap(), chunk[1..]);
+    }
+    // An episode driven by the chunks' first targets is the expert's own, step for step.
+    let own = expert_episode(&mut env, 9);
+    env.reset(Some(9), &ResetOptions::default()).unwrap();
+    for (i, step) in own.iter().enumerate() {
+        let a = env.expert_targets(3).unwrap()[0];
+        assert_eq!(&env.step(&a).unwrap(), step, "step {i}");
+    }
+}
+
+/// Runs an episode in which `drive(step, expert_action)` gives each action; the final coverage.
+fn driven_episode(env: &mut TissueScanEnv, seed: u64, mut drive: impl FnMut(u32, [f32; 3]) -> [f32; 3]) -> f64 {
+    env.reset(Some(seed), &ResetOptions::default()).unwrap();
+    for step in 0.. {
+        let expert = env.expert_action().unwrap();
+        let r = env.step(&drive(step, expert)).unwrap();
+        if r.truncated {
+            return r.info.coverage;
+        }
+    }
+    unreachable!()
+}
+
+#[test]
+fn the_expert_takes_over_from_states_off_its_path() {
+    let mut rng = tissue_scan_core::rng::Rng::new(5);
+    for (task, tissue, dynamic) in [("contour", "liver", false), ("raster", "kidney", false), ("raster", "liver", true)]
+    {
+        let mut env = env(task, tissue, dynamic);
+        for seed in 0..4 {
+            // Someone else follows the expert's path 0.01 mm beside it: its progress is tracked,
+            // so the expert would carry on where its own episode is, not go back to the start.
+            let own: Vec<[f32; 3]> = expert_episode(&mut env, seed).iter().map(|s| s.observation.position).collect();
+            driven_episode(&mut env, seed, |step, expert| {
+                if step == 30 && !dynamic {
+                    let gap: f32 = (0..3).map(|i| (expert[i] - own[30][i]).powi(2)).sum::<f32>().sqrt();
+                    assert!(gap < 0.001, "{task} seed {seed}: the expert's step 30 is {gap} m from its own");
+                }
+                [expert[0] + 1e-5, expert[1], expert[2]]
+            });
+            // Someone else drives along the expert's path (never exactly its action), then
+            // shoves the probe sideways twice; the expert takes over after each push.
+            let coverage = driven_episode(&mut env, seed, |step, expert| {
+                let nudge = |scale: f64, rng: &mut tissue_scan_core::rng::Rng| rng.uniform(-scale, scale) as f32;
+                match step {
+                    0..30 => [expert[0] + 1e-4, expert[1], expert[2]],
+                    30..33 | 55..57 => {
+                        [expert[0] + nudge(0.008, &mut rng), expert[1] + nudge(0.008, &mut rng), expert[2] + 0.003]
+                    }
+                    _ => expert,
+                }
+            });
+            assert!(coverage >= 90.0, "{task} {tissue} dynamic {dynamic} seed {seed}: coverage {coverage:.1}");
+        }
+    }
+}
