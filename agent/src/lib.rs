@@ -10,12 +10,14 @@
 //!   servers ([`eval::jobs`], [`eval::servers`], [`eval::part`]), reports ([`eval::report`]) and
 //!   pictures ([`eval::pictures`]);
 //! - [`reproduce`]: the paper's Table I;
+//! - [`dagger`]: interactive imitation through the server's expert (DAgger);
 //! - [`bench`]: training and policy throughput; [`files`], [`progress`]: shared helpers.
 //!
 //! The crate root only declares these modules: nothing is imported through it.
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod dagger;
 pub mod demos;
 pub mod eval;
 pub mod files;

@@ -5,7 +5,7 @@
 mod commands;
 
 use clap::{Parser, Subcommand};
-use commands::{bench, collect, dataset, eval, reproduce, train};
+use commands::{bench, collect, dagger, dataset, eval, reproduce, train};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -28,6 +28,9 @@ enum Command {
     /// The paper's Table I in our simulator: collect, train every row, evaluate, write the table
     /// (resumes where it stopped).
     Reproduce(reproduce::Args),
+    /// Interactive imitation: roll a trained run out, label the visited states with the
+    /// server's expert, retrain; R rounds (resumable).
+    Dagger(Box<dagger::Args>),
     /// Inspect datasets.
     Dataset {
         #[command(subcommand)]
@@ -42,6 +45,7 @@ fn main() -> ExitCode {
         Command::Eval(command) => eval::run(*command),
         Command::Bench(args) => bench::run(args),
         Command::Reproduce(args) => reproduce::run(args),
+        Command::Dagger(args) => dagger::run(*args),
         Command::Dataset { command } => dataset::run(command),
     };
     match result {

@@ -20,6 +20,7 @@ fn recording(steps: u32) -> Recording {
         image_size: 48,
         episode_steps: steps,
         seed: 100,
+        label_steps: 0,
     }
 }
 

@@ -58,3 +58,31 @@ def test_tasks_table_has_the_layout_lerobots_v3_loader_reads(tmp_path: pathlib.P
     assert tasks.loc["raster", "task_index"] == 0
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["total_tasks"] == len(tasks)
+
+
+def test_a_dagger_dataset_opens_like_the_demonstrations(tmp_path: pathlib.Path):
+    """`mact dagger` appends labelled episodes in the same layout: every feature of info.json is
+    a column, the chunk label is (K, 3) per frame, its first target is `action`."""
+    mact = pathlib.Path(_find_server_binary()).with_name("mact")
+    demos, run, dagger = tmp_path / "demo", tmp_path / "run", tmp_path / "dagger"
+    common = ["--task", "raster", "--tissue", "liver"]
+    subprocess.run([str(mact), "collect", *common, "--episodes", "2", "--image-size", "32", "--max-episode-steps", "8", "--out", str(demos)], check=True, capture_output=True)
+    subprocess.run([str(mact), "train", "--data", str(demos), "--out", str(run), "--input-size", "32", "--max-steps", "2", "--rollout-every", "0", "--K", "4"], check=True, capture_output=True)
+    subprocess.run([str(mact), "dagger", "--run", str(run), "--out", str(dagger), "--rounds", "1", "--episodes", "2", "--steps", "2", "--val-episodes", "1", "--json"], check=True, capture_output=True)
+    data = dagger / "data"
+    info = json.loads((data / "meta" / "info.json").read_text())
+    assert (info["total_episodes"], info["total_frames"]) == (2, 16)
+    frames = pq.read_table(data / "data")
+    for name in info["features"]:
+        assert name in frames.column_names, name
+    assert info["features"]["action.expert_chunk"]["shape"] == [4, 3]
+    for row in frames.to_pylist():
+        chunk = np.asarray(row["action.expert_chunk"], dtype=np.float32)
+        assert chunk.shape == (4, 3)
+        np.testing.assert_array_equal(chunk[0], np.asarray(row["action"], dtype=np.float32))
+        assert row["dagger.round"] == 0
+        if row["dagger.expert_acted"]:
+            np.testing.assert_array_equal(row["action.executed"], row["action"])
+    episodes = pq.read_table(data / "meta" / "episodes")
+    assert episodes.column("seed").to_pylist() == [5000, 5001]
+    assert (dagger / "rounds.csv").read_text().count("\n") == 2

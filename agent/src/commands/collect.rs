@@ -40,7 +40,8 @@ pub fn run(a: Args) -> super::Result {
     tissue.parse::<tissue_scan_core::TissueChoice>()?;
     let episode_steps =
         if a.max_episode_steps > 0 { a.max_episode_steps } else { task_kind.default_max_episode_steps() };
-    let recording = Recording { task, tissue, dynamic, image_size: a.image_size, episode_steps, seed: a.seed };
+    let recording =
+        Recording { task, tissue, dynamic, image_size: a.image_size, episode_steps, seed: a.seed, label_steps: 0 };
     let servers = Servers::from_flags(&a.servers, Some(1))?;
     let start = std::time::Instant::now();
     let before = Dataset::create_or_resume(&a.out, recording.clone())?.episodes().len();

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod collect;
+pub mod dagger;
 pub mod dataset;
 pub mod eval;
 pub mod reproduce;

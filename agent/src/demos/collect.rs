@@ -60,6 +60,7 @@ pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: 
             reward: result.reward,
             terminated: result.terminated,
             truncated: result.truncated,
+            label: None,
         });
         if result.terminated || result.truncated {
             break result.info;

@@ -215,6 +215,23 @@ impl Execution {
             other => Err(format!("invalid `--execution` {other:?}: first, chunk or ensemble")),
         }
     }
+
+    /// The name [`Execution::parse`] takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Execution::FirstAction => "first",
+            Execution::Chunk => "chunk",
+            Execution::TemporalEnsemble { .. } => "ensemble",
+        }
+    }
+
+    /// The ensemble's decay, if it is the ensemble.
+    pub fn decay(self) -> Option<f64> {
+        match self {
+            Execution::TemporalEnsemble { alpha } => Some(alpha),
+            _ => None,
+        }
+    }
 }
 
 #[cfg(test)]

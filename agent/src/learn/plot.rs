@@ -109,3 +109,43 @@ pub fn loss_curve(metrics: &Path, out: &Path) -> Result<(), String> {
     let png = tissue_scan_core::image_io::encode_rgb_png(w, h, &buffer);
     crate::files::atomic_write(out, &png).map_err(|e| e.to_string())
 }
+
+/// A score curve (`points` as (x, score), each dot labelled) to `out`, e.g. DAgger's validation
+/// score over labelled frames, one dot per round.
+pub fn score_curve(points: &[(f64, f64, String)], caption: &str, x_desc: &str, out: &Path) -> Result<(), String> {
+    let (w, h) = (720u32, 420u32);
+    let mut buffer = vec![255u8; (w * h * 3) as usize];
+    let labels = register_font();
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let x_max = points.iter().map(|p| p.0).fold(1.0, f64::max) * 1.05;
+        let y_lo = points.iter().map(|p| p.1).fold(0.0f64, f64::min).floor();
+        let mut builder = ChartBuilder::on(&root);
+        builder.margin(12).x_label_area_size(if labels { 36 } else { 4 }).y_label_area_size(if labels {
+            50
+        } else {
+            4
+        });
+        if labels {
+            builder.caption(caption, ("sans-serif", 20));
+        }
+        let mut chart = builder.build_cartesian_2d(0f64..x_max, y_lo..100f64).map_err(|e| e.to_string())?;
+        if labels {
+            chart.configure_mesh().x_desc(x_desc).y_desc("validation score").draw().map_err(|e| e.to_string())?;
+        }
+        let color = RGBColor(160, 80, 0);
+        let line = points.iter().map(|p| (p.0, p.1));
+        chart.draw_series(LineSeries::new(line, color.stroke_width(2))).map_err(|e| e.to_string())?;
+        chart
+            .draw_series(points.iter().map(|p| Circle::new((p.0, p.1), 4, color.filled())))
+            .map_err(|e| e.to_string())?;
+        if labels {
+            let text = points.iter().map(|p| Text::new(p.2.clone(), (p.0, p.1), ("sans-serif", 14)));
+            chart.draw_series(text).map_err(|e| e.to_string())?;
+        }
+        root.present().map_err(|e| e.to_string())?;
+    }
+    let png = tissue_scan_core::image_io::encode_rgb_png(w, h, &buffer);
+    crate::files::atomic_write(out, &png).map_err(|e| e.to_string())
+}

@@ -172,10 +172,14 @@ pub fn resume(
     device.seed(config.seed);
     let model = config.model.init(device);
     let optim = AdamWConfig::new().with_weight_decay(config.weight_decay as f32).init();
+    let run = &prepared.run;
     if !prepared.resuming {
+        let model = match &config.init_from {
+            Some(weights) => run.load_model_file(&config.model, weights, device)?,
+            None => model,
+        };
         return Ok((model, optim, LoopState::default()));
     }
-    let run = &prepared.run;
     Ok((run.load_model(&config.model, device)?, run.load_optimizer(optim)?, run.load_state()?))
 }
 
@@ -459,6 +463,30 @@ pub fn train_judged(
         samples_per_s: trainer.samples as f64 / trainer.session.elapsed().as_secs_f64().max(1e-9),
         best_rollout_score: trainer.state.best_rollout_score,
     })
+}
+
+/// The inference L1 (z = 0, normalised) of `model` over every window of `episodes` of `store`,
+/// with `config`'s T, K and normalisation; None without windows. (DAgger's "did the retraining
+/// learn the new states".)
+pub fn l1_on_episodes(
+    model: &Mact,
+    config: &TrainConfig,
+    store: &FrameStore,
+    episodes: &[usize],
+    device: &Device,
+) -> Option<f64> {
+    let norm = config.normalisation.clone()?;
+    let sampler = WindowSampler {
+        store,
+        norm: &norm,
+        history: config.model.history,
+        chunk: config.model.chunk,
+        depth: config.model.depth,
+        share_frames: config.share_frames,
+        augment: 0.0,
+        augment_scope: config.augment_scope,
+    };
+    validate(model, &sampler, &sampler.all(episodes, 1), device).map(|(l1, _)| l1)
 }
 
 /// The seed of a step's random draws.

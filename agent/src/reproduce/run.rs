@@ -116,6 +116,7 @@ fn collect_column(
         image_size: plan.image_size,
         episode_steps: task.default_max_episode_steps(),
         seed: 0,
+        label_steps: 0,
     };
     let dir = layout.data(c);
     if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {

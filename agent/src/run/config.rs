@@ -87,6 +87,10 @@ pub struct TrainConfig {
     /// Checkpoint every this many seconds (and at every epoch end).
     #[config(default = 120.0)]
     pub checkpoint_seconds: f64,
+    /// Weights to start from instead of a fresh init (a warm start, e.g. a DAgger round from
+    /// the last round's network); a resumed run continues its own checkpoint.
+    #[config(default = "None")]
+    pub init_from: Option<PathBuf>,
     /// Dataset folders.
     pub data: Vec<PathBuf>,
     /// Side the datasets were recorded at (what the environment must render for this policy).

@@ -52,6 +52,7 @@ pub fn dataset() -> &'static Path {
             image_size: SIZE,
             episode_steps: STEPS,
             seed: 0,
+            label_steps: 0,
         };
         collect(&[server().to_string()], &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false })
             .unwrap();

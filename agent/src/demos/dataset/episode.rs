@@ -10,7 +10,8 @@ pub struct Frame {
     pub depth_png: Vec<u8>,
     /// Tip position (m).
     pub state: [f32; 3],
-    /// Commanded next tip position (m).
+    /// The action to imitate (m): the commanded next tip position of a demonstration; the
+    /// expert's first target of an interactive-imitation frame (see [`Frame::label`]).
     pub action: [f32; 3],
     /// Reward of the step.
     pub reward: f64,
@@ -18,6 +19,22 @@ pub struct Frame {
     pub terminated: bool,
     /// The step ended the episode by truncation.
     pub truncated: bool,
+    /// Interactive imitation: the expert's chunk label at this state and who acted (datasets
+    /// recorded with `label_steps > 0`; `None` in demonstrations).
+    pub label: Option<ChunkLabel>,
+}
+
+/// The expert's answer at a state someone else may have driven to (DAgger's labels).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ChunkLabel {
+    /// The expert's next targets from this state if it took over (m), `label_steps` of them.
+    pub chunk: Vec<[f32; 3]>,
+    /// What was commanded (the policy's or the expert's action).
+    pub executed: [f32; 3],
+    /// The expert acted at this step (the beta-mixture drew it).
+    pub expert_acted: bool,
+    /// The DAgger round that recorded it.
+    pub round: u32,
 }
 
 /// One recorded episode.
@@ -54,6 +71,14 @@ pub struct Recording {
     pub episode_steps: u32,
     /// Seed of episode 0 (episode i uses seed + i).
     pub seed: u64,
+    /// Expert targets labelled per frame (interactive imitation; 0: demonstrations, whose
+    /// chunks are the actions that follow).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub label_steps: u32,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// Summary row of a finished episode.

@@ -24,9 +24,10 @@ fn vec3_type() -> DataType {
     DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 3)
 }
 
-/// The schema of an episode's data file.
-pub fn frame_schema() -> Arc<Schema> {
-    Arc::new(Schema::new(vec![
+/// The schema of an episode's data file; interactive-imitation datasets (`label_steps > 0`)
+/// add the expert's chunk label and who acted ([`LABEL_COLUMNS`]).
+pub fn frame_schema(label_steps: u32) -> Arc<Schema> {
+    let mut fields = vec![
         Field::new("observation.images.wrist_rgb", DataType::Binary, false),
         Field::new("observation.images.wrist_depth", DataType::Binary, false),
         Field::new("observation.state", vec3_type(), false),
@@ -40,7 +41,28 @@ pub fn frame_schema() -> Arc<Schema> {
         Field::new("next.truncated", DataType::Boolean, false),
         Field::new("index", DataType::Int64, false),
         Field::new("task_index", DataType::Int64, false),
-    ]))
+    ];
+    if label_steps > 0 {
+        let chunk = DataType::FixedSizeList(Arc::new(Field::new("item", vec3_type(), false)), label_steps as i32);
+        fields.extend([
+            Field::new(LABEL_COLUMNS[0], chunk, false),
+            Field::new(LABEL_COLUMNS[1], vec3_type(), false),
+            Field::new(LABEL_COLUMNS[2], DataType::Boolean, false),
+            Field::new(LABEL_COLUMNS[3], DataType::Int64, false),
+        ]);
+    }
+    Arc::new(Schema::new(fields))
+}
+
+/// The columns interactive-imitation datasets add: the expert's next targets from the frame's
+/// state (`[label_steps, 3]`), what was commanded, whether the expert acted, the DAgger round.
+pub const LABEL_COLUMNS: [&str; 4] = ["action.expert_chunk", "action.executed", "dagger.expert_acted", "dagger.round"];
+
+/// A column of `[steps, 3]` chunks (each chunk `steps` 3-vectors).
+pub fn chunk_array(chunks: &[&[[f32; 3]]], steps: usize) -> ArrayRef {
+    let flat = vec3_array(chunks.iter().flat_map(|c| c.iter().copied()));
+    let item = Arc::new(Field::new("item", vec3_type(), false));
+    Arc::new(FixedSizeListArray::try_new(item, steps as i32, flat, None).expect("steps vectors per row"))
 }
 
 /// The schema of the episode table.

@@ -4,7 +4,9 @@
 
 use super::episode::{EpisodeSummary, Frame, Recording};
 use super::error::{DatasetError, invalid, io};
-use super::layout::{CHUNK_SIZE, EPISODES_FILE, INFO_FILE, STATS_FILE, TASKS_FILE, episode_schema, write_parquet};
+use super::layout::{
+    CHUNK_SIZE, EPISODES_FILE, INFO_FILE, LABEL_COLUMNS, STATS_FILE, TASKS_FILE, episode_schema, write_parquet,
+};
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use std::collections::BTreeMap;
@@ -83,10 +85,11 @@ fn write_tasks(root: &Path, task: &str) -> Result<(), DatasetError> {
     write_parquet(&path, RecordBatch::try_new(Arc::new(schema), columns).map_err(|e| invalid(&path, e))?)
 }
 
-/// The feature table of `info.json` for wrist images of side `n`.
-fn features(n: u32) -> serde_json::Value {
+/// The feature table of `info.json` for wrist images of side `n` (and, for interactive
+/// imitation, chunk labels of `label_steps` targets).
+fn features(n: u32, label_steps: u32) -> serde_json::Value {
     let vec3 = |what: &str| serde_json::json!({"dtype": "float32", "shape": [3], "names": ["x", "y", "z"], "unit": "m", "description": what});
-    serde_json::json!({
+    let mut table = serde_json::json!({
         "observation.images.wrist_rgb": {"dtype": "image", "shape": [n, n, 3], "names": ["height", "width", "channels"], "info": {"encoding": "png", "bit_depth": 8}},
         "observation.images.wrist_depth": {"dtype": "image", "shape": [n, n, 1], "names": ["height", "width", "channels"], "info": {"encoding": "png", "bit_depth": 16, "unit": "mm", "invalid": 0}},
         "observation.state": vec3("probe tip position"),
@@ -100,7 +103,19 @@ fn features(n: u32) -> serde_json::Value {
         "next.truncated": {"dtype": "bool", "shape": [1]},
         "index": {"dtype": "int64", "shape": [1]},
         "task_index": {"dtype": "int64", "shape": [1]}
-    })
+    });
+    if label_steps > 0 {
+        let [chunk, executed, expert_acted, round] = LABEL_COLUMNS;
+        table[chunk] = serde_json::json!({"dtype": "float32", "shape": [label_steps, 3], "names": ["step", "xyz"], "unit": "m",
+            "description": "the scripted expert's next tip targets from this state if it took over (the chunk label)"});
+        table[executed] = vec3("commanded next tip position (the policy's or the expert's)");
+        table[expert_acted] = serde_json::json!({"dtype": "bool", "shape": [1], "description": "the expert acted at this step (beta-mixture)"});
+        table[round] =
+            serde_json::json!({"dtype": "int64", "shape": [1], "description": "DAgger round that recorded the frame"});
+        table["action"]["description"] =
+            "the expert's next tip target from this state (first of action.expert_chunk)".into();
+    }
+    table
 }
 
 fn write_info(root: &Path, recording: &Recording, rows: &[&EpisodeSummary]) -> Result<(), DatasetError> {
@@ -115,7 +130,7 @@ fn write_info(root: &Path, recording: &Recording, rows: &[&EpisodeSummary]) -> R
         "chunks_size": CHUNK_SIZE,
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "tasks": [{"task_index": 0, "task": recording.task}],
-        "features": features(recording.image_size),
+        "features": features(recording.image_size, recording.label_steps),
         "tissuescan": recording,
     });
     write_json(&root.join(INFO_FILE), &info)
@@ -226,6 +241,7 @@ mod tests {
             image_size: 96,
             episode_steps: 150,
             seed: 0,
+            label_steps: 0,
         };
         write_info(&root, &recording, &[]).unwrap();
         assert_eq!(read_recording(&root).unwrap(), recording);

@@ -16,7 +16,7 @@ mod error;
 mod layout;
 pub mod meta;
 
-pub use episode::{Episode, EpisodeSummary, Frame, Recording};
+pub use episode::{ChunkLabel, Episode, EpisodeSummary, Frame, Recording};
 pub use error::DatasetError;
 pub use layout::data_path;
 
@@ -25,7 +25,10 @@ use arrow_array::{
     RecordBatch, StringArray,
 };
 use error::{invalid, io};
-use layout::{EPISODES_FILE, INFO_FILE, check_files, column, frame_schema, read_parquet, vec3_array, write_parquet};
+use layout::{
+    EPISODES_FILE, INFO_FILE, LABEL_COLUMNS, check_files, chunk_array, column, frame_schema, read_parquet, vec3_array,
+    write_parquet,
+};
 use meta::{FPS, FrameNumbers, frame_numbers};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -136,7 +139,19 @@ impl Dataset {
         let length = self.recording.episode_steps as usize;
         let base = (episode.index * length) as i64;
         let f = &episode.frames;
-        let columns: Vec<ArrayRef> = vec![
+        let path = self.root.join(data_path(episode.index));
+        let label_steps = self.recording.label_steps;
+        let labels: Vec<&ChunkLabel> = f.iter().filter_map(|x| x.label.as_ref()).collect();
+        let labelled = label_steps > 0;
+        if (labelled && (labels.len() != n || labels.iter().any(|l| l.chunk.len() != label_steps as usize)))
+            || (!labelled && !labels.is_empty())
+        {
+            return Err(invalid(
+                &path,
+                format!("episode {}: every frame needs a chunk label of {label_steps} targets, or none", episode.index),
+            ));
+        }
+        let mut columns: Vec<ArrayRef> = vec![
             Arc::new(BinaryArray::from_iter_values(f.iter().map(|x| x.rgb_png.as_slice()))),
             Arc::new(BinaryArray::from_iter_values(f.iter().map(|x| x.depth_png.as_slice()))),
             vec3_array(f.iter().map(|x| x.state)),
@@ -151,8 +166,17 @@ impl Dataset {
             Arc::new(Int64Array::from_iter_values(base..base + n as i64)),
             Arc::new(Int64Array::from(vec![0i64; n])),
         ];
-        let path = self.root.join(data_path(episode.index));
-        write_parquet(&path, RecordBatch::try_new(frame_schema(), columns).map_err(|e| invalid(&path, e))?)?;
+        if labelled {
+            let chunks: Vec<&[[f32; 3]]> = labels.iter().map(|l| l.chunk.as_slice()).collect();
+            columns.extend([
+                chunk_array(&chunks, label_steps as usize),
+                vec3_array(labels.iter().map(|l| l.executed)),
+                Arc::new(BooleanArray::from(labels.iter().map(|l| l.expert_acted).collect::<Vec<_>>())) as ArrayRef,
+                Arc::new(Int64Array::from_iter_values(labels.iter().map(|l| l.round as i64))),
+            ]);
+        }
+        let schema = frame_schema(label_steps);
+        write_parquet(&path, RecordBatch::try_new(schema, columns).map_err(|e| invalid(&path, e))?)?;
         self.numbers.lock().unwrap().insert(episode.index, Arc::new(frame_numbers(&episode.frames)));
         let mut episodes = self.episodes.lock().unwrap();
         episodes.insert(
@@ -220,6 +244,33 @@ impl Dataset {
             let reward = column::<Float64Array>(&batch, "next.reward", &path)?;
             let terminated = column::<BooleanArray>(&batch, "next.terminated", &path)?;
             let truncated = column::<BooleanArray>(&batch, "next.truncated", &path)?;
+            let label = |r: usize| -> Result<Option<ChunkLabel>, DatasetError> {
+                if self.recording.label_steps == 0 {
+                    return Ok(None);
+                }
+                let [chunk, executed, expert_acted, round] = LABEL_COLUMNS;
+                let rows = column::<FixedSizeListArray>(&batch, chunk, &path)?.value(r);
+                let rows = rows
+                    .as_any()
+                    .downcast_ref::<FixedSizeListArray>()
+                    .ok_or_else(|| invalid(&path, "bad chunk column"))?;
+                let chunk = (0..rows.len())
+                    .map(|i| {
+                        let v = rows.value(i);
+                        let v = v
+                            .as_any()
+                            .downcast_ref::<Float32Array>()
+                            .ok_or_else(|| invalid(&path, "bad chunk column"))?;
+                        Ok([v.value(0), v.value(1), v.value(2)])
+                    })
+                    .collect::<Result<Vec<_>, DatasetError>>()?;
+                Ok(Some(ChunkLabel {
+                    chunk,
+                    executed: vec3(executed, r)?,
+                    expert_acted: column::<BooleanArray>(&batch, expert_acted, &path)?.value(r),
+                    round: column::<Int64Array>(&batch, round, &path)?.value(r) as u32,
+                }))
+            };
             for r in 0..batch.num_rows() {
                 frames.push(Frame {
                     rgb_png: rgb.value(r).to_vec(),
@@ -229,6 +280,7 @@ impl Dataset {
                     reward: reward.value(r),
                     terminated: terminated.value(r),
                     truncated: truncated.value(r),
+                    label: label(r)?,
                 });
             }
         }

@@ -40,6 +40,11 @@ pub struct EpisodeFrames {
     pub state: Vec<[f32; 3]>,
     /// Commanded next tip position per frame (m).
     pub action: Vec<[f32; 3]>,
+    /// Interactive imitation: per frame, the expert's next `label_steps` targets from that
+    /// state (`len * label_steps`, frame-major); empty in demonstrations.
+    pub labels: Vec<[f32; 3]>,
+    /// Targets per frame in `labels` (0: none).
+    pub label_steps: usize,
 }
 
 impl EpisodeFrames {
@@ -51,6 +56,16 @@ impl EpisodeFrames {
     /// No frames.
     pub fn is_empty(&self) -> bool {
         self.state.is_empty()
+    }
+
+    /// The target `i` steps after frame `t` and whether it is real: the expert's own label
+    /// where the frame has one, else the recorded action `t + i` (past the end: the last one,
+    /// not real).
+    pub fn target(&self, t: usize, i: usize) -> ([f32; 3], bool) {
+        if i < self.label_steps {
+            return (self.labels[t * self.label_steps + i], true);
+        }
+        (self.action[(t + i).min(self.len() - 1)], t + i < self.len())
     }
 }
 
@@ -64,7 +79,7 @@ pub struct FrameStore {
     pub episodes: Vec<EpisodeFrames>,
 }
 
-const CACHE_MAGIC: &[u8] = b"MACT-FRAMES-1\n";
+const CACHE_MAGIC: &[u8] = b"MACT-FRAMES-2\n";
 
 /// A fingerprint of a dataset's content: its metadata files (the episode table changes with
 /// every added episode) and the requested size.
@@ -94,6 +109,8 @@ fn decode_episode(dataset: &Dataset, index: usize, size: usize, root: &Path) -> 
         depth: Vec::with_capacity(n * size * size),
         state: Vec::with_capacity(n),
         action: Vec::with_capacity(n),
+        labels: Vec::new(),
+        label_steps: dataset.recording().label_steps as usize,
     };
     for f in &episode.frames {
         let rgb = decode_png(&f.rgb_png).map_err(|e| file_error(root, e))?;
@@ -108,6 +125,7 @@ fn decode_episode(dataset: &Dataset, index: usize, size: usize, root: &Path) -> 
         out.depth.extend(resize_depth_mm(&depth, from, size));
         out.state.push(f.state);
         out.action.push(f.action);
+        out.labels.extend(f.label.iter().flat_map(|l| l.chunk.iter().copied()));
     }
     Ok(out)
 }
@@ -117,7 +135,8 @@ fn write_cache(path: &Path, key: &str, episodes: &[EpisodeFrames]) -> std::io::R
         let mut w = std::io::BufWriter::new(file);
         w.write_all(CACHE_MAGIC)?;
         let lengths: Vec<usize> = episodes.iter().map(|e| e.len()).collect();
-        let header = serde_json::json!({"key": key, "lengths": lengths}).to_string();
+        let label_steps: Vec<usize> = episodes.iter().map(|e| e.label_steps).collect();
+        let header = serde_json::json!({"key": key, "lengths": lengths, "label_steps": label_steps}).to_string();
         w.write_all(header.as_bytes())?;
         w.write_all(b"\n")?;
         for e in episodes {
@@ -125,7 +144,7 @@ fn write_cache(path: &Path, key: &str, episodes: &[EpisodeFrames]) -> std::io::R
             for d in &e.depth {
                 w.write_all(&d.to_le_bytes())?;
             }
-            for v in e.state.iter().chain(&e.action).flatten() {
+            for v in e.state.iter().chain(&e.action).chain(&e.labels).flatten() {
                 w.write_all(&v.to_le_bytes())?;
             }
         }
@@ -144,6 +163,7 @@ fn read_cache(path: &Path, key: &str, size: usize) -> Option<Vec<EpisodeFrames>>
         return None;
     }
     let lengths: Vec<usize> = serde_json::from_value(header["lengths"].clone()).ok()?;
+    let label_steps: Vec<usize> = serde_json::from_value(header["label_steps"].clone()).ok()?;
     let mut at = newline + 1;
     let mut take = |n: usize| -> Option<&[u8]> {
         let s = rest.get(at..at + n)?;
@@ -155,12 +175,13 @@ fn read_cache(path: &Path, key: &str, size: usize) -> Option<Vec<EpisodeFrames>>
         let v: Vec<f32> = b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
     };
-    for n in lengths {
+    for (n, label_steps) in lengths.into_iter().zip(label_steps) {
         let rgb = take(n * size * size * 3)?.to_vec();
         let depth = take(n * size * size * 2)?.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
         let state = floats(take(n * 12)?);
         let action = floats(take(n * 12)?);
-        episodes.push(EpisodeFrames { rgb, depth, state, action });
+        let labels = floats(take(n * label_steps * 12)?);
+        episodes.push(EpisodeFrames { rgb, depth, state, action, labels, label_steps });
     }
     Some(episodes)
 }
@@ -230,6 +251,8 @@ impl FrameStore {
                 depth: (0..len * size * size).map(|_| 70 + rng.below(230) as u16).collect(),
                 state: (0..len).map(|t| [t as f32 * 0.005, 0.01, 0.05]).collect(),
                 action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.012, 0.049]).collect(),
+                labels: Vec::new(),
+                label_steps: 0,
             })
             .collect();
         FrameStore { size, source_size: size, episodes }

@@ -46,9 +46,9 @@ impl Normalisation {
         for &e in train {
             let ep = &store.episodes[e];
             for t in 0..ep.len() {
-                for k in 0..chunk.min(ep.len() - t) {
+                for (target, _) in (0..chunk).map(|k| ep.target(t, k)).filter(|(_, real)| *real) {
                     for i in 0..3 {
-                        let d = (ep.action[t + k][i] - ep.state[t][i]) as f64;
+                        let d = (target[i] - ep.state[t][i]) as f64;
                         m[i] += d;
                         s2[i] += d * d;
                     }

@@ -166,10 +166,9 @@ impl WindowSampler<'_> {
             let tip = ep.state[t];
             state.extend(self.norm.state(tip));
             for i in 0..k {
-                let past_end = t + i >= ep.len();
-                let target = ep.action[(t + i).min(ep.len() - 1)];
+                let (target, real) = ep.target(t, i);
                 actions.extend(self.norm.offset(target, tip));
-                pad.push(past_end);
+                pad.push(!real);
             }
         }
         let n = order.len();

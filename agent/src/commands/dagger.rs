@@ -1,0 +1,82 @@
+//! `mact dagger`.
+
+use burn::prelude::Device;
+use mact::dagger::DaggerPlan;
+use mact::eval::policy::Execution;
+use mact::run::Weights;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The trained run to start from (its datasets are the demonstrations kept in training).
+    #[arg(long)]
+    run: PathBuf,
+    /// Which of its weights round 0 starts from.
+    #[arg(long, value_enum, default_value = "best")]
+    weights: Weights,
+    /// Working folder (dagger.json, rounds.csv, rounds.png, data/, round-RR/).
+    #[arg(long)]
+    out: PathBuf,
+    /// Rounds.
+    #[arg(long, default_value_t = 4)]
+    rounds: usize,
+    /// Labelled episodes per round.
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Optimizer steps of retraining per round (warm-started).
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    /// Probability that the expert acts at a step in round 0.
+    #[arg(long, default_value_t = 0.5)]
+    beta: f64,
+    /// beta of round i: beta * beta_decay^i.
+    #[arg(long, default_value_t = 0.5)]
+    beta_decay: f64,
+    /// Seed of the first DAgger episode (episode i: seed + i; disjoint from the demonstrations',
+    /// validation's and evaluation's).
+    #[arg(long, default_value_t = 5000)]
+    seed: u64,
+    /// How the policy executes its chunks: first, chunk or ensemble.
+    #[arg(long, default_value = "chunk")]
+    execution: String,
+    /// The temporal ensemble's decay alpha.
+    #[arg(long, default_value_t = 0.01)]
+    ensemble_decay: f64,
+    /// Validation episodes after each round.
+    #[arg(long, default_value_t = 10)]
+    val_episodes: usize,
+    /// Seed of the first validation episode.
+    #[arg(long, default_value_t = 700)]
+    val_seed: u64,
+    /// Servers to roll out on (host:port, comma-separated); none: local ones, one per core.
+    #[arg(long, value_delimiter = ',')]
+    servers: Vec<String>,
+    /// Continue the run in --out where it stopped.
+    #[arg(long)]
+    resume: bool,
+    /// Print the rounds as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> super::Result {
+    let plan = DaggerPlan {
+        rounds: a.rounds,
+        episodes: a.episodes,
+        steps: a.steps,
+        beta: a.beta,
+        beta_decay: a.beta_decay,
+        seed: a.seed,
+        execution: Execution::parse(&a.execution, a.ensemble_decay)?,
+        weights: a.weights,
+        val_episodes: a.val_episodes,
+        val_seed: a.val_seed,
+    };
+    let rounds = mact::dagger::run(&a.run, &a.out, &plan, &a.servers, a.resume, !a.json, &Device::default())?;
+    if a.json {
+        println!("{}", serde_json::to_string(&rounds)?);
+    } else {
+        println!("{}: {} rounds; rounds.csv and rounds.png there", a.out.display(), rounds.len());
+    }
+    Ok(())
+}

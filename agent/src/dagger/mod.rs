@@ -1,0 +1,439 @@
+//! `mact dagger`: interactive imitation (DAgger, Ross et al. 2011) through the server's expert.
+//! From a trained run, each round rolls the current policy out on fresh training seeds (the
+//! expert acting instead with probability beta, decaying per round), labels every visited state
+//! with the expert's chunk from it ([`rollout`]), appends the episodes to one LeRobot-layout
+//! dataset, retrains warm-started on demonstrations + all labels, and scores the new network on
+//! validation seeds. Everything is on disk as it finishes (each episode, the round's checkpoints,
+//! `rounds.csv`, `dagger.json`), so `--resume` continues in the round and phase it stopped in.
+//!
+//! ```text
+//! OUT/dagger.json     the plan, the source run, every finished round
+//! OUT/rounds.csv      one row per round (score, labels, loss on the new states, compute)
+//! OUT/rounds.png      validation score vs round and vs labelled frames
+//! OUT/data/           the labelled episodes of every round (`dagger.round`, `dagger.expert_acted`)
+//! OUT/round-RR/       round RR's training run (its `last` weights are the round's policy)
+//! ```
+
+pub mod report;
+pub mod rollout;
+
+use crate::demos::dataset::{Dataset, Recording};
+use crate::eval::policy::{Execution, Policy};
+use crate::eval::servers::client_options;
+use crate::eval::validation::{EVALUATION_SEEDS, ValidationRollouts};
+use crate::learn::data::frames::FrameStore;
+use crate::learn::training::{RolloutJudge, TrainOptions, l1_on_episodes, prepare, train_judged};
+use crate::run::config::TrainConfig;
+use crate::run::{RunDir, Weights, fingerprint_of};
+use burn::prelude::*;
+use rollout::{Mixture, labelled_episode};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+use tissue_scan_client::EnvClient;
+use tissue_scan_core::EnvConfig;
+
+/// What a DAgger run does (saved in `dagger.json`; a resumed run must ask the same).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DaggerPlan {
+    /// Rounds.
+    pub rounds: usize,
+    /// Labelled episodes per round.
+    pub episodes: usize,
+    /// Optimizer steps of retraining per round (warm-started from the last round's network).
+    pub steps: u64,
+    /// beta of round 0: the probability that the expert acts at a step.
+    pub beta: f64,
+    /// beta of round i is `beta * beta_decay^i`.
+    pub beta_decay: f64,
+    /// Seed of the first DAgger episode (episode i: seed + i); disjoint from the demonstrations',
+    /// validation's and evaluation's.
+    pub seed: u64,
+    /// How the policy executes its chunks in the rollouts.
+    pub execution: Execution,
+    /// Which weights of the source run round 0 starts from.
+    pub weights: Weights,
+    /// Validation episodes scored after each round (seeds `val_seed..`).
+    pub val_episodes: usize,
+    /// Seed of the first validation episode.
+    pub val_seed: u64,
+}
+
+impl DaggerPlan {
+    /// beta of `round`.
+    pub fn beta_of(&self, round: usize) -> f64 {
+        self.beta * self.beta_decay.powi(round as i32)
+    }
+
+    /// Seeds of every DAgger episode of the plan.
+    fn seeds(&self) -> std::ops::Range<u64> {
+        self.seed..self.seed + (self.rounds * self.episodes) as u64
+    }
+}
+
+/// One finished round (a row of `rounds.csv`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RoundRecord {
+    /// Round (0-based).
+    pub round: usize,
+    /// Its beta.
+    pub beta: f64,
+    /// Episodes labelled this round.
+    pub episodes: usize,
+    /// Labelled frames over all rounds so far.
+    pub labelled_frames: usize,
+    /// Share of this round's steps the expert acted.
+    pub expert_share: f64,
+    /// Mean score of this round's (mixed) rollouts.
+    pub rollout_score: f64,
+    /// L1 (normalised, z = 0) of the round's starting network on this round's new states.
+    pub new_states_l1_before: f64,
+    /// The same after the round's retraining.
+    pub new_states_l1_after: f64,
+    /// Optimizer steps of retraining over all rounds so far.
+    pub train_steps: u64,
+    /// Mean validation score of the retrained network.
+    pub val_score: f64,
+    /// Its success rate.
+    pub val_success: f64,
+    /// Wall seconds of this round's labelled rollouts, retraining and validation (2 cores).
+    pub rollout_seconds: f64,
+    /// Retraining.
+    pub train_seconds: f64,
+    /// Validation.
+    pub validation_seconds: f64,
+}
+
+/// `dagger.json`.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct DaggerState {
+    /// The run DAgger started from.
+    pub source: PathBuf,
+    /// Fingerprint of the source weights round 0 started from.
+    pub source_weights: String,
+    /// The plan.
+    pub plan: DaggerPlan,
+    /// Finished rounds.
+    pub rounds: Vec<RoundRecord>,
+}
+
+/// Where a DAgger run keeps its files.
+pub struct DaggerDir(pub PathBuf);
+
+impl DaggerDir {
+    /// `dagger.json`.
+    pub fn state(&self) -> PathBuf {
+        self.0.join("dagger.json")
+    }
+    /// The labelled episodes.
+    pub fn data(&self) -> PathBuf {
+        self.0.join("data")
+    }
+    /// Round `r`'s training run.
+    pub fn round(&self, r: usize) -> RunDir {
+        RunDir(self.0.join(format!("round-{r:02}")))
+    }
+    /// `rounds.csv`.
+    pub fn csv(&self) -> PathBuf {
+        self.0.join("rounds.csv")
+    }
+    /// `rounds.png`.
+    pub fn plot(&self) -> PathBuf {
+        self.0.join("rounds.png")
+    }
+    /// The state, if a run started here.
+    pub fn load(&self) -> Result<Option<DaggerState>, String> {
+        let path = self.state();
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text).map(Some).map_err(|e| format!("{}: {e}", path.display()))
+    }
+    fn save(&self, state: &DaggerState) -> Result<(), String> {
+        let path = self.state();
+        let text = serde_json::to_string_pretty(state).expect("the state serialises");
+        crate::files::atomic_write(&path, text.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+/// Runs (or resumes) DAgger from the run `source` in `out` on `servers`; the finished rounds.
+pub fn run(
+    source: &Path,
+    out: &Path,
+    plan: &DaggerPlan,
+    servers: &[String],
+    resume: bool,
+    progress: bool,
+    device: &Device,
+) -> Result<Vec<RoundRecord>, String> {
+    let dir = DaggerDir(out.to_path_buf());
+    let source_run = RunDir(source.to_path_buf());
+    let base = source_run.load_config().map_err(|e| e.to_string())?;
+    let (source_file, _) = source_run.weights_file(plan.weights).map_err(|e| e.to_string())?;
+    let source_weights = fingerprint_of(&source_file).map_err(|e| e.to_string())?;
+    let mut state = match dir.load()? {
+        Some(_) if !resume => {
+            return Err(format!(
+                "{}: a DAgger run already exists here: pass --resume to continue it, or choose another --out",
+                dir.state().display()
+            ));
+        }
+        Some(saved) => {
+            if saved.plan != *plan || saved.source_weights != source_weights {
+                return Err(format!(
+                    "{}: started with another plan or source weights ({:?} from {}); resume with the same flags",
+                    dir.state().display(),
+                    saved.plan,
+                    saved.source.display()
+                ));
+            }
+            saved
+        }
+        None => DaggerState { source: source.to_path_buf(), source_weights, plan: plan.clone(), rounds: Vec::new() },
+    };
+    check_plan(plan, &base)?;
+    let recording = Dataset::open(base.data.first().ok_or("the source run has no dataset")?)
+        .map_err(|e| e.to_string())?
+        .recording()
+        .clone();
+    let labels = Recording { seed: plan.seed, label_steps: base.model.chunk as u32, ..recording.clone() };
+    let dataset = Dataset::create_or_resume(&dir.data(), labels).map_err(|e| e.to_string())?;
+    dir.save(&state)?;
+    let env = EnvConfig {
+        task: recording.task.parse().map_err(|e| format!("{e}"))?,
+        tissue: recording.tissue.parse().map_err(|e| format!("{e}"))?,
+        dynamic: recording.dynamic,
+        image_size: base.source_image_size as u32,
+        max_episode_steps: Some(recording.episode_steps),
+        ..EnvConfig::default()
+    };
+    let servers = crate::eval::servers::Servers::from_flags(servers, None)?;
+    for round in state.rounds.len()..plan.rounds {
+        let start = match round {
+            0 => (source.to_path_buf(), plan.weights),
+            r => (dir.round(r - 1).0, Weights::Last),
+        };
+        let record = run_round(&dir, &dataset, &base, plan, round, start, &env, &servers.addresses, progress, device)?;
+        let labelled_frames = record.labelled_frames;
+        println!(
+            "round {round}: beta {:.2}, {} episodes (rollout score {:.1}, expert acted {:.0}%), {labelled_frames} labelled frames, \
+             L1 on the new states {:.4} -> {:.4}, validation score {:.1} (success {:.0}%)",
+            record.beta,
+            record.episodes,
+            record.rollout_score,
+            record.expert_share * 100.0,
+            record.new_states_l1_before,
+            record.new_states_l1_after,
+            record.val_score,
+            record.val_success * 100.0
+        );
+        state.rounds.push(record);
+        dir.save(&state)?;
+        report::write(&dir, &state.rounds)?;
+    }
+    Ok(state.rounds)
+}
+
+/// Refuses DAgger seeds that overlap the demonstrations', validation's or evaluation's.
+fn check_plan(plan: &DaggerPlan, base: &TrainConfig) -> Result<(), String> {
+    if plan.rounds == 0 || plan.episodes == 0 {
+        return Err("invalid `--rounds` / `--episodes`: at least one of each".into());
+    }
+    if !(0.0..=1.0).contains(&plan.beta) || !(0.0..=1.0).contains(&plan.beta_decay) {
+        return Err(format!("invalid `--beta` {} / `--beta-decay` {}: each within 0..1", plan.beta, plan.beta_decay));
+    }
+    let seeds = plan.seeds();
+    let val = plan.val_seed..plan.val_seed + plan.val_episodes as u64;
+    let evaluation = EVALUATION_SEEDS..EVALUATION_SEEDS + 1000;
+    let overlaps = |r: &std::ops::Range<u64>| seeds.start < r.end && r.start < seeds.end;
+    if overlaps(&val) || overlaps(&evaluation) {
+        return Err(format!(
+            "invalid `--seed` {}: DAgger seeds {}..{} overlap validation's {}..{} or evaluation's {}..{}",
+            plan.seed, seeds.start, seeds.end, val.start, val.end, evaluation.start, evaluation.end
+        ));
+    }
+    for root in &base.data {
+        let dataset = Dataset::open(root).map_err(|e| e.to_string())?;
+        if let Some(e) = dataset.episodes().iter().find(|e| seeds.contains(&e.seed)) {
+            return Err(format!(
+                "invalid `--seed` {}: DAgger seeds {}..{} include seed {} of {}'s episode {}",
+                plan.seed,
+                seeds.start,
+                seeds.end,
+                e.seed,
+                root.display(),
+                e.index
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// One round: labelled rollouts, retraining, validation.
+#[allow(clippy::too_many_arguments)]
+fn run_round(
+    dir: &DaggerDir,
+    dataset: &Dataset,
+    base: &TrainConfig,
+    plan: &DaggerPlan,
+    round: usize,
+    start: (PathBuf, Weights),
+    env: &EnvConfig,
+    servers: &[String],
+    progress: bool,
+    device: &Device,
+) -> Result<RoundRecord, String> {
+    let beta = plan.beta_of(round);
+    let mixture = Mixture { beta, label_steps: base.model.chunk, round: round as u32 };
+    let indices: Vec<usize> = (round * plan.episodes..(round + 1) * plan.episodes).collect();
+
+    // 1. Labelled rollouts of the round's missing episodes.
+    let clock = Instant::now();
+    let done: std::collections::HashSet<usize> = dataset.episodes().iter().map(|e| e.index).collect();
+    let todo: VecDeque<usize> = indices.iter().copied().filter(|i| !done.contains(i)).collect();
+    if !todo.is_empty() {
+        label_episodes(dataset, todo, plan, mixture, &start, env, servers, progress, device)?;
+    }
+    let rollout_seconds = clock.elapsed().as_secs_f64();
+
+    // 2. Retraining, warm-started from the round's starting network.
+    let clock = Instant::now();
+    let run = dir.round(round);
+    let (init, _) = RunDir(start.0.clone()).weights_file(start.1).map_err(|e| e.to_string())?;
+    let config = TrainConfig {
+        data: base.data.iter().cloned().chain([dir.data()]).collect(),
+        init_from: Some(init.clone()),
+        max_steps: plan.steps,
+        max_minutes: 0.0,
+        // (every epoch has at least one step: the step limit is what stops)
+        epochs: plan.steps as usize,
+        rollout_every: 0,
+        seed: base.seed + round as u64 + 1,
+        ..base.clone()
+    };
+    let options = TrainOptions { resume: true, progress, device: device.clone() };
+    let prepared = prepare(&run.0, config, &options).map_err(|e| e.to_string())?;
+    let config = prepared.config.clone();
+    // This round's episodes in the store: the dagger dataset's, after the demonstrations'.
+    let demos: usize = base.data.iter().map(|d| Dataset::open(d).map(|x| x.episodes().len()).unwrap_or(0)).sum();
+    let new_states: Vec<usize> = (demos + round * plan.episodes..demos + (round + 1) * plan.episodes).collect();
+    let l1 = |model: &crate::learn::model::Mact, store: &FrameStore| {
+        l1_on_episodes(model, &config, store, &new_states, device).unwrap_or(f64::NAN)
+    };
+    let before_model = run.load_model_file(&config.model, &init, device).map_err(|e| e.to_string())?;
+    let new_states_l1_before = l1(&before_model, &prepared.store);
+    train_judged(prepared, &options, None).map_err(|e| e.to_string())?;
+    let train_seconds = clock.elapsed().as_secs_f64();
+
+    // 3. Validation of the retrained network.
+    let clock = Instant::now();
+    let trained = run.load_model(&config.model, device).map_err(|e| e.to_string())?;
+    let store = FrameStore::load(&config.data, config.model.image_size, false).map_err(|e| e.to_string())?;
+    let new_states_l1_after = l1(&trained, &store);
+    let judged = TrainConfig {
+        rollout_episodes: plan.val_episodes,
+        rollout_seed: plan.val_seed,
+        rollout_execution: plan.execution.name().to_string(),
+        ensemble_decay: plan.execution.decay().unwrap_or(config.ensemble_decay),
+        ..config.clone()
+    };
+    let score = ValidationRollouts::new(&judged, servers, device)?.judge(&trained)?;
+    let validation_seconds = clock.elapsed().as_secs_f64();
+
+    let round_episodes: Vec<_> = dataset.episodes().into_iter().filter(|e| indices.contains(&e.index)).collect();
+    let labelled_frames = dataset.episodes().iter().map(|e| e.length).sum();
+    let mut acted = (0usize, 0usize);
+    for e in &round_episodes {
+        for f in dataset.read_episode(e.index).map_err(|e| e.to_string())?.frames {
+            acted.0 += f.label.is_some_and(|l| l.expert_acted) as usize;
+            acted.1 += 1;
+        }
+    }
+    Ok(RoundRecord {
+        round,
+        beta,
+        episodes: round_episodes.len(),
+        labelled_frames,
+        expert_share: acted.0 as f64 / acted.1.max(1) as f64,
+        rollout_score: round_episodes.iter().map(|e| e.score).sum::<f64>() / round_episodes.len().max(1) as f64,
+        new_states_l1_before,
+        new_states_l1_after,
+        train_steps: plan.steps * (round as u64 + 1),
+        val_score: score.score,
+        val_success: score.success,
+        rollout_seconds,
+        train_seconds,
+        validation_seconds,
+    })
+}
+
+/// Rolls out and labels the episodes in `todo` over `servers` (one session and one policy per
+/// server), adding each to `dataset` as it finishes. A server that fails gives its episode back
+/// to the queue and stops taking work; episodes already added are kept whatever happens.
+#[allow(clippy::too_many_arguments)]
+fn label_episodes(
+    dataset: &Dataset,
+    todo: VecDeque<usize>,
+    plan: &DaggerPlan,
+    mixture: Mixture,
+    start: &(PathBuf, Weights),
+    env: &EnvConfig,
+    servers: &[String],
+    progress: bool,
+    device: &Device,
+) -> Result<(), String> {
+    let bar = crate::progress::bar(todo.len() as u64, "labelled episodes", progress);
+    bar.set_message(format!("round {} beta {:.2}", mixture.round, mixture.beta));
+    let queue = Mutex::new(todo);
+    let failures = Mutex::new(Vec::new());
+    let options = client_options(60.0)?;
+    std::thread::scope(|s| {
+        for server in servers {
+            let (queue, failures, bar, options) = (&queue, &failures, &bar, &options);
+            s.spawn(move || {
+                let work = || -> Result<(), String> {
+                    let mut policy =
+                        Policy::load(&start.0, start.1, plan.execution, device).map_err(|e| e.to_string())?;
+                    let mut client = EnvClient::connect(server, options.clone()).map_err(|e| e.to_string())?;
+                    let env_id = client.create_env(env).map_err(|e| e.to_string())?.env_id;
+                    loop {
+                        // (the lock is released before the episode: `while let` would hold it)
+                        let next = queue.lock().unwrap().pop_front();
+                        let Some(index) = next else { break };
+                        let seed = plan.seed + index as u64;
+                        match labelled_episode(&mut client, &env_id, index, seed, &mut policy, mixture) {
+                            Ok(episode) => dataset.add(&episode).map_err(|e| e.to_string())?,
+                            Err(e) => {
+                                queue.lock().unwrap().push_back(index);
+                                return Err(format!("episode {index} (seed {seed}): {e}"));
+                            }
+                        }
+                        bar.inc(1);
+                    }
+                    let _ = client.close_env(&env_id);
+                    Ok(())
+                };
+                if let Err(e) = work() {
+                    failures.lock().unwrap().push(format!("{server}: {e}"));
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let left = queue.into_inner().unwrap();
+    let failures = failures.into_inner().unwrap();
+    if !left.is_empty() {
+        return Err(format!(
+            "round {}: {} episodes not labelled (every server failed: {}); --resume labels only those",
+            mixture.round,
+            left.len(),
+            failures.join("; ")
+        ));
+    }
+    for f in failures {
+        eprintln!("mact: a server failed and its work went to the others: {f}");
+    }
+    Ok(())
+}
