@@ -9,6 +9,9 @@ use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
 use crate::run::{RunDir, metrics};
 
+/// The hand-written reading of the table, a file of the archive folder.
+pub const NOTES: &str = "notes.md";
+
 /// Table I in the paper's layout from the reports present (missing cells: "pending"), with
 /// the aims checked, the training budgets, the commands, the machine and the wall time.
 pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
@@ -99,6 +102,12 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         );
     }
     out += &aims(&columns, &scores);
+    // The reading of the table is written by hand, beside the archive it reads.
+    if let Some(path) = archive.as_ref().map(|a| a.0.join(NOTES))
+        && let Ok(text) = std::fs::read_to_string(&path)
+    {
+        out += &format!("\n## What the table says (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
+    }
     out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | weights evaluated (validation rollouts) | training wall time |\n|---|---|---:|---:|---:|---:|---|---:|\n";
     for c in &columns {
         for r in plan.training_rows() {
