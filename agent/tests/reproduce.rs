@@ -15,7 +15,8 @@ use common::{server, temp_dir};
 fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let root = temp_dir("reproduce");
     let mut plan = Plan::new(Preset::Cpu, true);
-    plan.rows = vec!["script", "act_t1_k5", "still"];
+    plan.rows = vec!["script", "act_t1_k5", "still", "act_t1_k5_dagger"];
+    (plan.dagger_rounds, plan.dagger_episodes) = (1, 1);
     (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
     (plan.rollout_checks, plan.rollout_episodes) = (2, 2);
     let archive = root.join("archive");
@@ -30,6 +31,13 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert!(table.contains("(88.1)") && table.contains("(28.1)"), "the paper's figures beside ours:\n{table}");
     assert!(!table.contains("pending"), "{table}");
     assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
+    // DAgger from the ACT row's network, in a table of its own with its rounds and compute.
+    assert!(table.contains("## Interactive imitation (DAgger)"), "{table}");
+    assert!(table.contains("| ACT + DAgger | ✗ | ") && !table.contains("| ACT + DAgger | - |"), "{table}");
+    assert!(table.contains("| act_t1_k5_dagger | raster_1 | "), "{table}");
+    assert!(table.contains("- Raster, 1 tissue: best DAgger row (act_t1_k5_dagger)"), "{table}");
+    let dagger = mact::dagger::DaggerDir(root.join("dagger/act_t1_k5_dagger-raster_1")).load().unwrap().unwrap();
+    assert_eq!(dagger.rounds.len(), 1);
     // Every network trains on independent windows with validation rollouts over its budget.
     let row = |key: &str| mact::reproduce::table::ROWS.iter().find(|r| r.key == key).unwrap();
     let column = &mact::reproduce::table::COLUMNS[1];
@@ -64,15 +72,18 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
 
     // The archive holds every cell's report and each network's small files, no weights; with
     // the working folder's runs and reports lost, the table is the same.
-    let reports = ["script", "still", "act_t1_k5"].map(|r| format!("eval/{r}-raster_1/report.json"));
+    let reports =
+        ["script", "still", "act_t1_k5", "act_t1_k5_dagger"].map(|r| format!("eval/{r}-raster_1/report.json"));
     let run_files = ["config.json", "metrics.csv", "checkpoint/state.json", "best/best.json"]
         .map(|f| format!("runs/act_t1_k5-raster_1/{f}"));
     for file in reports.iter().chain(&run_files) {
         assert!(archive.join(file).exists(), "{file} not archived");
     }
     assert!(!archive.join("runs/act_t1_k5-raster_1/checkpoint/model.bpk").exists());
+    assert!(archive.join("dagger/act_t1_k5_dagger-raster_1/dagger.json").exists());
     std::fs::remove_dir_all(root.join("eval")).unwrap();
     std::fs::remove_dir_all(root.join("runs")).unwrap();
+    std::fs::remove_dir_all(root.join("dagger")).unwrap();
     let restored = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
     assert_eq!(strip(&restored), strip(&table));
     // Without the archive those cells are pending.

@@ -26,8 +26,19 @@ pub fn keep_cell(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> std:
             }
         }
     }
+    if let Some(key) = r.dagger_key() {
+        let (from, to) = (layout.dagger(&key, c), archive.dagger(&key, c));
+        for file in DAGGER_FILES {
+            if from.join(file).exists() {
+                copy(&from.join(file), &to.join(file))?;
+            }
+        }
+    }
     Ok(())
 }
+
+/// A DAgger run's files worth keeping: its plan and rounds, and their table and plot.
+const DAGGER_FILES: [&str; 3] = ["dagger.json", "rounds.csv", "rounds.png"];
 
 fn copy(from: &Path, to: &Path) -> std::io::Result<()> {
     std::fs::create_dir_all(to.parent().expect("a file in a folder"))?;

@@ -22,6 +22,10 @@ impl Layout {
     pub fn run(&self, run_key: &str, c: &Column) -> PathBuf {
         self.0.join("runs").join(format!("{run_key}-{}", c.key))
     }
+    /// The DAgger run (`dagger_key`) of a DAgger row on a column.
+    pub fn dagger(&self, dagger_key: &str, c: &Column) -> PathBuf {
+        self.0.join("dagger").join(format!("{dagger_key}-{}", c.key))
+    }
     /// The evaluation of a row on a column.
     pub fn eval(&self, r: &Row, c: &Column) -> PathBuf {
         self.0.join("eval").join(format!("{}-{}", r.key, c.key))
@@ -91,6 +95,37 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
             // ACT's two settings: the temporal ensemble, or (no TE) each chunk executed whole.
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
+        // The last round's network.
+        Actor::Dagger { te, .. } => PolicySpec::Run {
+            dir: crate::dagger::DaggerDir(layout.dagger(&r.dagger_key().expect("a DAgger row"), c))
+                .round(plan.dagger_rounds - 1)
+                .0,
+            weights: Weights::Last,
+            execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
+        },
+    }
+}
+
+/// What a DAgger row runs: `dagger_rounds` rounds of `dagger_episodes` episodes, each retrained
+/// for a third of the base network's budget (in steps, down to a multiple of 50), so that the
+/// base network's training, the rounds' and their rollouts stay within 3 cells' compute;
+/// beta 0.5 halving per round (the control: 1), the base row's best weights, chunk execution,
+/// validation on the rollout validation seeds.
+pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
+    let Actor::Dagger { t, k, control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
+    let beta = if control { 1.0 } else { 0.5 };
+    let third = super::plan::budget_steps(plan.preset, plan.budget_minutes, t, k, false) / 3;
+    crate::dagger::DaggerPlan {
+        rounds: plan.dagger_rounds,
+        episodes: plan.dagger_episodes,
+        steps: if third >= 50 { third / 50 * 50 } else { third.max(1) },
+        beta,
+        beta_decay: beta,
+        seed: 5000,
+        execution: Execution::Chunk,
+        weights: Weights::Best,
+        val_episodes: plan.rollout_episodes,
+        val_seed: 700,
     }
 }
 

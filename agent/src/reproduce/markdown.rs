@@ -68,7 +68,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     out += &"---|".repeat(columns.len());
     out += "\n";
     let mut scores: Vec<(&Row, Vec<Option<f64>>)> = Vec::new();
-    for r in plan.rows() {
+    for r in plan.rows().filter(|r| !matches!(r.actor, Actor::Dagger { .. })) {
         let mark = |b: bool| if b { "✓" } else { "✗" };
         let (t, k, d, te) = match r.actor {
             Actor::Net { t, k, depth, te, .. } => (t.to_string(), k.to_string(), mark(depth), mark(te)),
@@ -108,6 +108,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     {
         out += &format!("\n## What the table says (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
     }
+    out += &dagger_section(plan, &columns, &report, &run_of, archive.as_ref(), layout);
     out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | weights evaluated (validation rollouts) | training wall time |\n|---|---|---:|---:|---:|---:|---|---:|\n";
     for c in &columns {
         for r in plan.training_rows() {
@@ -179,6 +180,113 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         times.minutes("eval"),
         layout.0.display()
     );
+    out
+}
+
+/// Interactive imitation: the DAgger rows' cells, each run's rounds and compute, and the aims
+/// (within 10 of the expert; MACT + DAgger above its control), when DAgger rows are selected.
+fn dagger_section(
+    plan: &Plan,
+    columns: &[&Column],
+    report: &dyn Fn(&Row, &Column) -> Option<Report>,
+    run_of: &dyn Fn(&str, &Column) -> RunDir,
+    archive: Option<&Layout>,
+    layout: &Layout,
+) -> String {
+    let rows: Vec<&Row> = plan.rows().filter(|r| matches!(r.actor, Actor::Dagger { .. })).collect();
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut out = format!(
+        "\n## Interactive imitation (DAgger)\n\n\
+         `mact dagger` from the network of the row named (its best weights): {} rounds, each rolling the \
+         current policy out on {} fresh training seeds (5000 on) with the expert acting instead at each step \
+         with probability beta (0.5, halved every round), labelling every visited state with the expert's \
+         K-step chunk, and retraining warm-started on the demonstrations plus every label for a third of \
+         the network's budget in steps. The control does the same with beta = 1 (every step the expert's: \
+         as many scripted labels, the same steps). Same {} held-out seeds as Table I; the last round's \
+         network.\n\n| Methods | TE |",
+        plan.dagger_rounds, plan.dagger_episodes, plan.eval_episodes
+    );
+    for c in columns {
+        out += &format!(" {} |", c.label);
+    }
+    out += &format!("\n|---|---|{}\n", "---|".repeat(columns.len()));
+    let mut cells: Vec<(&Row, Vec<Option<f64>>)> = Vec::new();
+    for r in &rows {
+        let Actor::Dagger { te, .. } = r.actor else { continue };
+        out += &format!("| {} | {} |", r.method, if te { "✓" } else { "✗" });
+        let mut scores = Vec::new();
+        for c in columns {
+            match report(r, c) {
+                Some(rep) => {
+                    out += &format!(" {:.1} ± {:.1} |", rep.summary.mean_score, rep.ci95.score.half_width());
+                    scores.push(Some(rep.summary.mean_score));
+                }
+                None => {
+                    out += " pending |";
+                    scores.push(None);
+                }
+            }
+        }
+        out += "\n";
+        cells.push((r, scores));
+    }
+    out += "\n| DAgger run | setting | validation score by round | labelled frames | optimizer steps (network + rounds) | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|\n";
+    for r in plan.dagger_rows() {
+        let key = r.dagger_key().expect("a DAgger row");
+        for c in columns {
+            let here = crate::dagger::DaggerDir(layout.dagger(&key, c));
+            let state = here
+                .load()
+                .ok()
+                .flatten()
+                .or_else(|| crate::dagger::DaggerDir(archive?.dagger(&key, c)).load().ok().flatten());
+            let Some(state) = state.filter(|s| !s.rounds.is_empty()) else { continue };
+            let base = run_of(&r.base_key().expect("a DAgger row"), c).state().unwrap_or_default();
+            let by_round: Vec<String> = state.rounds.iter().map(|x| format!("{:.1}", x.val_score)).collect();
+            let last = state.rounds.last().expect("a round");
+            let seconds: f64 =
+                state.rounds.iter().map(|x| x.rollout_seconds + x.train_seconds + x.validation_seconds).sum();
+            out += &format!(
+                "| {key} | {} | {} | {} | {} + {} | {:.1} + {:.1} = {:.1} |\n",
+                c.key,
+                by_round.join(", "),
+                last.labelled_frames,
+                base.step,
+                last.train_steps,
+                base.seconds / 60.0,
+                seconds / 60.0,
+                (base.seconds + seconds) / 60.0
+            );
+        }
+    }
+    let script = |col: &Column| plan.rows().find(|r| r.actor == Actor::Script).and_then(|r| report(r, col));
+    out += "\n";
+    for (i, c) in columns.iter().enumerate() {
+        let best = cells
+            .iter()
+            .filter(|(r, _)| matches!(r.actor, Actor::Dagger { control: false, .. }))
+            .filter_map(|(r, s)| Some((r.key, s[i]?)))
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        if let (Some((key, score)), Some(expert)) = (best, script(c)) {
+            let gap = expert.summary.mean_score - score;
+            let met = if gap <= 10.0 { "met" } else { "not met" };
+            out += &format!(
+                "- {}: best DAgger row ({key}) {score:.1}, {gap:.1} points below the expert (aim: within 10) - {met}.\n",
+                c.label
+            );
+        }
+        let cell = |key: &str| cells.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[i]);
+        if let (Some(d), Some(control)) = (cell("mact_t5_k5_dagger"), cell("mact_t5_k5_dagger_control")) {
+            let met = if d > control { "met" } else { "not met" };
+            out += &format!(
+                "- {}: MACT + DAgger {d:.1} vs its control {control:.1}: {:+.1} points (aim: > 0) - {met}.\n",
+                c.label,
+                d - control
+            );
+        }
+    }
     out
 }
 

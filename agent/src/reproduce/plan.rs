@@ -37,6 +37,10 @@ pub struct Plan {
     pub image_size: u32,
     /// Where each finished cell's small files are kept (see [`super::archive`]); None: nowhere.
     pub archive: Option<PathBuf>,
+    /// DAgger rows: rounds.
+    pub dagger_rounds: usize,
+    /// DAgger rows: labelled episodes per round.
+    pub dagger_episodes: usize,
 }
 
 impl Plan {
@@ -60,6 +64,8 @@ impl Plan {
                 rollout_episodes: 10,
                 image_size: 240,
                 archive: None,
+                dagger_rounds: 4,
+                dagger_episodes: 20,
             }
         } else {
             Plan {
@@ -76,6 +82,8 @@ impl Plan {
                 rollout_episodes: 10,
                 image_size: 240,
                 archive: Some(PathBuf::from("docs/results").join(preset.name())),
+                dagger_rounds: 4,
+                dagger_episodes: 20,
             }
         }
     }
@@ -172,6 +180,12 @@ impl Plan {
     pub fn training_rows(&self) -> Vec<&'static Row> {
         let mut seen = std::collections::HashSet::new();
         self.rows().filter(|r| r.run_key().is_some_and(|key| seen.insert(key))).collect()
+    }
+
+    /// The rows that run DAgger: the first row of each DAgger run.
+    pub fn dagger_rows(&self) -> Vec<&'static Row> {
+        let mut seen = std::collections::HashSet::new();
+        self.rows().filter(|r| r.dagger_key().is_some_and(|key| seen.insert(key))).collect()
     }
 
     /// The columns in the table's order.

@@ -4,7 +4,7 @@
 //! job are kept, so an interrupted reproduction continues where it stopped.
 
 use super::archive::keep_cell;
-use super::layout::{Layout, Times, row_config, row_job, row_spec};
+use super::layout::{Layout, Times, dagger_plan, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
 use super::plan::{Plan, budget_steps};
 use super::table::{Actor, Column, Row};
@@ -46,7 +46,8 @@ pub fn reproduce(
     let columns = plan.run_order();
     let rows: Vec<&Row> = plan.rows().collect();
     let training_rows = plan.training_rows();
-    let trains = |r: &Row| training_rows.iter().any(|t| t.key == r.key);
+    let dagger_rows = plan.dagger_rows();
+    let trains = |r: &Row| training_rows.iter().chain(&dagger_rows).any(|t| t.key == r.key);
     // Column by column, each row trained and then evaluated: an interrupted reproduction
     // leaves whole rows of the first settings.
     let stages = columns.len() * (1 + rows.len() + rows.iter().filter(|r| trains(r)).count());
@@ -71,6 +72,17 @@ pub fn reproduce(
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
                 let start = Instant::now();
                 train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
+                add_time(layout, &name, start)?;
+            }
+            if let Some(key) = r.dagger_key().filter(|_| trains(r)) {
+                let name = format!("dagger {key}-{}", c.key);
+                let p = dagger_plan(plan, r);
+                announce(format!(
+                    "{key} on {}: {} rounds of {} episodes, {} steps each",
+                    c.label, p.rounds, p.episodes, p.steps
+                ));
+                let start = Instant::now();
+                dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
                 add_time(layout, &name, start)?;
             }
             let name = format!("eval {}-{}", r.key, c.key);
@@ -155,6 +167,26 @@ fn train_row(
         summary.val_l1.map_or("-".into(), |v| format!("{v:.4}")),
         summary.best_rollout_score.map_or("-".into(), |v| format!("{v:.1}"))
     );
+    Ok(())
+}
+
+fn dagger_row(
+    plan: &Plan,
+    layout: &Layout,
+    r: &Row,
+    c: &Column,
+    servers: &[String],
+    device: &burn::prelude::Device,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let base = r.base_key().expect("a DAgger row");
+    let source = layout.run(&base, c);
+    if !RunDir(source.clone()).has_checkpoint() {
+        return Err(format!("{} starts from row {base}'s network: train it first (--rows {base})", r.key).into());
+    }
+    let out = layout.dagger(&r.dagger_key().expect("a DAgger row"), c);
+    let p = dagger_plan(plan, r);
+    let resume = out.join("dagger.json").exists();
+    crate::dagger::run(&source, &out, &p, servers, resume, true, device)?;
     Ok(())
 }
 

@@ -40,6 +40,19 @@ pub enum Actor {
         /// With the temporal positional embedding (the PosEmb ablation drops it).
         posemb: bool,
     },
+    /// The network row `t`, `k` (its best weights) improved by interactive imitation
+    /// ([`crate::dagger`]), or its fair control (`control`: the expert acts at every step, so the
+    /// labels are scripted demonstrations, with the same rounds, frames and steps).
+    Dagger {
+        /// Frames of history of the network it starts from.
+        t: usize,
+        /// Its chunk length.
+        k: usize,
+        /// Executed with the temporal ensemble.
+        te: bool,
+        /// The control (beta 1).
+        control: bool,
+    },
 }
 
 /// A row of the table.
@@ -68,6 +81,24 @@ impl Row {
             _ => None,
         }
     }
+
+    /// The network a DAgger row starts from (its row's run key).
+    pub fn base_key(&self) -> Option<String> {
+        match self.actor {
+            Actor::Dagger { t, k, .. } => Some(format!("{}_t{t}_k{k}", if t == 1 { "act" } else { "mact" })),
+            _ => None,
+        }
+    }
+
+    /// The DAgger run of a DAgger row (the TE row shares its row's).
+    pub fn dagger_key(&self) -> Option<String> {
+        match self.actor {
+            Actor::Dagger { control, .. } => {
+                Some(format!("{}_dagger{}", self.base_key()?, if control { "_control" } else { "" }))
+            }
+            _ => None,
+        }
+    }
 }
 
 const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
@@ -76,8 +107,8 @@ const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
 
 /// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
-/// ablation and our still floor.
-pub const ROWS: [Row; 12] = [
+/// ablation, our still floor, and interactive imitation (DAgger, its own table).
+pub const ROWS: [Row; 16] = [
     Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)] },
     Row {
         key: "act_t1_k5",
@@ -135,4 +166,22 @@ pub const ROWS: [Row; 12] = [
         paper: [None; 3],
     },
     Row { key: "still", method: "Stay still (floor)", actor: Actor::Still, paper: [None; 3] },
+    Row { key: "act_t1_k5_dagger", method: "ACT + DAgger", actor: dagger(1, false, false), paper: [None; 3] },
+    Row { key: "mact_t5_k5_dagger", method: "MACT T = 5 + DAgger", actor: dagger(5, false, false), paper: [None; 3] },
+    Row {
+        key: "mact_t5_k5_dagger_te",
+        method: "MACT T = 5 + DAgger (+ TE)",
+        actor: dagger(5, true, false),
+        paper: [None; 3],
+    },
+    Row {
+        key: "mact_t5_k5_dagger_control",
+        method: "MACT T = 5 + as many scripted labels (DAgger's control)",
+        actor: dagger(5, false, true),
+        paper: [None; 3],
+    },
 ];
+
+const fn dagger(t: usize, te: bool, control: bool) -> Actor {
+    Actor::Dagger { t, k: 5, te, control }
+}
