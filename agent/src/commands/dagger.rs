@@ -1,7 +1,7 @@
 //! `mact dagger`.
 
 use burn::prelude::Device;
-use mact::dagger::DaggerPlan;
+use mact::dagger::{DaggerDir, DaggerPlan};
 use mact::eval::policy::Execution;
 use mact::run::Weights;
 use std::path::PathBuf;
@@ -72,11 +72,21 @@ pub fn run(a: Args) -> super::Result {
         val_episodes: a.val_episodes,
         val_seed: a.val_seed,
     };
-    let rounds = mact::dagger::run(&a.run, &a.out, &plan, &a.servers, a.resume, !a.json, &Device::default())?;
+    mact::dagger::run(&a.run, &a.out, &plan, &a.servers, a.resume, !a.json, &Device::default())?;
+    let dir = DaggerDir(a.out.clone());
+    let state = dir.load()?.ok_or("no dagger.json written")?;
     if a.json {
-        println!("{}", serde_json::to_string(&rounds)?);
+        println!("{}", serde_json::to_string(&state)?);
     } else {
-        println!("{}: {} rounds; rounds.csv and rounds.png there", a.out.display(), rounds.len());
+        let best = state.best_round().expect("at least one round");
+        println!(
+            "{}: {} rounds (rounds.csv, rounds.png); the policy is round {best}'s (best validation score {:.1}): \
+             mact eval --policy {} --weights last",
+            a.out.display(),
+            state.rounds.len(),
+            state.rounds[best].val_score,
+            dir.round(best).0.display()
+        );
     }
     Ok(())
 }

@@ -13,12 +13,16 @@
 //! OUT/data/           the labelled episodes of every round (`dagger.round`, `dagger.expert_acted`)
 //! OUT/round-RR/       round RR's training run (its `last` weights are the round's policy)
 //! ```
+//!
+//! The run's policy is the round that scored best on the validation seeds
+//! ([`DaggerState::best_round`]): a later round can be worse.
 
 pub mod report;
 pub mod rollout;
 
 use crate::demos::dataset::{Dataset, Recording};
 use crate::eval::policy::{Execution, Policy};
+use crate::eval::queue::WorkQueue;
 use crate::eval::servers::client_options;
 use crate::eval::validation::{EVALUATION_SEEDS, ValidationRollouts};
 use crate::learn::data::frames::FrameStore;
@@ -116,6 +120,16 @@ pub struct DaggerState {
     pub plan: DaggerPlan,
     /// Finished rounds.
     pub rounds: Vec<RoundRecord>,
+}
+
+impl DaggerState {
+    /// The round whose network scored best on the validation seeds (the earliest of equals):
+    /// DAgger's policy (Ross et al. return the best of the rounds' policies on validation, not
+    /// the last).
+    pub fn best_round(&self) -> Option<usize> {
+        let best = self.rounds.iter().map(|r| r.val_score).fold(f64::NEG_INFINITY, f64::max);
+        self.rounds.iter().position(|r| r.val_score == best)
+    }
 }
 
 /// Where a DAgger run keeps its files.
@@ -386,7 +400,7 @@ fn label_episodes(
 ) -> Result<(), String> {
     let bar = crate::progress::bar(todo.len() as u64, "labelled episodes", progress);
     bar.set_message(format!("round {} beta {:.2}", mixture.round, mixture.beta));
-    let queue = Mutex::new(todo);
+    let queue = WorkQueue::new(todo);
     let failures = Mutex::new(Vec::new());
     let options = client_options(60.0)?;
     std::thread::scope(|s| {
@@ -398,18 +412,16 @@ fn label_episodes(
                         Policy::load(&start.0, start.1, plan.execution, device).map_err(|e| e.to_string())?;
                     let mut client = EnvClient::connect(server, options.clone()).map_err(|e| e.to_string())?;
                     let env_id = client.create_env(env).map_err(|e| e.to_string())?.env_id;
-                    loop {
-                        // (the lock is released before the episode: `while let` would hold it)
-                        let next = queue.lock().unwrap().pop_front();
-                        let Some(index) = next else { break };
+                    while let Some(index) = queue.take() {
                         let seed = plan.seed + index as u64;
-                        match labelled_episode(&mut client, &env_id, index, seed, &mut policy, mixture) {
-                            Ok(episode) => dataset.add(&episode).map_err(|e| e.to_string())?,
-                            Err(e) => {
-                                queue.lock().unwrap().push_back(index);
-                                return Err(format!("episode {index} (seed {seed}): {e}"));
-                            }
+                        let added = labelled_episode(&mut client, &env_id, index, seed, &mut policy, mixture)
+                            .map_err(|e| e.to_string())
+                            .and_then(|episode| dataset.add(&episode).map_err(|e| e.to_string()));
+                        if let Err(e) = added {
+                            queue.give_back(index);
+                            return Err(format!("episode {index} (seed {seed}): {e}"));
                         }
+                        queue.done();
                         bar.inc(1);
                     }
                     let _ = client.close_env(&env_id);
@@ -422,7 +434,7 @@ fn label_episodes(
         }
     });
     bar.finish_and_clear();
-    let left = queue.into_inner().unwrap();
+    let left = queue.into_pending();
     let failures = failures.into_inner().unwrap();
     if !left.is_empty() {
         return Err(format!(
@@ -436,4 +448,48 @@ fn label_episodes(
         eprintln!("mact: a server failed and its work went to the others: {f}");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_policy_is_the_round_that_validated_best_not_the_last() {
+        let round = |round, val_score| RoundRecord {
+            round,
+            beta: 0.5,
+            episodes: 20,
+            labelled_frames: 3000,
+            expert_share: 0.5,
+            rollout_score: 90.0,
+            new_states_l1_before: 0.4,
+            new_states_l1_after: 0.3,
+            train_steps: 700,
+            val_score,
+            val_success: 0.5,
+            rollout_seconds: 20.0,
+            train_seconds: 220.0,
+            validation_seconds: 17.0,
+        };
+        let plan = DaggerPlan {
+            rounds: 4,
+            episodes: 20,
+            steps: 700,
+            beta: 0.5,
+            beta_decay: 0.5,
+            seed: 5000,
+            execution: Execution::Chunk,
+            weights: Weights::Best,
+            val_episodes: 10,
+            val_seed: 700,
+        };
+        let mut state = DaggerState { source: "run".into(), source_weights: String::new(), plan, rounds: vec![] };
+        assert_eq!(state.best_round(), None);
+        state.rounds = vec![round(0, 80.3), round(1, 81.8), round(2, 75.4), round(3, 30.2)];
+        assert_eq!(state.best_round(), Some(1));
+        state.rounds.push(round(4, 81.8));
+        assert_eq!(state.best_round(), Some(1), "the earliest of equals");
+        assert_eq!((state.plan.beta_of(0), state.plan.beta_of(3)), (0.5, 0.0625));
+    }
 }

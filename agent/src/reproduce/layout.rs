@@ -95,11 +95,16 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
             // ACT's two settings: the temporal ensemble, or (no TE) each chunk executed whole.
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
-        // The last round's network.
+        // The round that scored best on validation, as the run (or its archived copy) says;
+        // the last before it has run.
         Actor::Dagger { te, .. } => PolicySpec::Run {
-            dir: crate::dagger::DaggerDir(layout.dagger(&r.dagger_key().expect("a DAgger row"), c))
-                .round(plan.dagger_rounds - 1)
-                .0,
+            dir: {
+                let key = r.dagger_key().expect("a DAgger row");
+                let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(&key, c)).load().ok().flatten();
+                let archive = plan.archive.clone().map(Layout);
+                let best = state(layout).or_else(|| state(archive.as_ref()?)).and_then(|s| s.best_round());
+                crate::dagger::DaggerDir(layout.dagger(&key, c)).round(best.unwrap_or(plan.dagger_rounds - 1)).0
+            },
             weights: Weights::Last,
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },

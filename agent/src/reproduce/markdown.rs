@@ -204,8 +204,8 @@ fn dagger_section(
          with probability beta (0.5, halved every round), labelling every visited state with the expert's \
          K-step chunk, and retraining warm-started on the demonstrations plus every label for a third of \
          the network's budget in steps. The control does the same with beta = 1 (every step the expert's: \
-         as many scripted labels, the same steps). Same {} held-out seeds as Table I; the last round's \
-         network.\n\n| Methods | TE |",
+         as many scripted labels, the same steps). Same {} held-out seeds as Table I; the network of the \
+         round that scored best on the validation seeds (DAgger's choice; marked * below).\n\n| Methods | TE |",
         plan.dagger_rounds, plan.dagger_episodes, plan.eval_episodes
     );
     for c in columns {
@@ -232,7 +232,7 @@ fn dagger_section(
         out += "\n";
         cells.push((r, scores));
     }
-    out += "\n| DAgger run | setting | validation score by round | labelled frames | optimizer steps (network + rounds) | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|\n";
+    out += "\n| DAgger run | setting | validation score by round (plot) | labelled frames | optimizer steps (network + rounds) | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|\n";
     for r in plan.dagger_rows() {
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
@@ -244,14 +244,23 @@ fn dagger_section(
                 .or_else(|| crate::dagger::DaggerDir(archive?.dagger(&key, c)).load().ok().flatten());
             let Some(state) = state.filter(|s| !s.rounds.is_empty()) else { continue };
             let base = run_of(&r.base_key().expect("a DAgger row"), c).state().unwrap_or_default();
-            let by_round: Vec<String> = state.rounds.iter().map(|x| format!("{:.1}", x.val_score)).collect();
+            let best = state.best_round();
+            let by_round: Vec<String> = state
+                .rounds
+                .iter()
+                .map(|x| format!("{:.1}{}", x.val_score, if Some(x.round) == best { "*" } else { "" }))
+                .collect();
             let last = state.rounds.last().expect("a round");
             let seconds: f64 =
                 state.rounds.iter().map(|x| x.rollout_seconds + x.train_seconds + x.validation_seconds).sum();
+            // The plot as the archive keeps it, linked from docs/ where the table usually is.
+            let plot = archive.map_or(here.plot(), |a| crate::dagger::DaggerDir(a.dagger(&key, c)).plot());
+            let plot = plot.strip_prefix("docs").map_or(plot.clone(), |p| p.to_path_buf());
             out += &format!(
-                "| {key} | {} | {} | {} | {} + {} | {:.1} + {:.1} = {:.1} |\n",
+                "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {:.1} + {:.1} = {:.1} |\n",
                 c.key,
                 by_round.join(", "),
+                plot.display(),
                 last.labelled_frames,
                 base.step,
                 last.train_steps,
