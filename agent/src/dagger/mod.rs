@@ -20,7 +20,7 @@
 pub mod report;
 pub mod rollout;
 
-use crate::demos::dataset::{Dataset, Recording};
+use crate::demos::dataset::{Dataset, Recording, episode_with_seed_in};
 use crate::eval::policy::{Execution, Policy};
 use crate::eval::queue::WorkQueue;
 use crate::eval::servers::client_options;
@@ -268,19 +268,16 @@ fn check_plan(plan: &DaggerPlan, base: &TrainConfig) -> Result<(), String> {
             plan.seed, seeds.start, seeds.end, val.start, val.end, evaluation.start, evaluation.end
         ));
     }
-    for root in &base.data {
-        let dataset = Dataset::open(root).map_err(|e| e.to_string())?;
-        if let Some(e) = dataset.episodes().iter().find(|e| seeds.contains(&e.seed)) {
-            return Err(format!(
-                "invalid `--seed` {}: DAgger seeds {}..{} include seed {} of {}'s episode {}",
-                plan.seed,
-                seeds.start,
-                seeds.end,
-                e.seed,
-                root.display(),
-                e.index
-            ));
-        }
+    if let Some((dir, e)) = episode_with_seed_in(&base.data, &seeds).map_err(|e| e.to_string())? {
+        return Err(format!(
+            "invalid `--seed` {}: DAgger seeds {}..{} include seed {} of {}'s episode {}",
+            plan.seed,
+            seeds.start,
+            seeds.end,
+            e.seed,
+            dir.display(),
+            e.index
+        ));
     }
     Ok(())
 }
@@ -330,22 +327,21 @@ fn run_round(
     let options = TrainOptions { resume: true, progress, device: device.clone() };
     let prepared = prepare(&run.0, config, &options).map_err(|e| e.to_string())?;
     let config = prepared.config.clone();
-    // This round's episodes in the store: the dagger dataset's, after the demonstrations'.
-    let demos: usize = base.data.iter().map(|d| Dataset::open(d).map(|x| x.episodes().len()).unwrap_or(0)).sum();
-    let new_states: Vec<usize> = (demos + round * plan.episodes..demos + (round + 1) * plan.episodes).collect();
-    let l1 = |model: &crate::learn::model::Mact, store: &FrameStore| {
-        l1_on_episodes(model, &config, store, &new_states, device).unwrap_or(f64::NAN)
+    // The labels alone (their frames decoded by `prepare` already, read from its cache): this
+    // round's episodes are the last `episodes` of them.
+    let labels = FrameStore::load(&[dir.data()], config.model.image_size, false).map_err(|e| e.to_string())?;
+    let new_states: Vec<usize> = (round * plan.episodes..(round + 1) * plan.episodes).collect();
+    let l1 = |model: &crate::learn::model::Mact| {
+        l1_on_episodes(model, &config, &labels, &new_states, device).unwrap_or(f64::NAN)
     };
-    let before_model = run.load_model_file(&config.model, &init, device).map_err(|e| e.to_string())?;
-    let new_states_l1_before = l1(&before_model, &prepared.store);
+    let new_states_l1_before = l1(&run.load_model_file(&config.model, &init, device).map_err(|e| e.to_string())?);
     train_judged(prepared, &options, None).map_err(|e| e.to_string())?;
     let train_seconds = clock.elapsed().as_secs_f64();
 
     // 3. Validation of the retrained network.
     let clock = Instant::now();
     let trained = run.load_model(&config.model, device).map_err(|e| e.to_string())?;
-    let store = FrameStore::load(&config.data, config.model.image_size, false).map_err(|e| e.to_string())?;
-    let new_states_l1_after = l1(&trained, &store);
+    let new_states_l1_after = l1(&trained);
     let judged = TrainConfig {
         rollout_episodes: plan.val_episodes,
         rollout_seed: plan.val_seed,
@@ -356,8 +352,9 @@ fn run_round(
     let score = ValidationRollouts::new(&judged, servers, device)?.judge(&trained)?;
     let validation_seconds = clock.elapsed().as_secs_f64();
 
-    let round_episodes: Vec<_> = dataset.episodes().into_iter().filter(|e| indices.contains(&e.index)).collect();
-    let labelled_frames = dataset.episodes().iter().map(|e| e.length).sum();
+    let all = dataset.episodes();
+    let labelled_frames = all.iter().map(|e| e.length).sum();
+    let round_episodes: Vec<_> = all.into_iter().filter(|e| indices.contains(&e.index)).collect();
     let mut acted = (0usize, 0usize);
     for e in &round_episodes {
         for f in dataset.read_episode(e.index).map_err(|e| e.to_string())?.frames {

@@ -1,11 +1,11 @@
 //! One DAgger episode: the current policy drives (the expert instead with probability beta at
 //! each step), and every visited state is labelled with the expert's chunk from that state.
 
-use crate::demos::dataset::{ChunkLabel, Episode, Frame};
+use crate::demos::collect::{finished_episode, frame};
+use crate::demos::dataset::{ChunkLabel, Episode};
 use crate::eval::policy::{Policy, PolicyError, PolicyInput};
 use crate::eval::rollout::RolloutError;
 use tissue_scan_client::EnvClient;
-use tissue_scan_core::image_io::{depth_to_mm, encode_gray16_png, encode_rgb_png};
 use tissue_scan_core::rng::Rng;
 
 /// How one labelled episode is driven.
@@ -34,7 +34,7 @@ pub fn labelled_episode(
     policy.reset();
     let mut draws = Rng::new(seed ^ 0xDA66_E400_0000_0000 ^ mixture.round as u64);
     let mut frames = Vec::new();
-    let info = loop {
+    loop {
         let images =
             obs.images.as_ref().ok_or_else(|| PolicyError::Observation("the server sends no images".into()))?;
         let chunk = client.expert_targets(env_id, mixture.label_steps)?;
@@ -48,29 +48,12 @@ pub fn labelled_episode(
         let expert_acted = draws.uniform(0.0, 1.0) < mixture.beta;
         let executed = if expert_acted { chunk[0] } else { own };
         let r = client.step(env_id, executed)?;
-        let n = images.size;
-        frames.push(Frame {
-            rgb_png: encode_rgb_png(n, n, &images.rgb),
-            depth_png: encode_gray16_png(n, n, &depth_to_mm(images.depth.as_deref().unwrap_or_default())),
-            state: obs.position,
-            action: chunk[0],
-            reward: r.reward,
-            terminated: r.terminated,
-            truncated: r.truncated,
-            label: Some(ChunkLabel { chunk, executed, expert_acted, round: mixture.round }),
-        });
+        let first = chunk[0];
+        let label = ChunkLabel { chunk, executed, expert_acted, round: mixture.round };
+        frames.push(frame(&obs, first, &r, Some(label)).map_err(|e| PolicyError::Observation(e.to_string()))?);
         if r.terminated || r.truncated {
-            break r.info;
+            return Ok(finished_episode(index, seed, &r.info, frames));
         }
         obs = r.observation;
-    };
-    Ok(Episode {
-        index,
-        seed,
-        tissue: info.tissue.to_string(),
-        score: info.score,
-        coverage: info.coverage,
-        penalty: info.penalty,
-        frames,
-    })
+    }
 }

@@ -2,13 +2,13 @@
 //! parallel (one session each, spread over the servers), into a [`Dataset`], resuming where an
 //! earlier run stopped.
 
-use crate::demos::dataset::{Dataset, DatasetError, Episode, Frame, Recording};
+use crate::demos::dataset::{ChunkLabel, Dataset, DatasetError, Episode, Frame, Recording};
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use tissue_scan_client::{ClientError, ClientOptions, EnvClient};
-use tissue_scan_core::EnvConfig;
 use tissue_scan_core::image_io::{depth_to_mm, encode_gray16_png, encode_rgb_png};
+use tissue_scan_core::{EnvConfig, Observation, StepInfo, StepResult};
 
 /// What to record.
 #[derive(Clone, Debug)]
@@ -43,31 +43,32 @@ pub enum CollectError {
     NoServer,
 }
 
-/// Records one episode with the expert.
-pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: u64) -> Result<Episode, CollectError> {
-    let (mut obs, _, _) = client.reset(env_id, Some(seed), None)?;
-    let mut frames = Vec::new();
-    let info = loop {
-        let action = client.expert_action(env_id)?;
-        let result = client.step(env_id, action)?;
-        let images = obs.images.as_ref().ok_or(CollectError::NoImages)?;
-        let n = images.size;
-        frames.push(Frame {
-            rgb_png: encode_rgb_png(n, n, &images.rgb),
-            depth_png: encode_gray16_png(n, n, &depth_to_mm(images.depth.as_deref().unwrap_or_default())),
-            state: obs.position,
-            action,
-            reward: result.reward,
-            terminated: result.terminated,
-            truncated: result.truncated,
-            label: None,
-        });
-        if result.terminated || result.truncated {
-            break result.info;
-        }
-        obs = result.observation;
-    };
-    Ok(Episode {
+/// The frame of one step: the observation `obs` it started from (wrist images encoded as PNG),
+/// the action to imitate, what the step returned, and the chunk label of an interactive-imitation
+/// frame.
+pub fn frame(
+    obs: &Observation,
+    action: [f32; 3],
+    result: &StepResult,
+    label: Option<ChunkLabel>,
+) -> Result<Frame, CollectError> {
+    let images = obs.images.as_ref().ok_or(CollectError::NoImages)?;
+    let n = images.size;
+    Ok(Frame {
+        rgb_png: encode_rgb_png(n, n, &images.rgb),
+        depth_png: encode_gray16_png(n, n, &depth_to_mm(images.depth.as_deref().unwrap_or_default())),
+        state: obs.position,
+        action,
+        reward: result.reward,
+        terminated: result.terminated,
+        truncated: result.truncated,
+        label,
+    })
+}
+
+/// Episode `index` (reset with `seed`) of `frames`, with the final step's `info`.
+pub fn finished_episode(index: usize, seed: u64, info: &StepInfo, frames: Vec<Frame>) -> Episode {
+    Episode {
         index,
         seed,
         tissue: info.tissue.to_string(),
@@ -75,7 +76,22 @@ pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: 
         coverage: info.coverage,
         penalty: info.penalty,
         frames,
-    })
+    }
+}
+
+/// Records one episode with the expert.
+pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: u64) -> Result<Episode, CollectError> {
+    let (mut obs, _, _) = client.reset(env_id, Some(seed), None)?;
+    let mut frames = Vec::new();
+    loop {
+        let action = client.expert_action(env_id)?;
+        let result = client.step(env_id, action)?;
+        frames.push(frame(&obs, action, &result, None)?);
+        if result.terminated || result.truncated {
+            return Ok(finished_episode(index, seed, &result.info, frames));
+        }
+        obs = result.observation;
+    }
 }
 
 /// Records the episodes `out` is missing, against the servers at `servers`.

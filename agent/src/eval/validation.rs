@@ -8,7 +8,7 @@ use super::part::{Job, Shard};
 use super::policy::{Execution, Policy};
 use super::rollout::Agent;
 use super::servers::{Servers, client_options};
-use crate::demos::dataset::Dataset;
+use crate::demos::dataset::{Dataset, episode_with_seed_in};
 use crate::learn::model::Mact;
 use crate::learn::training::{RolloutJudge, RolloutScore};
 use crate::run::config::TrainConfig;
@@ -42,19 +42,16 @@ impl ValidationRollouts {
                 config.rollout_seed, seeds.start, seeds.end
             ));
         }
-        for dir in &config.data {
-            let dataset = Dataset::open(dir).map_err(|e| e.to_string())?;
-            if let Some(e) = dataset.episodes().iter().find(|e| seeds.contains(&e.seed)) {
-                return Err(format!(
-                    "invalid `--rollout-seed` {}: validation seeds {}..{} include seed {} of {}'s episode {}",
-                    config.rollout_seed,
-                    seeds.start,
-                    seeds.end,
-                    e.seed,
-                    dir.display(),
-                    e.index
-                ));
-            }
+        if let Some((dir, e)) = episode_with_seed_in(&config.data, &seeds).map_err(|e| e.to_string())? {
+            return Err(format!(
+                "invalid `--rollout-seed` {}: validation seeds {}..{} include seed {} of {}'s episode {}",
+                config.rollout_seed,
+                seeds.start,
+                seeds.end,
+                e.seed,
+                dir.display(),
+                e.index
+            ));
         }
         let job = Job {
             policy: "validation rollouts".into(),

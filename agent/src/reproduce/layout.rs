@@ -100,15 +100,19 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
         Actor::Dagger { te, .. } => PolicySpec::Run {
             dir: {
                 let key = r.dagger_key().expect("a DAgger row");
-                let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(&key, c)).load().ok().flatten();
-                let archive = plan.archive.clone().map(Layout);
-                let best = state(layout).or_else(|| state(archive.as_ref()?)).and_then(|s| s.best_round());
+                let best = dagger_state(plan, layout, &key, c).and_then(|s| s.best_round());
                 crate::dagger::DaggerDir(layout.dagger(&key, c)).round(best.unwrap_or(plan.dagger_rounds - 1)).0
             },
             weights: Weights::Last,
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
     }
+}
+
+/// The DAgger run `dagger_key` on `c` as the working folder has it, else as the archive does.
+pub fn dagger_state(plan: &Plan, layout: &Layout, dagger_key: &str, c: &Column) -> Option<crate::dagger::DaggerState> {
+    let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(dagger_key, c)).load().ok().flatten();
+    state(layout).or_else(|| state(&Layout(plan.archive.clone()?)))
 }
 
 /// What a DAgger row runs: `dagger_rounds` rounds of `dagger_episodes` episodes, each retrained

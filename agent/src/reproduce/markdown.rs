@@ -3,7 +3,7 @@
 
 use super::archive::is_cell;
 use super::layout::rollout_every;
-use super::layout::{Layout, Times, row_job};
+use super::layout::{Layout, Times, dagger_state, row_job};
 use super::plan::{Plan, budget_steps};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
@@ -237,11 +237,7 @@ fn dagger_section(
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
             let here = crate::dagger::DaggerDir(layout.dagger(&key, c));
-            let state = here
-                .load()
-                .ok()
-                .flatten()
-                .or_else(|| crate::dagger::DaggerDir(archive?.dagger(&key, c)).load().ok().flatten());
+            let state = dagger_state(plan, layout, &key, c);
             let Some(state) = state.filter(|s| !s.rounds.is_empty()) else { continue };
             let base = run_of(&r.base_key().expect("a DAgger row"), c).state().unwrap_or_default();
             let best = state.best_round();

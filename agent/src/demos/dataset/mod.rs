@@ -38,6 +38,20 @@ use tissue_scan_core::image_io::decode_png;
 /// A decoded frame: wrist RGB bytes and depth in metres (0 = invalid).
 pub type DecodedFrame = (Vec<u8>, Vec<f32>);
 
+/// The first episode of the datasets at `dirs` whose seed lies in `seeds`, with its dataset
+/// (seed ranges of validation, evaluation and DAgger must not reuse a demonstration's).
+pub fn episode_with_seed_in(
+    dirs: &[PathBuf],
+    seeds: &std::ops::Range<u64>,
+) -> Result<Option<(PathBuf, EpisodeSummary)>, DatasetError> {
+    for dir in dirs {
+        if let Some(e) = Dataset::open(dir)?.episodes().into_iter().find(|e| seeds.contains(&e.seed)) {
+            return Ok(Some((dir.clone(), e)));
+        }
+    }
+    Ok(None)
+}
+
 /// A dataset directory being written or read.
 pub struct Dataset {
     root: PathBuf,
