@@ -4,6 +4,7 @@
 //! never the loop.
 
 pub mod data;
+pub mod kernels;
 pub mod loss;
 pub mod model;
 pub mod plot;

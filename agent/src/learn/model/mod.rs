@@ -160,7 +160,7 @@ impl MactConfig {
 }
 
 fn tokens(backbone: &ResNet, proj: &Conv2d, images: Tensor<4>) -> Tensor<3> {
-    let f = proj.forward(backbone.forward(images));
+    let f = crate::learn::kernels::conv2d(proj, backbone.forward(images));
     let [n, d, h, w] = f.dims();
     f.reshape([n, d, h * w]).swap_dims(1, 2)
 }

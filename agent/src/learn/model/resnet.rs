@@ -2,6 +2,7 @@
 //! because burn ships none. `width` scales every stage; `stages` (1-4) truncates the network to
 //! keep a larger feature map for small images.
 
+use crate::learn::kernels::{batch_norm, conv2d};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::norm::{BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig};
@@ -37,7 +38,7 @@ impl Norm {
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         match (&self.batch, &self.group) {
-            (Some(b), _) => b.forward(x),
+            (Some(b), _) => batch_norm(b, x),
             (_, Some(g)) => g.forward(x),
             _ => x,
         }
@@ -95,10 +96,10 @@ impl BasicBlockConfig {
 impl BasicBlock {
     /// `[N, c_in, H, W]` -> `[N, c_out, H / stride, W / stride]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = relu(self.norm1.forward(self.conv1.forward(x.clone())));
-        let y = self.norm2.forward(self.conv2.forward(y));
+        let y = relu(self.norm1.forward(conv2d(&self.conv1, x.clone())));
+        let y = self.norm2.forward(conv2d(&self.conv2, y));
         let shortcut = match (&self.down, &self.down_norm) {
-            (Some(d), Some(n)) => n.forward(d.forward(x)),
+            (Some(d), Some(n)) => n.forward(conv2d(d, x)),
             _ => x,
         };
         relu(y + shortcut)
@@ -172,7 +173,7 @@ impl ResNetConfig {
 impl ResNet {
     /// `[N, 3, H, W]` -> `[N, C, h, w]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut x = self.pool.forward(relu(self.stem_norm.forward(self.stem.forward(x))));
+        let mut x = self.pool.forward(relu(self.stem_norm.forward(conv2d(&self.stem, x))));
         for block in &self.blocks {
             x = block.forward(x);
         }
