@@ -16,6 +16,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn_flex::FlexTensor;
+use std::borrow::Cow;
 
 use super::{contiguous, tensor};
 
@@ -85,36 +86,86 @@ fn chunk_images(g: &Geometry) -> usize {
     (512 / g.p()).clamp(1, g.n.max(1))
 }
 
+/// The input of a chunk of images split by stride phase, so that every patch row reads a
+/// contiguous run: phase `(ra, rb)` of a plane holds `x[u * s + ra][v * s + rb]`. With stride 1
+/// there is one phase, the input itself.
+struct Phases<'a> {
+    data: Cow<'a, [f32]>,
+    /// Rows of phase row `ra`, columns of phase column `rb`.
+    rows: Vec<usize>,
+    cols: Vec<usize>,
+    /// Offset of phase `(ra, rb)` in a plane: `ra * s + rb`.
+    offsets: Vec<usize>,
+}
+
+impl<'a> Phases<'a> {
+    fn new(x: &'a [f32], g: &Geometry, first: usize, count: usize) -> Phases<'a> {
+        let (s, hw) = (g.stride, g.h * g.w);
+        let images = &x[first * g.c * hw..(first + count) * g.c * hw];
+        let rows: Vec<usize> = (0..s).map(|r| g.h.saturating_sub(r).div_ceil(s)).collect();
+        let cols: Vec<usize> = (0..s).map(|r| g.w.saturating_sub(r).div_ceil(s)).collect();
+        let mut offsets = Vec::with_capacity(s * s);
+        let mut at = 0;
+        for &r in &rows {
+            for &c in &cols {
+                offsets.push(at);
+                at += r * c;
+            }
+        }
+        if s == 1 {
+            return Phases { data: Cow::Borrowed(images), rows, cols, offsets };
+        }
+        let mut data = vec![0.0f32; images.len()];
+        for (src, dst) in images.chunks_exact(hw).zip(data.chunks_exact_mut(hw)) {
+            for ra in 0..s {
+                for rb in 0..s {
+                    let (off, wp) = (offsets[ra * s + rb], cols[rb]);
+                    for u in 0..rows[ra] {
+                        let row = &src[(u * s + ra) * g.w..][..g.w];
+                        for (d, v) in dst[off + u * wp..][..wp].iter_mut().zip(row[rb..].iter().step_by(s)) {
+                            *d = *v;
+                        }
+                    }
+                }
+            }
+        }
+        Phases { data: Cow::Owned(data), rows, cols, offsets }
+    }
+}
+
 /// The patches of images `first..first + count` of `x` (`[N, C, H, W]`, contiguous) into `cols`:
 /// `[C * k * k, count * P]`, every element written (padding as zeros).
 fn im2col(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mut [f32]) {
-    let (p, wo, ho) = (g.p(), g.wo(), g.ho());
+    let (p, wo, ho, s) = (g.p(), g.wo(), g.ho(), g.stride as isize);
     let width = count * p;
+    let phases = Phases::new(x, g, first, count);
+    let hw = g.h * g.w;
     for c in 0..g.c {
         for ki in 0..g.k {
+            // Input row oh * s + ki - pad = s * (oh + qa) + ra: row oh + qa of phase row ra.
+            let a = ki as isize - g.padding as isize;
+            let (qa, ra) = (a.div_euclid(s), a.rem_euclid(s) as usize);
             for kj in 0..g.k {
+                let b = kj as isize - g.padding as isize;
+                let (qb, rb) = (b.div_euclid(s), b.rem_euclid(s) as usize);
+                let (hp, wp) = (phases.rows[ra], phases.cols[rb]);
                 let row = (c * g.k + ki) * g.k + kj;
                 let dst_row = &mut cols[row * width..(row + 1) * width];
                 let (lo, hi) = g.valid_columns(kj);
                 for i in 0..count {
-                    let plane = &x[((first + i) * g.c + c) * g.h * g.w..][..g.h * g.w];
+                    let plane = &phases.data[(i * g.c + c) * hw + phases.offsets[ra * g.stride + rb]..];
                     for oh in 0..ho {
                         let dst = &mut dst_row[i * p + oh * wo..][..wo];
-                        let Some(ih) = (oh * g.stride + ki).checked_sub(g.padding).filter(|&ih| ih < g.h) else {
+                        let u = oh as isize + qa;
+                        if u < 0 || u >= hp as isize {
                             dst.fill(0.0); // a padding row
                             continue;
-                        };
-                        let src = &plane[ih * g.w..][..g.w];
+                        }
+                        let src = &plane[u as usize * wp..][..wp];
                         dst[..lo].fill(0.0);
                         dst[hi..].fill(0.0);
-                        let start = lo * g.stride + kj - g.padding;
-                        if g.stride == 1 {
-                            dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
-                        } else {
-                            for (d, s) in dst[lo..hi].iter_mut().zip(src[start..].iter().step_by(g.stride)) {
-                                *d = *s;
-                            }
-                        }
+                        let start = (lo as isize + qb) as usize;
+                        dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
                     }
                 }
             }
@@ -142,8 +193,14 @@ fn col2im(dcols: &[f32], g: &Geometry, first: usize, count: usize, dx: &mut [f32
                         let dst = &mut plane[ih * g.w..][..g.w];
                         let src = &src_row[i * p + oh * wo..][..wo];
                         let start = lo * g.stride + kj - g.padding;
-                        for (d, s) in dst[start..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
-                            *d += s;
+                        if g.stride == 1 {
+                            for (d, s) in dst[start..start + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                                *d += s;
+                            }
+                        } else {
+                            for (d, s) in dst[start..].iter_mut().step_by(g.stride).zip(&src[lo..hi]) {
+                                *d += s;
+                            }
                         }
                     }
                 }

@@ -6,16 +6,19 @@
 
 pub mod conv;
 pub mod norm;
+pub mod pool;
 
 use burn::backend::DispatchDevice;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::nn::norm::BatchNorm;
+use burn::nn::pool::MaxPool2d;
 use burn::prelude::*;
 use burn::tensor::TensorData;
 use burn_flex::FlexTensor;
 use conv::ConvBackend;
 use norm::NormBackend;
+use pool::PoolBackend;
 use std::borrow::Cow;
 
 /// Whether our kernels are switched off (`MACT_GENERIC_OPS=1`): burn's own ops run everywhere,
@@ -31,16 +34,21 @@ fn on_flex(device: &Device) -> bool {
     matches!(device.clone().without_autodiff().as_dispatch(), DispatchDevice::Flex(_))
 }
 
-/// The padding of `conv` when [`conv`]'s gemm kernel applies to it and `x`, else `None`.
-fn gemm_padding(conv: &Conv2d, x: &Tensor<4>) -> Option<usize> {
-    let [kh, kw] = conv.kernel_size;
-    let padding = match &conv.padding {
+/// The padding when it is the same on every side.
+fn symmetric_padding(padding: &PaddingConfig2d) -> Option<usize> {
+    match padding {
         PaddingConfig2d::Explicit(top, left, bottom, right) if top == left && left == bottom && bottom == right => {
             Some(*top)
         }
         PaddingConfig2d::Valid => Some(0),
         _ => None,
-    };
+    }
+}
+
+/// The padding of `conv` when [`conv`]'s gemm kernel applies to it and `x`, else `None`.
+fn gemm_padding(conv: &Conv2d, x: &Tensor<4>) -> Option<usize> {
+    let [kh, kw] = conv.kernel_size;
+    let padding = symmetric_padding(&conv.padding);
     let supported = !generic_ops()
         && kh == kw
         && conv.stride[0] == conv.stride[1]
@@ -66,6 +74,37 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         Some(bias) => out + bias.val().reshape([1, -1, 1, 1]),
         None => out,
     }
+}
+
+/// The padding of `pool` when [`pool`]'s kernel applies to it and `x`, else `None`.
+fn fast_max_pool_padding(pool: &MaxPool2d, x: &Tensor<4>) -> Option<usize> {
+    let [kh, kw] = pool.kernel_size;
+    let supported = !generic_ops()
+        && kh == kw
+        && pool.stride[0] == pool.stride[1]
+        && pool.dilation == [1, 1]
+        && !pool.ceil_mode
+        && x.dtype() == burn::tensor::DType::F32
+        && on_flex(&x.device());
+    symmetric_padding(&pool.padding).filter(|&p| supported && p < kh)
+}
+
+#[cfg(test)]
+fn fast_max_pool_applies(pool: &MaxPool2d, x: &Tensor<4>) -> bool {
+    fast_max_pool_padding(pool, x).is_some()
+}
+
+/// `pool.forward(x)`, through [`pool`]'s kernel where it applies.
+pub fn max_pool2d(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
+    let Some(padding) = fast_max_pool_padding(pool, &x) else {
+        return pool.forward(x);
+    };
+    Tensor::from_dispatch(<burn::backend::Dispatch as PoolBackend>::max_pool2d_fast(
+        x.into_dispatch(),
+        pool.kernel_size[0],
+        pool.stride[0],
+        padding,
+    ))
 }
 
 /// Whether [`batch_norm`] runs our fused kernel: training mode (as burn decides it) on flex.

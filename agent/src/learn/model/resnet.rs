@@ -2,7 +2,7 @@
 //! because burn ships none. `width` scales every stage; `stages` (1-4) truncates the network to
 //! keep a larger feature map for small images.
 
-use crate::learn::kernels::{batch_norm, conv2d};
+use crate::learn::kernels::{batch_norm, conv2d, max_pool2d};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::norm::{BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig};
@@ -173,7 +173,7 @@ impl ResNetConfig {
 impl ResNet {
     /// `[N, 3, H, W]` -> `[N, C, h, w]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut x = self.pool.forward(relu(self.stem_norm.forward(conv2d(&self.stem, x))));
+        let mut x = max_pool2d(&self.pool, relu(self.stem_norm.forward(conv2d(&self.stem, x))));
         for block in &self.blocks {
             x = block.forward(x);
         }
