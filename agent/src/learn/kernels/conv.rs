@@ -18,7 +18,9 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn_flex::FlexTensor;
 use std::borrow::Cow;
 
-use super::{contiguous, tensor};
+use super::flex::{contiguous, generic_ops, on_flex, symmetric_padding, tensor};
+use burn::nn::conv::Conv2d;
+use burn::prelude::Tensor;
 
 /// The shape of one convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -419,9 +421,40 @@ impl<C: CheckpointStrategy> ConvBackend for Autodiff<Flex, C> {
     }
 }
 
+/// The padding of `conv` when the gemm kernel applies to it and `x`, else `None`.
+fn gemm_padding(conv: &Conv2d, x: &Tensor<4>) -> Option<usize> {
+    let [kh, kw] = conv.kernel_size;
+    let padding = symmetric_padding(&conv.padding);
+    let supported = !generic_ops()
+        && kh == kw
+        && conv.stride[0] == conv.stride[1]
+        && conv.dilation == [1, 1]
+        && conv.groups == 1
+        && x.dtype() == burn::tensor::DType::F32
+        && on_flex(&x.device());
+    padding.filter(|_| supported)
+}
+
+/// `conv.forward(x)`, through the gemm kernel where it applies.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let Some(padding) = gemm_padding(conv, &x) else {
+        return conv.forward(x);
+    };
+    let out = Tensor::<4>::from_dispatch(<burn::backend::Dispatch as ConvBackend>::conv2d_gemm(
+        x.into_dispatch(),
+        conv.weight.val().into_dispatch(),
+        conv.stride[0],
+        padding,
+    ));
+    match &conv.bias {
+        Some(bias) => out + bias.val().reshape([1, -1, 1, 1]),
+        None => out,
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::super::{conv2d, gemm_padding};
+    use super::{conv2d, gemm_padding};
     use burn::nn::PaddingConfig2d;
     use burn::nn::conv::Conv2dConfig;
     use burn::prelude::*;

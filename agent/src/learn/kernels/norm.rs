@@ -16,7 +16,9 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn_flex::FlexTensor;
 
-use super::{contiguous, tensor};
+use super::flex::{contiguous, generic_ops, on_flex, tensor};
+use burn::nn::norm::BatchNorm;
+use burn::prelude::Tensor;
 
 const LANES: usize = 16;
 
@@ -234,9 +236,38 @@ impl<C: CheckpointStrategy> NormBackend for Autodiff<Flex, C> {
     }
 }
 
+/// Whether [`batch_norm`] runs our fused kernel: training mode (as burn decides it) on flex.
+fn fused_batch_norm_applies(bn: &BatchNorm, x: &Tensor<4>) -> bool {
+    let training = x.device().is_autodiff() && bn.training.is_enabled();
+    training && !generic_ops() && x.dtype() == burn::tensor::DType::F32 && on_flex(&x.device())
+}
+
+/// `bn.forward(x)`, through the fused kernel in training mode (the running statistics
+/// updated as burn's `BatchNorm` does).
+pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
+    if !fused_batch_norm_applies(bn, &x) {
+        return bn.forward(x);
+    }
+    let (output, mean, var) = <burn::backend::Dispatch as NormBackend>::batch_norm_train_fused(
+        x.into_dispatch(),
+        bn.gamma.val().into_dispatch(),
+        bn.beta.val().into_dispatch(),
+        bn.epsilon,
+    );
+    let (mean, var) = (Tensor::<1>::from_dispatch(mean), Tensor::<1>::from_dispatch(var));
+    let device = mean.device();
+    let update = |state: &burn::module::RunningState<Tensor<1>>, batch: Tensor<1>| {
+        let running = state.value_sync().to_device(&device);
+        state.update(running.mul_scalar(1.0 - bn.momentum).add(batch.detach().mul_scalar(bn.momentum)).detach());
+    };
+    update(&bn.running_mean, mean);
+    update(&bn.running_var, var);
+    Tensor::from_dispatch(output)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::super::{batch_norm, fused_batch_norm_applies};
+    use super::{batch_norm, fused_batch_norm_applies};
     use burn::module::Param;
     use burn::nn::norm::BatchNormConfig;
     use burn::prelude::*;

@@ -13,7 +13,9 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn_flex::FlexTensor;
 use std::sync::Arc;
 
-use super::{contiguous, tensor};
+use super::flex::{contiguous, generic_ops, on_flex, symmetric_padding, tensor};
+use burn::nn::pool::MaxPool2d;
+use burn::prelude::Tensor;
 
 /// The shape of one pooling.
 #[derive(Clone, Copy, Debug)]
@@ -131,9 +133,40 @@ impl<C: CheckpointStrategy> PoolBackend for Autodiff<Flex, C> {
     }
 }
 
+/// The padding of `pool` when the kernel applies to it and `x`, else `None`.
+fn fast_max_pool_padding(pool: &MaxPool2d, x: &Tensor<4>) -> Option<usize> {
+    let [kh, kw] = pool.kernel_size;
+    let supported = !generic_ops()
+        && kh == kw
+        && pool.stride[0] == pool.stride[1]
+        && pool.dilation == [1, 1]
+        && !pool.ceil_mode
+        && x.dtype() == burn::tensor::DType::F32
+        && on_flex(&x.device());
+    symmetric_padding(&pool.padding).filter(|&p| supported && p < kh)
+}
+
+#[cfg(test)]
+fn fast_max_pool_applies(pool: &MaxPool2d, x: &Tensor<4>) -> bool {
+    fast_max_pool_padding(pool, x).is_some()
+}
+
+/// `pool.forward(x)`, through the kernel where it applies.
+pub fn max_pool2d(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
+    let Some(padding) = fast_max_pool_padding(pool, &x) else {
+        return pool.forward(x);
+    };
+    Tensor::from_dispatch(<burn::backend::Dispatch as PoolBackend>::max_pool2d_fast(
+        x.into_dispatch(),
+        pool.kernel_size[0],
+        pool.stride[0],
+        padding,
+    ))
+}
+
 #[cfg(test)]
 mod tests {
-    use super::super::{fast_max_pool_applies, max_pool2d};
+    use super::{fast_max_pool_applies, max_pool2d};
     use burn::nn::PaddingConfig2d;
     use burn::nn::pool::MaxPool2dConfig;
     use burn::prelude::*;
