@@ -8,7 +8,6 @@ use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::windows::{AugmentScope, WindowSampler};
 use crate::learn::step::{Workers, train_step};
 use crate::run::config::{Preset, TrainConfig};
-use burn::optim::AdamWConfig;
 use burn::prelude::*;
 use std::time::Instant;
 use tissue_scan_core::rng::Rng;
@@ -61,7 +60,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
     };
     let device = device.clone().autodiff();
     let mut model = model_config.init(&device);
-    let mut optim = AdamWConfig::new().init();
+    let mut optim = crate::learn::training::optimizer(1e-4);
     let episodes: Vec<usize> = (0..store.episodes.len()).collect();
     let mut rng = Rng::new(2);
     let batch_size = preset.batch_size();

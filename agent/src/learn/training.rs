@@ -32,6 +32,12 @@ pub enum TrainError {
     Invalid(String),
 }
 
+/// The training optimizer: AdamW with `weight_decay`, its update fused on flex
+/// ([`crate::learn::kernels::FusedAdamW`]).
+pub fn optimizer(weight_decay: f64) -> burn::optim::ModuleOptimizer {
+    crate::learn::kernels::FusedAdamW::init(AdamWConfig::new().with_weight_decay(weight_decay as f32))
+}
+
 /// Episode split: every `1 / val_fraction`-th episode (at least one, and one left to train on)
 /// is held out, chosen by a seeded shuffle.
 pub fn split(episodes: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
@@ -171,7 +177,7 @@ pub fn resume(
     let config = &prepared.config;
     device.seed(config.seed);
     let model = config.model.init(device);
-    let optim = AdamWConfig::new().with_weight_decay(config.weight_decay as f32).init();
+    let optim = optimizer(config.weight_decay);
     let run = &prepared.run;
     if !prepared.resuming {
         let model = match &config.init_from {

@@ -4,11 +4,13 @@
 //! to burn's own op where the kernel does not apply (another backend, groups, dilation, ...), so
 //! the model's records and behaviour do not depend on which path ran.
 
+pub mod adamw;
 pub mod conv;
 pub mod flex;
 pub mod norm;
 pub mod pool;
 
+pub use adamw::FusedAdamW;
 pub use conv::conv2d;
 pub use norm::batch_norm;
 pub use pool::max_pool2d;
