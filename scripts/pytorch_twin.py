@@ -497,10 +497,10 @@ def train_rate(history, steps, warmup, as_json, store):
     model.train()
     optim = torch.optim.AdamW(model.parameters(), lr=LR, betas=BETAS, eps=EPS, weight_decay=WEIGHT_DECAY)
     rng = np.random.default_rng(2)
-    windows, start = 0, time.perf_counter()
+    windows, start, cpu_start = 0, time.perf_counter(), time.process_time()
     for i in range(warmup + steps):
         if i == warmup:
-            windows, start = 0, time.perf_counter()
+            windows, start, cpu_start = 0, time.perf_counter(), time.process_time()
         batch = store.batch(history, rng)
         total, l1, kl = loss(model, batch)
         optim.zero_grad(set_to_none=True)
@@ -509,13 +509,16 @@ def train_rate(history, steps, warmup, as_json, store):
         l1.item(), kl.item()  # the Rust step reads both back
         windows += BATCH
     secs = time.perf_counter() - start
+    cores = (time.process_time() - cpu_start) / secs  # user + system CPU seconds of the process
     rate = windows / secs
     if as_json:
         print(json.dumps({"what": "train", "history": history, "batching": "naive", "samples_per_s": rate,
-                          "frames_per_batch": BATCH * history, "steps": steps, "warmup": warmup}), flush=True)
+                          "frames_per_batch": BATCH * history, "steps": steps, "warmup": warmup,
+                          "cores": cores}), flush=True)
     else:
         print(f"train  T={history:<2} naive   {rate:7.1f} samples/s  ({BATCH * history} frames/batch through "
-              f"the backbone; {steps} steps after {warmup} warm-up, {secs:.1f} s)", flush=True)
+              f"the backbone; {steps} steps after {warmup} warm-up, {secs:.1f} s, {cores:.2f} cores busy)",
+              flush=True)
     return rate
 
 

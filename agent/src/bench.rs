@@ -30,6 +30,22 @@ pub struct BenchResult {
     pub frames_per_batch: Option<f64>,
     /// Milliseconds per step (policy).
     pub ms_per_step: Option<f64>,
+    /// Cores busy over the measured steps: the process's CPU seconds (user + system, from
+    /// `/proc/self/stat`) over the wall seconds (training; Linux).
+    #[serde(default)]
+    pub cores: Option<f64>,
+}
+
+/// The process's user + system CPU seconds so far (Linux: `/proc/self/stat`, in the kernel's
+/// USER_HZ = 100 ticks per second), or `None` elsewhere.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces, inside parentheses): utime and stime
+    // are the 12th and 13th of them.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 fn unit_norm() -> Normalisation {
@@ -66,10 +82,10 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
     let batch_size = preset.batch_size();
     let (mut windows, mut frames) = (0usize, 0usize);
     let pool = Workers::new(workers);
-    let mut start = Instant::now();
+    let (mut start, mut cpu_start) = (Instant::now(), None);
     for i in 0..=steps {
         if i == 1 {
-            (start, windows, frames) = (Instant::now(), 0, 0);
+            (start, windows, frames, cpu_start) = (Instant::now(), 0, 0, process_cpu_seconds());
         }
         let w = sampler.sample(&episodes, batch_size, group, &mut rng);
         let (next, stats) = train_step(model, &mut optim, &sampler, &w, 1e-4, 10.0, &mut rng, i as u64, &pool, &device);
@@ -78,6 +94,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
         frames += stats.frames;
     }
     let secs = start.elapsed().as_secs_f64();
+    let cores = cpu_start.zip(process_cpu_seconds()).map(|(a, b)| (b - a) / secs);
     BenchResult {
         what: "train".into(),
         history,
@@ -86,6 +103,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
         samples_per_s: Some(windows as f64 / secs),
         frames_per_batch: Some(frames as f64 / steps as f64),
         ms_per_step: None,
+        cores,
     }
 }
 
@@ -113,6 +131,7 @@ pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchRes
         samples_per_s: None,
         frames_per_batch: None,
         ms_per_step: Some(start.elapsed().as_secs_f64() * 1000.0 / steps as f64),
+        cores: None,
     }
 }
 
@@ -150,5 +169,6 @@ pub fn pytorch(
         samples_per_s: v["samples_per_s"].as_f64(),
         frames_per_batch: None,
         ms_per_step: v["ms_per_step"].as_f64(),
+        cores: v["cores"].as_f64(),
     })
 }

@@ -79,8 +79,9 @@ fn print(r: &BenchResult, json: bool) {
     if json {
         println!("{}", serde_json::to_string(r).expect("bench results serialise"));
     } else if let Some(rate) = r.samples_per_s {
+        let cores = r.cores.map(|c| format!(", {c:.2} cores busy")).unwrap_or_default();
         println!(
-            "train  {who:<7} T={:<2} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone)",
+            "train  {who:<7} T={:<2} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone{cores})",
             r.history,
             r.batching,
             r.workers,
