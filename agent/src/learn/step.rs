@@ -92,52 +92,52 @@ pub fn train_step(
     workers: &Workers,
     device: &Device,
 ) -> (Mact, StepStats) {
-    let batches: Vec<Batch> =
-        parts(windows, workers.len()).into_iter().map(|p| sampler.batch(p, Some(rng), device)).collect();
-    let whole = Whole {
-        windows: batches.iter().map(|b| b.windows).sum(),
-        real_actions: batches.iter().map(|b| b.real_actions).sum(),
-    };
+    let parts = parts(windows, workers.len());
+    let whole = Whole { windows: windows.len(), real_actions: sampler.real_actions(windows) };
     // One draw for the whole batch, sliced per part: the split changes no draw.
     let noise =
         Tensor::<2>::random([whole.windows, model.latent_dim()], burn::tensor::Distribution::Normal(0.0, 1.0), device);
     let mut start = 0;
-    let noises: Vec<Tensor<2>> = batches
+    let noises: Vec<Tensor<2>> = parts
         .iter()
-        .map(|b| {
-            start += b.windows;
-            noise.clone().narrow(0, start - b.windows, b.windows)
+        .map(|p| {
+            start += p.len();
+            noise.clone().narrow(0, start - p.len(), p.len())
         })
         .collect();
-    let frames = batches.iter().map(|b| b.frames).sum();
     let work = |w: usize, part: &Mact, batch: &Batch, noise: Tensor<2>| {
         dropout::seed_thread(Rng::new(seed ^ (w as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64());
         let (total, l1, kl) = loss_of_part(part, batch, kl_weight, noise, whole);
-        (GradientsParams::from_grads(total.backward(), part), scalar(l1), scalar(kl))
+        (GradientsParams::from_grads(total.backward(), part), scalar(l1), scalar(kl), batch.frames)
     };
-    let results: Vec<(GradientsParams, f64, f64)> = if batches.len() == 1 {
+    let results: Vec<(GradientsParams, f64, f64, usize)> = if parts.len() == 1 {
         let noise = noises.into_iter().next().expect("one part");
-        vec![work(0, &model, &batches[0], noise)]
+        vec![work(0, &model, &sampler.batch(parts[0], Some(rng), device), noise)]
     } else {
         std::thread::scope(|s| {
-            let handles: Vec<_> = batches
+            // Each part's batch is built here, in order (the augmentations' draws do not depend on
+            // the split), while the workers already started run: the calling thread's batch
+            // building overlaps the first workers' steps.
+            let handles: Vec<_> = parts
                 .iter()
                 .zip(noises)
                 .enumerate()
-                .map(|(w, (batch, noise))| {
+                .map(|(w, (part_windows, noise))| {
+                    let batch = sampler.batch(part_windows, Some(rng), device);
                     // A fork: fresh autodiff nodes over the same parameters (same ids), so the
                     // workers' graphs never merge.
                     let part = model.clone().fork(device);
                     let pool = &workers.pools[w];
-                    s.spawn(move || pool.install(|| work(w, &part, batch, noise)))
+                    s.spawn(move || pool.install(|| work(w, &part, &batch, noise)))
                 })
                 .collect();
             handles.into_iter().map(|h| h.join().expect("a training worker panicked")).collect()
         })
     };
+    let frames = results.iter().map(|r| r.3).sum();
     let (mut l1, mut kl) = (0.0, 0.0);
     let mut accumulator = GradientsAccumulator::<Mact>::new();
-    for (grads, part_l1, part_kl) in results {
+    for (grads, part_l1, part_kl, _) in results {
         accumulator.accumulate(&model, grads);
         l1 += part_l1;
         kl += part_kl;

@@ -108,6 +108,12 @@ impl WindowSampler<'_> {
             .collect()
     }
 
+    /// The chunk targets of `windows` inside their episodes (the rest are padding): what the
+    /// L1 averages over.
+    pub fn real_actions(&self, windows: &[Window]) -> usize {
+        windows.iter().map(|&(e, t)| (0..self.chunk).filter(|&i| self.store.episodes[e].target(t, i).1).count()).sum()
+    }
+
     /// The tensors of `windows`; augmentations drawn from `rng` (None: no augmentation).
     pub fn batch(&self, windows: &[Window], rng: Option<&mut Rng>, device: &Device) -> Batch {
         let s = self.store.size;
