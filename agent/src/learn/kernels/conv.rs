@@ -454,17 +454,12 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::flex::relative_error;
     use super::{conv2d, gemm_padding};
     use burn::nn::PaddingConfig2d;
     use burn::nn::conv::Conv2dConfig;
     use burn::prelude::*;
     use burn::tensor::Distribution;
-
-    /// Largest absolute difference, relative to the reference's largest magnitude.
-    fn relative_error<const D: usize>(ours: Tensor<D>, reference: Tensor<D>) -> f32 {
-        let scale = reference.clone().abs().max().into_scalar::<f32>().max(1e-6);
-        (ours - reference).abs().max().into_scalar::<f32>() / scale
-    }
 
     /// Our kernel against burn's own conv2d: values and the gradients of input, weight and bias,
     /// on the geometries the backbone uses (stem 7x7/2, 3x3/1, 3x3/2, 1x1/2, 1x1 with bias), odd

@@ -44,3 +44,11 @@ pub fn contiguous(t: &FlexTensor) -> Cow<'_, [f32]> {
 pub fn tensor(data: Vec<f32>, shape: &[usize]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(data, shape.to_vec()))
 }
+
+/// Largest absolute difference, relative to the reference's largest magnitude (the kernels'
+/// tests against burn's ops).
+#[cfg(test)]
+pub fn relative_error<const D: usize>(ours: Tensor<D>, reference: Tensor<D>) -> f32 {
+    let scale = reference.clone().abs().max().into_scalar::<f32>().max(1e-6);
+    (ours - reference).abs().max().into_scalar::<f32>() / scale
+}

@@ -267,16 +267,12 @@ pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::flex::relative_error;
     use super::{batch_norm, fused_batch_norm_applies};
     use burn::module::Param;
     use burn::nn::norm::BatchNormConfig;
     use burn::prelude::*;
     use burn::tensor::Distribution;
-
-    fn relative_error<const D: usize>(ours: Tensor<D>, reference: Tensor<D>) -> f32 {
-        let scale = reference.clone().abs().max().into_scalar::<f32>().max(1e-6);
-        (ours - reference).abs().max().into_scalar::<f32>() / scale
-    }
 
     /// The fused kernel against burn's BatchNorm in training mode: output, the gradients of
     /// input, gamma and beta, and the running statistics after the step; on planes of sizes
