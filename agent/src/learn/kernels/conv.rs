@@ -71,6 +71,17 @@ impl Geometry {
         self.c * self.k * self.k
     }
 
+    /// Stride 1 and an output the input's size (`2 * padding == k - 1`).
+    fn keeps_size(&self) -> bool {
+        self.stride == 1 && 2 * self.padding + 1 == self.k
+    }
+
+    /// For [`Geometry::keeps_size`] convolutions: the offset from an output position to the
+    /// input position that kernel tap `(ki, kj)` reads, in a `[H, W]` plane.
+    fn shift(&self, ki: usize, kj: usize) -> isize {
+        (ki as isize - self.padding as isize) * self.w as isize + kj as isize - self.padding as isize
+    }
+
     /// Output columns `[lo, hi)` whose input column `ow * stride + kj - padding` is inside the
     /// image, for kernel column `kj`.
     fn valid_columns(&self, kj: usize) -> (usize, usize) {
@@ -117,14 +128,25 @@ impl<'a> Phases<'a> {
         if s == 1 {
             return Phases { data: Cow::Borrowed(images), rows, cols, offsets };
         }
+        // Only the phases some kernel tap reads (a 1x1 stride-2 convolution reads one of four).
+        let used: Vec<bool> = (0..s).map(|r| (0..g.k).any(|t| (t + s * g.padding - g.padding) % s == r)).collect();
         let mut data = vec![0.0f32; images.len()];
         for (src, dst) in images.chunks_exact(hw).zip(data.chunks_exact_mut(hw)) {
-            for ra in 0..s {
-                for rb in 0..s {
+            for (r, row) in src.chunks_exact(g.w).enumerate() {
+                let (ra, u) = (r % s, r / s);
+                if !used[ra] {
+                    continue;
+                }
+                for rb in (0..s).filter(|&rb| used[rb]) {
                     let (off, wp) = (offsets[ra * s + rb], cols[rb]);
-                    for u in 0..rows[ra] {
-                        let row = &src[(u * s + ra) * g.w..][..g.w];
-                        for (d, v) in dst[off + u * wp..][..wp].iter_mut().zip(row[rb..].iter().step_by(s)) {
+                    let out = &mut dst[off + u * wp..][..wp];
+                    if s == 2 {
+                        // The common case, as a loop the compiler unrolls.
+                        for (v, d) in out.iter_mut().enumerate() {
+                            *d = row[2 * v + rb];
+                        }
+                    } else {
+                        for (d, v) in out.iter_mut().zip(row[rb..].iter().step_by(s)) {
                             *d = *v;
                         }
                     }
@@ -138,6 +160,91 @@ impl<'a> Phases<'a> {
 /// The patches of images `first..first + count` of `x` (`[N, C, H, W]`, contiguous) into `cols`:
 /// `[C * k * k, count * P]`, every element written (padding as zeros).
 fn im2col(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mut [f32]) {
+    if g.keeps_size() { im2col_shifted(x, g, first, count, cols) } else { im2col_phased(x, g, first, count, cols) }
+}
+
+/// The input gradient of images `first..first + count` in `dx` (`[N, C, H, W]`, those images
+/// zero before) from their patch gradients `dcols` (`[C * k * k, count * P]`, scratch afterwards).
+fn col2im(dcols: &mut [f32], g: &Geometry, first: usize, count: usize, dx: &mut [f32]) {
+    if g.keeps_size() { col2im_shifted(dcols, g, first, count, dx) } else { col2im_phased(dcols, g, first, count, dx) }
+}
+
+/// [`im2col`] for a stride-1 convolution that keeps the image size. Laid out `[C, count * H * W]`,
+/// patch row `(c, ki, kj)` is channel `c` shifted by `(ki - pad) * W + (kj - pad)`: one copy per
+/// row, then the positions that fall in the padding (or in the neighbouring image row) zeroed.
+fn im2col_shifted(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mut [f32]) {
+    let width = count * g.h * g.w;
+    let mut xc = vec![0.0f32; g.c * width];
+    gather_images(x, g.c, g.h * g.w, first, count, &mut xc);
+    for (c, channel) in xc.chunks_exact(width).enumerate() {
+        for ki in 0..g.k {
+            for kj in 0..g.k {
+                let row = (c * g.k + ki) * g.k + kj;
+                let dst = &mut cols[row * width..(row + 1) * width];
+                let (lo, hi) = shifted_range(g, ki, kj, width);
+                let shift = g.shift(ki, kj);
+                dst[..lo].fill(0.0);
+                dst[lo..hi].copy_from_slice(&channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize]);
+                dst[hi..].fill(0.0);
+                zero_padding(dst, g, count, ki, kj);
+            }
+        }
+    }
+}
+
+/// [`col2im`] for [`im2col_shifted`]'s convolutions: the padding positions of `dcols` zeroed,
+/// each row added back shifted, in one pass.
+fn col2im_shifted(dcols: &mut [f32], g: &Geometry, first: usize, count: usize, dx: &mut [f32]) {
+    let width = count * g.h * g.w;
+    let mut dxc = vec![0.0f32; g.c * width];
+    for (c, channel) in dxc.chunks_exact_mut(width).enumerate() {
+        for ki in 0..g.k {
+            for kj in 0..g.k {
+                let row = (c * g.k + ki) * g.k + kj;
+                let src = &mut dcols[row * width..(row + 1) * width];
+                zero_padding(src, g, count, ki, kj);
+                let (lo, hi) = shifted_range(g, ki, kj, width);
+                let shift = g.shift(ki, kj);
+                let dst = &mut channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize];
+                for (d, s) in dst.iter_mut().zip(&src[lo..hi]) {
+                    *d += s;
+                }
+            }
+        }
+    }
+    scatter_images(&dxc, g.c, g.h * g.w, first, count, dx);
+}
+
+/// The columns `[lo, hi)` of a shifted patch row whose source lies inside the chunk.
+fn shifted_range(g: &Geometry, ki: usize, kj: usize, width: usize) -> (usize, usize) {
+    let shift = g.shift(ki, kj);
+    let lo = (-shift).clamp(0, width as isize) as usize;
+    let hi = (width as isize - shift).clamp(lo as isize, width as isize) as usize;
+    (lo, hi)
+}
+
+/// Zeroes the entries of a shifted patch row (`[count * H * W]`) whose input position is padding.
+fn zero_padding(row: &mut [f32], g: &Geometry, count: usize, ki: usize, kj: usize) {
+    let (h, w, pad) = (g.h, g.w, g.padding);
+    let (lo, hi) = g.valid_columns(kj);
+    // Output rows oh with oh + ki - pad outside [0, h).
+    let (top, bottom) = (pad.saturating_sub(ki).min(h), (ki.saturating_sub(pad)).min(h));
+    for image in row.chunks_exact_mut(h * w) {
+        image[..top * w].fill(0.0);
+        image[(h - bottom) * w..].fill(0.0);
+        // Column by column: a tap reaches past the edge by at most `pad` columns, and fill calls
+        // per line cost more than these few stores.
+        for column in (0..lo).chain(hi..w) {
+            for v in image[column..].iter_mut().step_by(w) {
+                *v = 0.0;
+            }
+        }
+    }
+    debug_assert_eq!(row.len(), count * h * w);
+}
+
+/// [`im2col`] for any geometry: per output row, from the input split by stride phase.
+fn im2col_phased(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mut [f32]) {
     let (p, wo, ho, s) = (g.p(), g.wo(), g.ho(), g.stride as isize);
     let width = count * p;
     let phases = Phases::new(x, g, first, count);
@@ -175,9 +282,8 @@ fn im2col(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mut [f32])
     }
 }
 
-/// Adds the patch gradients `dcols` (`[C * k * k, count * P]`) of images `first..first + count`
-/// onto the input gradient `dx` (`[N, C, H, W]`).
-fn col2im(dcols: &[f32], g: &Geometry, first: usize, count: usize, dx: &mut [f32]) {
+/// [`col2im`] for any geometry.
+fn col2im_phased(dcols: &[f32], g: &Geometry, first: usize, count: usize, dx: &mut [f32]) {
     let (p, wo, ho) = (g.p(), g.wo(), g.ho());
     let width = count * p;
     for c in 0..g.c {
@@ -230,15 +336,28 @@ impl Mat {
     }
 }
 
-/// `dst [m, n] = lhs [m, k] . rhs [k, n]` (plus `dst` when `accumulate`), row-major `dst`.
+/// How `dst` is laid out in memory.
+#[derive(Clone, Copy)]
+enum Layout {
+    RowMajor,
+    /// Column-major: what gemm's microkernel writes natively, so gemm keeps `lhs` as the row side.
+    ColumnMajor,
+}
+
+/// `dst [m, n] = lhs [m, k] . rhs [k, n]` (plus `dst` when `accumulate`).
 /// Threads only when the calling pool has more than one (the training workers run on one-thread
 /// pools).
-fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat, accumulate: bool) {
+#[allow(clippy::too_many_arguments)]
+fn matmul(dst: &mut [f32], layout: Layout, m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat, accumulate: bool) {
     assert_eq!(dst.len(), m * n);
     let parallelism = if rayon::current_num_threads() > 1 && m * n * k >= 1 << 21 {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
+    };
+    let (dst_cs, dst_rs) = match layout {
+        Layout::RowMajor => (1, n as isize),
+        Layout::ColumnMajor => (m as isize, 1),
     };
     // SAFETY: `dst` holds m x n elements; `lhs` and `rhs` point into slices the callers size as
     // m x k and k x n under the given strides.
@@ -248,8 +367,8 @@ fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat, acc
             n,
             k,
             dst.as_mut_ptr(),
-            1,
-            n as isize,
+            dst_cs,
+            dst_rs,
             accumulate,
             lhs.ptr,
             lhs.cs,
@@ -267,22 +386,21 @@ fn matmul(dst: &mut [f32], m: usize, n: usize, k: usize, lhs: Mat, rhs: Mat, acc
     }
 }
 
-/// Images `first..first + count` of an `[N, O, P]` tensor as the gemm's `[O, count * P]`.
-fn gather_images(y: &[f32], g: &Geometry, first: usize, count: usize, out: &mut [f32]) {
-    let p = g.p();
+/// Images `first..first + count` of an `[N, C, P]` tensor as `[C, count * P]`: the gemm's
+/// layout, where each channel's images lie side by side.
+fn gather_images(y: &[f32], channels: usize, p: usize, first: usize, count: usize, out: &mut [f32]) {
     for i in 0..count {
-        for o in 0..g.o {
-            out[(o * count + i) * p..][..p].copy_from_slice(&y[((first + i) * g.o + o) * p..][..p]);
+        for c in 0..channels {
+            out[(c * count + i) * p..][..p].copy_from_slice(&y[((first + i) * channels + c) * p..][..p]);
         }
     }
 }
 
-/// The inverse of [`gather_images`]: `[O, count * P]` into images `first..` of `[N, O, P]`.
-fn scatter_images(chunk: &[f32], g: &Geometry, first: usize, count: usize, y: &mut [f32]) {
-    let p = g.p();
+/// The inverse of [`gather_images`]: `[C, count * P]` into images `first..` of `[N, C, P]`.
+fn scatter_images(chunk: &[f32], channels: usize, p: usize, first: usize, count: usize, y: &mut [f32]) {
     for i in 0..count {
-        for o in 0..g.o {
-            y[((first + i) * g.o + o) * p..][..p].copy_from_slice(&chunk[(o * count + i) * p..][..p]);
+        for c in 0..channels {
+            y[((first + i) * channels + c) * p..][..p].copy_from_slice(&chunk[(c * count + i) * p..][..p]);
         }
     }
 }
@@ -305,10 +423,10 @@ fn forward(x: &[f32], weight: &[f32], g: &Geometry) -> Vec<f32> {
         im2col(x, g, first, count, &mut cols[..kk * width]);
         let (w, c) = (Mat::rows(weight, kk), Mat::rows(&cols, width));
         if count == 1 {
-            matmul(&mut y[first * g.o * p..][..g.o * p], g.o, p, kk, w, c, false);
+            matmul(&mut y[first * g.o * p..][..g.o * p], Layout::RowMajor, g.o, p, kk, w, c, false);
         } else {
-            matmul(&mut out[..g.o * width], g.o, width, kk, w, c, false);
-            scatter_images(&out[..g.o * width], g, first, count, &mut y);
+            matmul(&mut out[..g.o * width], Layout::RowMajor, g.o, width, kk, w, c, false);
+            scatter_images(&out[..g.o * width], g.o, p, first, count, &mut y);
         }
     }
     y
@@ -324,7 +442,7 @@ fn backward(
 ) -> (Option<Vec<f32>>, Option<Vec<f32>>) {
     let (p, kk) = (g.p(), g.patch());
     let step = chunk_images(g);
-    let mut dw = x.map(|_| vec![0.0f32; g.o * kk]);
+    let mut dw = x.map(|_| vec![0.0f32; g.o * kk]); // column-major until the end
     let mut dx = weight.map(|_| vec![0.0f32; g.n * g.c * g.h * g.w]);
     let mut cols = vec![0.0f32; if x.is_some() || weight.is_some() { kk * step * p } else { 0 }];
     let mut dy_chunk = vec![0.0f32; if step > 1 { g.o * step * p } else { 0 }];
@@ -333,20 +451,35 @@ fn backward(
         let dyc = if count == 1 {
             &dy[first * g.o * p..][..g.o * p]
         } else {
-            gather_images(dy, g, first, count, &mut dy_chunk[..g.o * width]);
+            gather_images(dy, g.o, p, first, count, &mut dy_chunk[..g.o * width]);
             &dy_chunk[..g.o * width]
         };
         if let (Some(x), Some(dw)) = (x, dw.as_mut()) {
             im2col(x, g, first, count, &mut cols[..kk * width]);
-            matmul(dw, g.o, kk, width, Mat::rows(dyc, width), Mat::transposed(&cols, width), true);
+            // dW [O, kk] written column-major: gemm then packs the small dY (O x width) and reads
+            // the patches in place; row-major, it packs (transposes) all the patches first.
+            let (lhs, rhs) = (Mat::rows(dyc, width), Mat::transposed(&cols, width));
+            matmul(dw, Layout::ColumnMajor, g.o, kk, width, lhs, rhs, true);
         }
         if let (Some(weight), Some(dx)) = (weight, dx.as_mut()) {
             let dcols = &mut cols[..kk * width];
-            matmul(dcols, kk, width, g.o, Mat::transposed(weight, kk), Mat::rows(dyc, width), false);
+            let (lhs, rhs) = (Mat::transposed(weight, kk), Mat::rows(dyc, width));
+            matmul(dcols, Layout::RowMajor, kk, width, g.o, lhs, rhs, false);
             col2im(dcols, g, first, count, dx);
         }
     }
-    (dw, dx)
+    (dw.map(|dw| row_major(&dw, g.o, kk)), dx)
+}
+
+/// A column-major `[m, n]` matrix, row-major.
+fn row_major(column_major: &[f32], m: usize, n: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; m * n];
+    for (j, column) in column_major.chunks_exact(m).enumerate() {
+        for (i, &v) in column.iter().enumerate() {
+            out[i * n + j] = v;
+        }
+    }
+    out
 }
 
 /// The convolution as a backend extension: flex runs the gemm forward, autodiff over flex adds
@@ -478,6 +611,8 @@ mod tests {
             // 576 output pixels: one image per gemm; 100 pixels, 7 images: chunks of 5 and 2.
             (2, 3, 48, 4, 7, 2, 3, false),
             (7, 2, 20, 3, 7, 2, 3, false),
+            // Stride 1 keeping the size (the shifted patch rows): 144 pixels, chunks of 3, 3, 1.
+            (7, 3, 12, 4, 3, 1, 1, false),
         ];
         for (n, c, side, o, k, stride, padding, bias) in cases {
             let conv = Conv2dConfig::new([c, o], [k, k])
