@@ -6,7 +6,7 @@ use crate::eval::policy::{Execution, Policy, PolicyInput};
 use crate::learn::data::frames::FrameStore;
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::windows::{AugmentScope, WindowSampler};
-use crate::learn::step::{Workers, train_step};
+use crate::learn::step::{StepInput, Workers, train_step_prefetching};
 use crate::run::config::{Preset, TrainConfig};
 use burn::prelude::*;
 use std::time::Instant;
@@ -78,19 +78,28 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
     let mut model = model_config.init(&device);
     let mut optim = crate::learn::training::optimizer(1e-4);
     let episodes: Vec<usize> = (0..store.episodes.len()).collect();
-    let mut rng = Rng::new(2);
     let batch_size = preset.batch_size();
     let (mut windows, mut frames) = (0usize, 0usize);
     let pool = Workers::new(workers);
+    let latent_dim = model.latent_dim();
+    // As training runs its steps: each step's input built while the previous step runs.
+    let input_for = |i: usize| {
+        let mut rng = Rng::new(i as u64);
+        let w = sampler.sample(&episodes, batch_size, group, &mut rng);
+        StepInput::new(&sampler, &w, &mut rng, pool.len(), latent_dim, &device)
+    };
+    let mut pending = Some(input_for(0));
     let (mut start, mut cpu_start) = (Instant::now(), None);
     for i in 0..=steps {
         if i == 1 {
             (start, windows, frames, cpu_start) = (Instant::now(), 0, 0, process_cpu_seconds());
         }
-        let w = sampler.sample(&episodes, batch_size, group, &mut rng);
-        let (next, stats) = train_step(model, &mut optim, &sampler, &w, 1e-4, 10.0, &mut rng, i as u64, &pool, &device);
-        model = next;
-        windows += w.len();
+        let input = pending.take().expect("the step's input");
+        windows += input.windows();
+        let next = (i < steps).then_some(|| input_for(i + 1));
+        let (next_model, stats, prefetched) =
+            train_step_prefetching(model, &mut optim, input, next, 1e-4, 10.0, i as u64, &pool);
+        (model, pending) = (next_model, prefetched);
         frames += stats.frames;
     }
     let secs = start.elapsed().as_secs_f64();

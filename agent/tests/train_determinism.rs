@@ -10,7 +10,7 @@ use mact::learn::data::normalise::Normalisation;
 use mact::learn::data::windows::{AugmentScope, WindowSampler};
 use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
-use mact::learn::step::{Workers, train_step};
+use mact::learn::step::{StepInput, Workers, train_step};
 use mact::learn::training::{TrainOptions, train};
 use mact::run::config::TrainConfig;
 use mact::run::{RunDir, metrics};
@@ -92,10 +92,10 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
         // burn initialises parameters lazily, at first use: make both start from these weights.
         flatten(&model);
         let mut sgd = SgdConfig::new().init();
-        device.seed(8);
         let mut rng = tissue_scan_core::rng::Rng::new(1);
         let pool = Workers::new(workers);
-        let (model, stats) = train_step(model, &mut sgd, &sampler, &windows, 1.0, 10.0, &mut rng, 3, &pool, &device);
+        let input = StepInput::new(&sampler, &windows, &mut rng, pool.len(), model.latent_dim(), &device);
+        let (model, stats) = train_step(model, &mut sgd, input, 1.0, 10.0, 3, &pool);
         (flatten(&model), stats)
     };
     let (one, one_stats) = step(1);

@@ -2,9 +2,9 @@
 //! model, each on its own one-thread rayon pool (so two workers never stack on two threads),
 //! whose gradients add up to the whole batch's (see [`super::loss::loss_of_part`]) before one
 //! AdamW step, as burn's own multi-device training does. Every random draw follows from the
-//! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn on
-//! the calling thread before the workers start, and each worker seeds its dropout masks
-//! ([`super::model::dropout`]). BatchNorm normalises each worker's part by its own statistics;
+//! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn in
+//! order into a [`StepInput`] before the step (while the previous one runs), and each worker
+//! seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part by its own statistics;
 //! the running statistics are shared by the copies and averaged (burn's `RunningState`).
 
 use super::data::windows::{Batch, Window, WindowSampler};
@@ -77,58 +77,89 @@ fn parts(windows: &[Window], n: usize) -> Vec<&[Window]> {
     out
 }
 
-/// One optimizer step on `windows` with learning rate `lr`. `seed` seeds the workers' dropout;
-/// `rng` draws the augmentations.
-#[allow(clippy::too_many_arguments)]
+/// What one step consumes, built before it (on another thread while the previous step runs, see
+/// [`train_step_prefetching`]): each worker's part of the batch with its CVAE noise, drawn in
+/// order from one generator, so the split and the thread change no draw.
+pub struct StepInput {
+    parts: Vec<(Batch, Tensor<2>)>,
+    whole: Whole,
+}
+
+impl StepInput {
+    /// The input for `windows`, split for `workers` workers; `rng` draws the augmentations and the
+    /// noise.
+    pub fn new(
+        sampler: &WindowSampler,
+        windows: &[Window],
+        rng: &mut Rng,
+        workers: usize,
+        latent_dim: usize,
+        device: &Device,
+    ) -> StepInput {
+        let whole = Whole { windows: windows.len(), real_actions: sampler.real_actions(windows) };
+        let parts = parts(windows, workers);
+        // The augmentations window by window, then the noise for the whole batch, sliced.
+        let batches: Vec<Batch> = parts.iter().map(|part| sampler.batch(part, Some(rng), device)).collect();
+        let noise: Vec<f32> = (0..windows.len() * latent_dim).map(|_| standard_normal(rng)).collect();
+        let mut rows = noise.chunks(latent_dim.max(1));
+        let parts = batches
+            .into_iter()
+            .zip(&parts)
+            .map(|(batch, part)| {
+                let noise: Vec<f32> = rows.by_ref().take(part.len()).flatten().copied().collect();
+                (batch, Tensor::from_data(TensorData::new(noise, [part.len(), latent_dim]), device))
+            })
+            .collect();
+        StepInput { parts, whole }
+    }
+
+    /// Windows in the batch.
+    pub fn windows(&self) -> usize {
+        self.whole.windows
+    }
+}
+
+/// A standard normal draw (Box-Muller), from our generator rather than the backend's one
+/// process-wide generator, which a step built on another thread would share.
+fn standard_normal(rng: &mut Rng) -> f32 {
+    let u = rng.uniform(f64::EPSILON, 1.0);
+    let v = rng.uniform(0.0, 1.0);
+    ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+}
+
+/// One optimizer step on `input` with learning rate `lr`. `seed` seeds the workers' dropout.
 pub fn train_step(
     model: Mact,
     optim: &mut burn::optim::ModuleOptimizer,
-    sampler: &WindowSampler,
-    windows: &[Window],
+    input: StepInput,
     lr: f64,
     kl_weight: f64,
-    rng: &mut Rng,
     seed: u64,
     workers: &Workers,
-    device: &Device,
 ) -> (Mact, StepStats) {
-    let parts = parts(windows, workers.len());
-    let whole = Whole { windows: windows.len(), real_actions: sampler.real_actions(windows) };
-    // One draw for the whole batch, sliced per part: the split changes no draw.
-    let noise =
-        Tensor::<2>::random([whole.windows, model.latent_dim()], burn::tensor::Distribution::Normal(0.0, 1.0), device);
-    let mut start = 0;
-    let noises: Vec<Tensor<2>> = parts
-        .iter()
-        .map(|p| {
-            start += p.len();
-            noise.clone().narrow(0, start - p.len(), p.len())
-        })
-        .collect();
+    let whole = input.whole;
     let work = |w: usize, part: &Mact, batch: &Batch, noise: Tensor<2>| {
         dropout::seed_thread(Rng::new(seed ^ (w as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64());
         let (total, l1, kl) = loss_of_part(part, batch, kl_weight, noise, whole);
         (GradientsParams::from_grads(total.backward(), part), scalar(l1), scalar(kl), batch.frames)
     };
-    let results: Vec<(GradientsParams, f64, f64, usize)> = if parts.len() == 1 {
-        let noise = noises.into_iter().next().expect("one part");
-        vec![work(0, &model, &sampler.batch(parts[0], Some(rng), device), noise)]
+    let results: Vec<(GradientsParams, f64, f64, usize)> = if input.parts.len() == 1 {
+        let (batch, noise) = input.parts.into_iter().next().expect("one part");
+        vec![work(0, &model, &batch, noise)]
     } else {
         std::thread::scope(|s| {
-            // Each part's batch is built here, in order (the augmentations' draws do not depend on
-            // the split), while the workers already started run: the calling thread's batch
-            // building overlaps the first workers' steps.
-            let handles: Vec<_> = parts
-                .iter()
-                .zip(noises)
+            let handles: Vec<_> = input
+                .parts
+                .into_iter()
                 .enumerate()
-                .map(|(w, (part_windows, noise))| {
-                    let batch = sampler.batch(part_windows, Some(rng), device);
-                    // A fork: fresh autodiff nodes over the same parameters (same ids), so the
-                    // workers' graphs never merge.
-                    let part = model.clone().fork(device);
-                    let pool = &workers.pools[w];
-                    s.spawn(move || pool.install(|| work(w, &part, &batch, noise)))
+                .map(|(w, (batch, noise))| {
+                    let (model, pool) = (&model, &workers.pools[w]);
+                    s.spawn(move || {
+                        // A fork (on the worker's thread): fresh autodiff nodes over the same
+                        // parameters (same ids), so the workers' graphs never merge.
+                        let part = model.clone().fork(&batch.rgb.device());
+                        pool.install(|| work(w, &part, &batch, noise))
+                    })
                 })
                 .collect();
             handles.into_iter().map(|h| h.join().expect("a training worker panicked")).collect()
@@ -144,6 +175,27 @@ pub fn train_step(
     }
     let model = optim.step(lr, model, accumulator.grads());
     (model, StepStats { l1, kl, frames })
+}
+
+/// [`train_step`] while another thread builds the next step's input with `next` (when given):
+/// batch building, the forks, the gradients' sum and the optimizer's serial parts then overlap
+/// work instead of leaving a core idle.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step_prefetching(
+    model: Mact,
+    optim: &mut burn::optim::ModuleOptimizer,
+    input: StepInput,
+    next: Option<impl FnOnce() -> StepInput + Send>,
+    lr: f64,
+    kl_weight: f64,
+    seed: u64,
+    workers: &Workers,
+) -> (Mact, StepStats, Option<StepInput>) {
+    std::thread::scope(|s| {
+        let next = next.map(|build| s.spawn(build));
+        let (model, stats) = train_step(model, optim, input, lr, kl_weight, seed, workers);
+        (model, stats, next.map(|h| h.join().expect("building the next batch panicked")))
+    })
 }
 
 #[cfg(test)]

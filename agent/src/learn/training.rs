@@ -8,7 +8,7 @@ use super::data::normalise::Normalisation;
 use super::data::windows::{Window, WindowSampler};
 use super::loss::{inference_chunks, masked_l1, scalar};
 use super::model::Mact;
-use super::step::{Workers, train_step};
+use super::step::{StepInput, Workers, train_step_prefetching};
 use crate::run::config::TrainConfig;
 use crate::run::metrics::{MetricsRow, MetricsWriter};
 use crate::run::{LoopState, RunDir, RunError, run_error};
@@ -239,26 +239,35 @@ impl Trainer<'_, '_> {
         let steps_per_epoch = self.steps_per_epoch;
         let (mut sum_l1, mut sum_kl, mut n) = (0.0, 0.0, 0usize);
         let epoch_step0 = self.state.step as usize % steps_per_epoch;
-        for _ in epoch_step0..steps_per_epoch {
-            // Each step's draws (windows, augmentations, dropout, the CVAE's noise) follow from the
-            // seed and the step alone, so a resumed run repeats an uninterrupted one exactly.
-            let seed = step_seed(config.seed, self.state.step);
-            self.device.seed(seed);
-            let mut rng = Rng::new(seed);
-            let windows = self.sampler.sample(self.train_episodes, config.batch_size, config.window_group, &mut rng);
+        // Each step's draws (windows, augmentations, dropout, the CVAE's noise) follow from the
+        // seed and the step alone, so a resumed run repeats an uninterrupted one exactly, and the
+        // next step's input can be built while this one runs.
+        let latent_dim = self.config.model.latent_dim;
+        let (sampler, episodes, parts, device) =
+            (self.sampler.clone(), self.train_episodes, self.workers.len(), self.device.clone());
+        let input_for = |step: u64| {
+            let mut rng = Rng::new(step_seed(config.seed, step));
+            let windows = sampler.sample(episodes, config.batch_size, config.window_group, &mut rng);
+            StepInput::new(&sampler, &windows, &mut rng, parts, latent_dim, &device)
+        };
+        let mut pending = None;
+        for epoch_step in epoch_step0..steps_per_epoch {
+            let step = self.state.step;
+            let input = pending.take().unwrap_or_else(|| input_for(step));
+            let windows = input.windows();
+            let last = epoch_step + 1 == steps_per_epoch || (config.max_steps > 0 && step + 1 >= config.max_steps);
             let model = self.model.take().expect("a model between steps");
-            let (next, stats) = train_step(
+            let (next, stats, prefetched) = train_step_prefetching(
                 model,
                 &mut self.optim,
-                &self.sampler,
-                &windows,
+                input,
+                (!last).then_some(|| input_for(step + 1)),
                 config.lr,
                 config.kl_weight,
-                &mut rng,
-                seed,
+                step_seed(config.seed, step),
                 &self.workers,
-                &self.device,
             );
+            pending = prefetched;
             let (l1, kl) = (stats.l1, stats.kl);
             self.model = Some(next);
             sum_l1 += l1;
@@ -290,7 +299,7 @@ impl Trainer<'_, '_> {
                 self.metrics.write(&row)?;
                 (sum_l1, sum_kl, n) = (0.0, 0.0, 0);
             }
-            self.samples += windows.len();
+            self.samples += windows;
             self.state.step += 1;
             self.state.seconds = self.seconds_now();
             self.bar.inc(1);

@@ -38,6 +38,7 @@ pub struct Batch {
 pub type Window = (usize, usize);
 
 /// Builds batches of windows from a [`FrameStore`].
+#[derive(Clone)]
 pub struct WindowSampler<'a> {
     /// The frames.
     pub store: &'a FrameStore,

@@ -13,7 +13,7 @@ use burn::prelude::*;
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
-use super::flex::{contiguous, generic_ops, on_flex, tensor};
+use super::flex::{contiguous, generic_ops, on_flex, owned_contiguous};
 
 /// The constants of one update.
 #[derive(Clone, Copy, Debug)]
@@ -88,12 +88,11 @@ impl AdamWBackend for Flex {
         weight_decay: f32,
         time: i32,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let shape = param.layout().shape().to_vec();
-        let (mut p, mut m, mut v) =
-            (contiguous(&param).into_owned(), contiguous(&moment_1).into_owned(), contiguous(&moment_2).into_owned());
+        // In place where the tensors own their buffers (the usual case), else on copies.
+        let (mut p, mut m, mut v) = (owned_contiguous(param), owned_contiguous(moment_1), owned_contiguous(moment_2));
         let step = Step { lr, beta_1, beta_2, epsilon, weight_decay, time };
-        update(&mut p, &mut m, &mut v, &contiguous(&grad), step);
-        (tensor(p, &shape), tensor(m, &shape), tensor(v, &shape))
+        update(p.storage_mut(), m.storage_mut(), v.storage_mut(), &contiguous(&grad), step);
+        (p, m, v)
     }
 }
 

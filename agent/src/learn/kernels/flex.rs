@@ -40,6 +40,14 @@ pub fn contiguous(t: &FlexTensor) -> Cow<'_, [f32]> {
     }
 }
 
+/// `t` as a contiguous tensor that owns its whole buffer alone, so its storage can be updated
+/// in place (itself when it already is, else a copy).
+pub fn owned_contiguous(t: FlexTensor) -> FlexTensor {
+    let whole = t.layout().contiguous_offsets() == Some((0, t.layout().num_elements()))
+        && t.bytes().len() == t.layout().num_elements() * std::mem::size_of::<f32>();
+    if t.is_unique() && whole { t } else { tensor(contiguous(&t).into_owned(), &t.layout().shape().to_vec()) }
+}
+
 /// A contiguous flex tensor of `shape` over `data`.
 pub fn tensor(data: Vec<f32>, shape: &[usize]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(data, shape.to_vec()))
