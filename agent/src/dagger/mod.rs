@@ -20,7 +20,7 @@
 pub mod report;
 pub mod rollout;
 
-use crate::demos::dataset::{Dataset, Recording, episode_with_seed_in};
+use crate::demos::dataset::{Dataset, Recording, check_seeds_unused};
 use crate::eval::policy::{Execution, Policy};
 use crate::eval::queue::WorkQueue;
 use crate::eval::servers::client_options;
@@ -268,18 +268,7 @@ fn check_plan(plan: &DaggerPlan, base: &TrainConfig) -> Result<(), String> {
             plan.seed, seeds.start, seeds.end, val.start, val.end, evaluation.start, evaluation.end
         ));
     }
-    if let Some((dir, e)) = episode_with_seed_in(&base.data, &seeds).map_err(|e| e.to_string())? {
-        return Err(format!(
-            "invalid `--seed` {}: DAgger seeds {}..{} include seed {} of {}'s episode {}",
-            plan.seed,
-            seeds.start,
-            seeds.end,
-            e.seed,
-            dir.display(),
-            e.index
-        ));
-    }
-    Ok(())
+    check_seeds_unused("--seed", plan.seed, "DAgger", &seeds, &base.data)
 }
 
 /// One round: labelled rollouts, retraining, validation.

@@ -8,7 +8,7 @@ use super::part::{Job, Shard};
 use super::policy::{Execution, Policy};
 use super::rollout::Agent;
 use super::servers::{Servers, client_options};
-use crate::demos::dataset::{Dataset, episode_with_seed_in};
+use crate::demos::dataset::{Dataset, check_seeds_unused};
 use crate::learn::model::Mact;
 use crate::learn::training::{RolloutJudge, RolloutScore};
 use crate::run::config::TrainConfig;
@@ -42,17 +42,7 @@ impl ValidationRollouts {
                 config.rollout_seed, seeds.start, seeds.end
             ));
         }
-        if let Some((dir, e)) = episode_with_seed_in(&config.data, &seeds).map_err(|e| e.to_string())? {
-            return Err(format!(
-                "invalid `--rollout-seed` {}: validation seeds {}..{} include seed {} of {}'s episode {}",
-                config.rollout_seed,
-                seeds.start,
-                seeds.end,
-                e.seed,
-                dir.display(),
-                e.index
-            ));
-        }
+        check_seeds_unused("--rollout-seed", config.rollout_seed, "validation", &seeds, &config.data)?;
         let job = Job {
             policy: "validation rollouts".into(),
             checkpoint: None,

@@ -52,6 +52,28 @@ pub fn episode_with_seed_in(
     Ok(None)
 }
 
+/// Refuses `seeds` (the range flag `flag` = `first` gives, used for `what`) when a dataset in
+/// `dirs` already holds an episode of one of them, naming the flag, the seed and the episode.
+pub fn check_seeds_unused(
+    flag: &str,
+    first: u64,
+    what: &str,
+    seeds: &std::ops::Range<u64>,
+    dirs: &[PathBuf],
+) -> Result<(), String> {
+    match episode_with_seed_in(dirs, seeds).map_err(|e| e.to_string())? {
+        Some((dir, e)) => Err(format!(
+            "invalid `{flag}` {first}: {what} seeds {}..{} include seed {} of {}'s episode {}",
+            seeds.start,
+            seeds.end,
+            e.seed,
+            dir.display(),
+            e.index
+        )),
+        None => Ok(()),
+    }
+}
+
 /// A dataset directory being written or read.
 pub struct Dataset {
     root: PathBuf,
