@@ -2,7 +2,7 @@
 //! SIGINT, and clear errors for foreign or corrupt files.
 
 use mact::demos::collect::{CollectOptions, collect};
-use mact::demos::dataset::{Dataset, Recording, data_path};
+use mact::demos::dataset::{Dataset, Recording, check_seeds_unused, data_path};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -82,6 +82,14 @@ fn recorded_episodes_round_trip_exactly() {
     let first = dataset.decoded_frame(1, 5).unwrap();
     assert!(Arc::ptr_eq(&first, &dataset.decoded_frame(1, 5).unwrap()));
     assert_eq!((first.0.len(), first.1.len()), (48 * 48 * 3, 48 * 48));
+    // A later run's seed range (DAgger's, validation's) is refused where it overlaps the
+    // recording's seeds, naming the flag, the seed and the episode.
+    let dirs = [out.clone()];
+    let err = check_seeds_unused("--seed", 95, "DAgger", &(95..101), &dirs).unwrap_err();
+    let expected =
+        format!("invalid `--seed` 95: DAgger seeds 95..101 include seed 100 of {}'s episode 0", out.display());
+    assert_eq!(err, expected);
+    assert!(check_seeds_unused("--rollout-seed", 103, "validation", &(103..110), &dirs).is_ok());
     std::fs::remove_dir_all(out).unwrap();
 }
 
