@@ -84,9 +84,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
     let latent_dim = model.latent_dim();
     // As training runs its steps: each step's input built while the previous step runs.
     let input_for = |i: usize| {
-        let mut rng = Rng::new(i as u64);
-        let w = sampler.sample(&episodes, batch_size, group, &mut rng);
-        StepInput::new(&sampler, &w, &mut rng, pool.len(), latent_dim, &device)
+        StepInput::sampled(&sampler, &episodes, batch_size, group, i as u64, pool.len(), latent_dim, &device)
     };
     let mut pending = Some(input_for(0));
     let (mut start, mut cpu_start) = (Instant::now(), None);

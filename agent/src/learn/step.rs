@@ -4,8 +4,9 @@
 //! AdamW step, as burn's own multi-device training does. Every random draw follows from the
 //! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn in
 //! order into a [`StepInput`] before the step (while the previous one runs), and each worker
-//! seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part by its own statistics;
-//! the running statistics are shared by the copies and averaged (burn's `RunningState`).
+//! seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part
+//! by its own statistics; the running statistics are shared by the copies and averaged (burn's
+//! `RunningState`).
 
 use super::data::windows::{Batch, Window, WindowSampler};
 use super::loss::{Whole, loss_of_part, scalar};
@@ -111,6 +112,24 @@ impl StepInput {
             })
             .collect();
         StepInput { parts, whole }
+    }
+
+    /// The input of a step seeded `seed`: `batch_size` windows drawn from `episodes` (in groups
+    /// of `window_group`), then their augmentations and noise, all from that seed.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sampled(
+        sampler: &WindowSampler,
+        episodes: &[usize],
+        batch_size: usize,
+        window_group: usize,
+        seed: u64,
+        workers: usize,
+        latent_dim: usize,
+        device: &Device,
+    ) -> StepInput {
+        let mut rng = Rng::new(seed);
+        let windows = sampler.sample(episodes, batch_size, window_group, &mut rng);
+        StepInput::new(sampler, &windows, &mut rng, workers, latent_dim, device)
     }
 
     /// Windows in the batch.

@@ -246,9 +246,17 @@ impl Trainer<'_, '_> {
         let (sampler, episodes, parts, device) =
             (self.sampler.clone(), self.train_episodes, self.workers.len(), self.device.clone());
         let input_for = |step: u64| {
-            let mut rng = Rng::new(step_seed(config.seed, step));
-            let windows = sampler.sample(episodes, config.batch_size, config.window_group, &mut rng);
-            StepInput::new(&sampler, &windows, &mut rng, parts, latent_dim, &device)
+            let seed = step_seed(config.seed, step);
+            StepInput::sampled(
+                &sampler,
+                episodes,
+                config.batch_size,
+                config.window_group,
+                seed,
+                parts,
+                latent_dim,
+                &device,
+            )
         };
         let mut pending = None;
         for epoch_step in epoch_step0..steps_per_epoch {
