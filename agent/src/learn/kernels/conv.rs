@@ -184,7 +184,10 @@ fn im2col_shifted(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mu
                 let (lo, hi) = shifted_range(g, ki, kj, width);
                 let shift = g.shift(ki, kj);
                 dst[..lo].fill(0.0);
-                dst[lo..hi].copy_from_slice(&channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize]);
+                if lo < hi {
+                    dst[lo..hi]
+                        .copy_from_slice(&channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize]);
+                }
                 dst[hi..].fill(0.0);
                 zero_padding(dst, g, count, ki, kj);
             }
@@ -204,6 +207,9 @@ fn col2im_shifted(dcols: &mut [f32], g: &Geometry, first: usize, count: usize, d
                 let src = &mut dcols[row * width..(row + 1) * width];
                 zero_padding(src, g, count, ki, kj);
                 let (lo, hi) = shifted_range(g, ki, kj, width);
+                if lo == hi {
+                    continue; // the tap reads outside the chunk everywhere (planes smaller than it reaches)
+                }
                 let shift = g.shift(ki, kj);
                 let dst = &mut channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize];
                 for (d, s) in dst.iter_mut().zip(&src[lo..hi]) {
@@ -215,7 +221,8 @@ fn col2im_shifted(dcols: &mut [f32], g: &Geometry, first: usize, count: usize, d
     scatter_images(&dxc, g.c, g.h * g.w, first, count, dx);
 }
 
-/// The columns `[lo, hi)` of a shifted patch row whose source lies inside the chunk.
+/// The columns `[lo, hi)` of a shifted patch row whose source lies inside the chunk (empty when
+/// the tap reaches past the whole chunk, as on 1x1 planes).
 fn shifted_range(g: &Geometry, ki: usize, kj: usize, width: usize) -> (usize, usize) {
     let shift = g.shift(ki, kj);
     let lo = (-shift).clamp(0, width as isize) as usize;
@@ -611,8 +618,11 @@ mod tests {
             // 576 output pixels: one image per gemm; 100 pixels, 7 images: chunks of 5 and 2.
             (2, 3, 48, 4, 7, 2, 3, false),
             (7, 2, 20, 3, 7, 2, 3, false),
-            // Stride 1 keeping the size (the shifted patch rows): 144 pixels, chunks of 3, 3, 1.
+            // Stride 1 keeping the size (the shifted patch rows): 144 pixels, chunks of 3, 3, 1;
+            // planes smaller than the taps reach (the last stage of a 32 px input: 1 x 1).
             (7, 3, 12, 4, 3, 1, 1, false),
+            (1, 2, 1, 3, 3, 1, 1, false),
+            (3, 2, 2, 3, 3, 1, 1, false),
         ];
         for (n, c, side, o, k, stride, padding, bias) in cases {
             let conv = Conv2dConfig::new([c, o], [k, k])
