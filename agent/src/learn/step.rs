@@ -156,49 +156,16 @@ pub fn train_step(
     seed: u64,
     workers: &Workers,
 ) -> (Mact, StepStats) {
-    let whole = input.whole;
-    let work = |w: usize, part: &Mact, batch: &Batch, noise: Tensor<2>| {
-        dropout::seed_thread(Rng::new(seed ^ (w as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64());
-        let (total, l1, kl) = loss_of_part(part, batch, kl_weight, noise, whole);
-        (GradientsParams::from_grads(total.backward(), part), scalar(l1), scalar(kl), batch.frames)
-    };
-    let results: Vec<(GradientsParams, f64, f64, usize)> = if input.parts.len() == 1 {
-        let (batch, noise) = input.parts.into_iter().next().expect("one part");
-        vec![work(0, &model, &batch, noise)]
-    } else {
-        std::thread::scope(|s| {
-            let handles: Vec<_> = input
-                .parts
-                .into_iter()
-                .enumerate()
-                .map(|(w, (batch, noise))| {
-                    let (model, pool) = (&model, &workers.pools[w]);
-                    s.spawn(move || {
-                        // A fork (on the worker's thread): fresh autodiff nodes over the same
-                        // parameters (same ids), so the workers' graphs never merge.
-                        let part = model.clone().fork(&batch.rgb.device());
-                        pool.install(|| work(w, &part, &batch, noise))
-                    })
-                })
-                .collect();
-            handles.into_iter().map(|h| h.join().expect("a training worker panicked")).collect()
-        })
-    };
-    let frames = results.iter().map(|r| r.3).sum();
-    let (mut l1, mut kl) = (0.0, 0.0);
-    let mut accumulator = GradientsAccumulator::<Mact>::new();
-    for (grads, part_l1, part_kl, _) in results {
-        accumulator.accumulate(&model, grads);
-        l1 += part_l1;
-        kl += part_kl;
-    }
-    let model = optim.step(lr, model, accumulator.grads());
-    (model, StepStats { l1, kl, frames })
+    let no_next: Option<fn() -> StepInput> = None;
+    let (model, stats, _) = train_step_prefetching(model, optim, input, no_next, lr, kl_weight, seed, workers);
+    (model, stats)
 }
 
-/// [`train_step`] while another thread builds the next step's input with `next` (when given):
-/// batch building, the forks, the gradients' sum and the optimizer's serial parts then overlap
-/// work instead of leaving a core idle.
+/// [`train_step`] while another thread builds the next step's input with `next` (when given).
+/// It starts when the first worker finishes, on the core that worker frees: started beside two
+/// workers, it would delay one of them, while the slower worker's last milliseconds, the
+/// gradients' sum and the optimizer leave a core idle (T = 5: 141 against 131 samples/s, the
+/// medians of three interleaved rounds; T = 1 and 15 within noise).
 #[allow(clippy::too_many_arguments)]
 pub fn train_step_prefetching(
     model: Mact,
@@ -210,10 +177,56 @@ pub fn train_step_prefetching(
     seed: u64,
     workers: &Workers,
 ) -> (Mact, StepStats, Option<StepInput>) {
-    std::thread::scope(|s| {
-        let next = next.map(|build| s.spawn(build));
-        let (model, stats) = train_step(model, optim, input, lr, kl_weight, seed, workers);
-        (model, stats, next.map(|h| h.join().expect("building the next batch panicked")))
+    let whole = input.whole;
+    let work = |w: usize, part: &Mact, batch: &Batch, noise: Tensor<2>| {
+        dropout::seed_thread(Rng::new(seed ^ (w as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)).next_u64());
+        let (total, l1, kl) = loss_of_part(part, batch, kl_weight, noise, whole);
+        (GradientsParams::from_grads(total.backward(), part), scalar(l1), scalar(kl), batch.frames)
+    };
+    let next = std::sync::Mutex::new(next);
+    std::thread::scope(|outer| {
+        let building = std::sync::Mutex::new(None);
+        let start_next = || {
+            if let Some(build) = next.lock().expect("the next input's lock").take() {
+                *building.lock().expect("the next input's lock") = Some(outer.spawn(build));
+            }
+        };
+        let results: Vec<(GradientsParams, f64, f64, usize)> = if input.parts.len() == 1 {
+            start_next();
+            let (batch, noise) = input.parts.into_iter().next().expect("one part");
+            vec![work(0, &model, &batch, noise)]
+        } else {
+            std::thread::scope(|s| {
+                let handles: Vec<_> = input
+                    .parts
+                    .into_iter()
+                    .enumerate()
+                    .map(|(w, (batch, noise))| {
+                        let (model, pool, start_next) = (&model, &workers.pools[w], &start_next);
+                        s.spawn(move || {
+                            // A fork (on the worker's thread): fresh autodiff nodes over the same
+                            // parameters (same ids), so the workers' graphs never merge.
+                            let part = model.clone().fork(&batch.rgb.device());
+                            let result = pool.install(|| work(w, &part, &batch, noise));
+                            start_next();
+                            result
+                        })
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().expect("a training worker panicked")).collect()
+            })
+        };
+        let frames = results.iter().map(|r| r.3).sum();
+        let (mut l1, mut kl) = (0.0, 0.0);
+        let mut accumulator = GradientsAccumulator::<Mact>::new();
+        for (grads, part_l1, part_kl, _) in results {
+            accumulator.accumulate(&model, grads);
+            l1 += part_l1;
+            kl += part_kl;
+        }
+        let model = optim.step(lr, model, accumulator.grads());
+        let built = building.into_inner().expect("the next input's lock");
+        (model, StepStats { l1, kl, frames }, built.map(|h| h.join().expect("building the next batch panicked")))
     })
 }
 

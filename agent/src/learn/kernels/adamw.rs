@@ -1,9 +1,9 @@
-//! AdamW with each parameter's update in one pass, threaded over the parameter's elements.
+//! AdamW with each parameter's update in one pass, in place.
 //!
 //! burn's AdamW runs about twelve tensor ops per parameter (two moment updates, bias corrections,
 //! square root, division, decay, step), each a pass over the parameter with a fresh buffer, on
 //! one thread after the workers have finished: ~6% of a T = 5 step's CPU time and ~10% of a
-//! T = 1 step's wall time. The same arithmetic in f32, in one pass, on both cores. The state is
+//! T = 1 step's wall time. The same arithmetic in f32, in one pass over buffers it owns. The state is
 //! burn's own `AdamWState`, so checkpoints and `--resume` are unchanged.
 
 use burn::backend::tensor::FloatTensor;
@@ -11,46 +11,38 @@ use burn::backend::{Backend, Flex, backend_extension};
 use burn::optim::{AdamW, AdamWConfig, AdamWState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
 use burn::prelude::*;
 use burn_flex::FlexTensor;
-use rayon::prelude::*;
 
 use super::flex::{contiguous, generic_ops, on_flex, owned_contiguous};
 
-/// The constants of one update.
-#[derive(Clone, Copy, Debug)]
-struct Step {
-    lr: f32,
+/// The constants of burn's AdamW configuration that the fused update uses.
+#[derive(Clone, Copy, Debug, serde::Deserialize)]
+pub struct Hyper {
     beta_1: f32,
     beta_2: f32,
     epsilon: f32,
     weight_decay: f32,
+}
+
+/// The constants of one update.
+#[derive(Clone, Copy, Debug)]
+pub struct Step {
+    hyper: Hyper,
+    lr: f32,
     /// 1-based step count (bias correction).
     time: i32,
 }
 
-/// Elements per thread task: small parameters stay on the calling thread.
-const GRAIN: usize = 1 << 15;
-
-/// `(param, m, v)` after one step with gradient `g`, in place.
+/// `(param, m, v)` after one step with gradient `g`, in place, on the calling thread: the other
+/// core is building the next step's input by then (see `learn::step`), and splitting the update
+/// over both measured slower (4.3 against 5.6 ms a step at T = 1, 5 and 15).
 fn update(p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], s: Step) {
-    if p.len() >= 2 * GRAIN && rayon::current_num_threads() > 1 {
-        p.par_chunks_mut(GRAIN)
-            .zip(m.par_chunks_mut(GRAIN))
-            .zip(v.par_chunks_mut(GRAIN))
-            .zip(g.par_chunks(GRAIN))
-            .for_each(|(((p, m), v), g)| update_serial(p, m, v, g, s));
-    } else {
-        update_serial(p, m, v, g, s);
-    }
-}
-
-/// [`update`] on the calling thread.
-fn update_serial(p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], s: Step) {
-    let (c1, c2) = (1.0 - s.beta_1.powi(s.time), 1.0 - s.beta_2.powi(s.time));
-    let decay = 1.0 - s.lr * s.weight_decay;
+    let Hyper { beta_1, beta_2, epsilon, weight_decay } = s.hyper;
+    let (c1, c2) = (1.0 - beta_1.powi(s.time), 1.0 - beta_2.powi(s.time));
+    let decay = 1.0 - s.lr * weight_decay;
     for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
-        *m = *m * s.beta_1 + g * (1.0 - s.beta_1);
-        *v = *v * s.beta_2 + g * g * (1.0 - s.beta_2);
-        let delta = (*m / c1) / ((*v / c2).sqrt() + s.epsilon);
+        *m = *m * beta_1 + g * (1.0 - beta_1);
+        *v = *v * beta_2 + g * g * (1.0 - beta_2);
+        let delta = (*m / c1) / ((*v / c2).sqrt() + epsilon);
         *p = *p * decay - delta * s.lr;
     }
 }
@@ -59,19 +51,13 @@ fn update_serial(p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], s: Step
 /// autodiff).
 #[backend_extension(Flex)]
 pub trait AdamWBackend: Backend {
-    /// `(param, moment_1, moment_2)` after one step; `moments` absent on the first step.
-    #[allow(clippy::too_many_arguments)]
+    /// `(param, moment_1, moment_2)` after one step (the moments are zeros before the first).
     fn adamw_fused(
         param: FloatTensor<Self>,
         grad: FloatTensor<Self>,
         moment_1: FloatTensor<Self>,
         moment_2: FloatTensor<Self>,
-        lr: f32,
-        beta_1: f32,
-        beta_2: f32,
-        epsilon: f32,
-        weight_decay: f32,
-        time: i32,
+        step: Step,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
@@ -81,28 +67,20 @@ impl AdamWBackend for Flex {
         grad: FlexTensor,
         moment_1: FlexTensor,
         moment_2: FlexTensor,
-        lr: f32,
-        beta_1: f32,
-        beta_2: f32,
-        epsilon: f32,
-        weight_decay: f32,
-        time: i32,
+        step: Step,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
         // In place where the tensors own their buffers (the usual case), else on copies.
         let (mut p, mut m, mut v) = (owned_contiguous(param), owned_contiguous(moment_1), owned_contiguous(moment_2));
-        let step = Step { lr, beta_1, beta_2, epsilon, weight_decay, time };
         update(p.storage_mut(), m.storage_mut(), v.storage_mut(), &contiguous(&grad), step);
         (p, m, v)
     }
 }
 
-/// The constants of burn's AdamW configuration that the fused update uses.
+/// burn's AdamW configuration, as the fused update reads it.
 #[derive(Clone, Debug, serde::Deserialize)]
 struct Constants {
-    beta_1: f32,
-    beta_2: f32,
-    epsilon: f32,
-    weight_decay: f32,
+    #[serde(flatten)]
+    hyper: Hyper,
     cautious_weight_decay: bool,
     amsgrad: bool,
     grad_clipping: Option<serde_json::Value>,
@@ -158,18 +136,13 @@ impl Optimizer for FusedAdamW {
             Some(s) => (s.momentum.time + 1, s.momentum.moment_1, s.momentum.moment_2),
             None => (1, tensor.zeros_like(), tensor.zeros_like()),
         };
-        let c = &self.constants;
+        let step = Step { hyper: self.constants.hyper, lr: lr as f32, time: time as i32 };
         let (p, m, v) = <burn::backend::Dispatch as AdamWBackend>::adamw_fused(
             tensor.into_dispatch(),
             grad.into_dispatch(),
             m.into_dispatch(),
             v.into_dispatch(),
-            lr as f32,
-            c.beta_1,
-            c.beta_2,
-            c.epsilon,
-            c.weight_decay,
-            time as i32,
+            step,
         );
         let momentum = AdaptiveMomentumState {
             time,
@@ -191,15 +164,16 @@ mod tests {
     use burn::tensor::Distribution;
 
     /// Three steps of the fused update against burn's AdamW on the same gradients: parameters and
-    /// both moments agree, on a parameter large enough to be split over threads and a small one.
+    /// both moments agree, on a large parameter and a small one.
     #[test]
     fn fused_adamw_matches_burns_steps_and_state() {
         let device = Device::default();
         let config = AdamWConfig::new().with_weight_decay(0.01);
         let ours = FusedAdamW::new(config.clone());
-        assert_eq!((ours.constants.beta_1, ours.constants.epsilon, ours.constants.weight_decay), (0.9, 1e-5, 0.01));
+        let hyper = ours.constants.hyper;
+        assert_eq!((hyper.beta_1, hyper.epsilon, hyper.weight_decay), (0.9, 1e-5, 0.01));
         let theirs = config.build();
-        for len in [3 * GRAIN + 5, 37] {
+        for len in [100_005, 37] {
             let start = Tensor::<1>::random([len], Distribution::Normal(0.0, 1.0), &device);
             assert!(ours.fused_applies(&start), "our update runs");
             let (mut a, mut b) = (start.clone(), start);

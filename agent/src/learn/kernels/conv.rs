@@ -17,6 +17,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn_flex::FlexTensor;
 use std::borrow::Cow;
+use std::ops::Range;
 
 use super::flex::{contiguous, generic_ops, on_flex, symmetric_padding, tensor};
 use burn::nn::conv::Conv2d;
@@ -181,14 +182,14 @@ fn im2col_shifted(x: &[f32], g: &Geometry, first: usize, count: usize, cols: &mu
             for kj in 0..g.k {
                 let row = (c * g.k + ki) * g.k + kj;
                 let dst = &mut cols[row * width..(row + 1) * width];
-                let (lo, hi) = shifted_range(g, ki, kj, width);
-                let shift = g.shift(ki, kj);
-                dst[..lo].fill(0.0);
-                if lo < hi {
-                    dst[lo..hi]
-                        .copy_from_slice(&channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize]);
+                match shifted_range(g, ki, kj, width) {
+                    Some((columns, source)) => {
+                        dst[..columns.start].fill(0.0);
+                        dst[columns.end..].fill(0.0);
+                        dst[columns].copy_from_slice(&channel[source]);
+                    }
+                    None => dst.fill(0.0),
                 }
-                dst[hi..].fill(0.0);
                 zero_padding(dst, g, count, ki, kj);
             }
         }
@@ -206,14 +207,10 @@ fn col2im_shifted(dcols: &mut [f32], g: &Geometry, first: usize, count: usize, d
                 let row = (c * g.k + ki) * g.k + kj;
                 let src = &mut dcols[row * width..(row + 1) * width];
                 zero_padding(src, g, count, ki, kj);
-                let (lo, hi) = shifted_range(g, ki, kj, width);
-                if lo == hi {
-                    continue; // the tap reads outside the chunk everywhere (planes smaller than it reaches)
-                }
-                let shift = g.shift(ki, kj);
-                let dst = &mut channel[(lo as isize + shift) as usize..(hi as isize + shift) as usize];
-                for (d, s) in dst.iter_mut().zip(&src[lo..hi]) {
-                    *d += s;
+                if let Some((columns, source)) = shifted_range(g, ki, kj, width) {
+                    for (d, s) in channel[source].iter_mut().zip(&src[columns]) {
+                        *d += s;
+                    }
                 }
             }
         }
@@ -221,13 +218,14 @@ fn col2im_shifted(dcols: &mut [f32], g: &Geometry, first: usize, count: usize, d
     scatter_images(&dxc, g.c, g.h * g.w, first, count, dx);
 }
 
-/// The columns `[lo, hi)` of a shifted patch row whose source lies inside the chunk (empty when
-/// the tap reaches past the whole chunk, as on 1x1 planes).
-fn shifted_range(g: &Geometry, ki: usize, kj: usize, width: usize) -> (usize, usize) {
+/// The columns of a shifted patch row whose source lies inside the chunk, and those sources;
+/// `None` when the tap reaches past the whole chunk (planes smaller than it reaches, as 1x1).
+fn shifted_range(g: &Geometry, ki: usize, kj: usize, width: usize) -> Option<(Range<usize>, Range<usize>)> {
     let shift = g.shift(ki, kj);
     let lo = (-shift).clamp(0, width as isize) as usize;
     let hi = (width as isize - shift).clamp(lo as isize, width as isize) as usize;
-    (lo, hi)
+    let source = |column: usize| (column as isize + shift) as usize;
+    (lo < hi).then(|| (lo..hi, source(lo)..source(hi)))
 }
 
 /// Zeroes the entries of a shifted patch row (`[count * H * W]`) whose input position is padding.
