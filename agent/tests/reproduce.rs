@@ -90,5 +90,27 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     plan.archive = None;
     let lost = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
     assert!(lost.contains("pending"), "{lost}");
+
+    // The equal-steps table: ACT with K = 20 retrained for ACT's (K = 5) steps, in the working
+    // folder beside this one, and shown by the whole table beside the equal-compute cells.
+    let mut full = plan.clone();
+    (full.quick, full.rows, full.archive) = (false, vec!["act_t1_k5"], Some(archive.clone()));
+    let mut twin = full.clone();
+    twin.rows = vec!["act_t1_k20"];
+    twin.set_equal_steps().unwrap();
+    let beside = root.with_file_name(format!("{}-equal-steps", root.file_name().unwrap().to_string_lossy()));
+    reproduce(&twin, &Layout(beside.clone()), &servers, &beside.join("RESULTS.md"), &Device::flex()).unwrap();
+    let k20 = RunDir(beside.join("runs/act_t1_k20-raster_1")).state().unwrap().step;
+    assert_eq!(k20, steps, "ACT's step count");
+    assert_ne!(k20, mact::reproduce::plan::budget_steps(Preset::Cpu, 0.02, 1, 20, false), "not its compute's");
+    let table = mact::reproduce::run::write_results(&full, &Layout(root.clone()), &results).unwrap();
+    let section = &table[table.find("## At equal optimizer steps").expect("the equal-steps section")..];
+    assert!(section.contains("--equal-steps"), "{section}");
+    let k20_row = section.lines().find(|l| l.starts_with("| ACT (K = 20")).expect("its row");
+    assert!(!k20_row.contains("pending") && k20_row.contains(" ± "), "{k20_row}");
+    assert!(section.contains(&format!("| act_t1_k20 | raster_1 | {k20} / {k20} |")), "{section}");
+    assert!(section.contains("- Raster, 1 tissue: MACT T = 5 over ACT (chunk execution): pending."), "{section}");
+    assert!(archive.with_file_name("cpu-equal-steps").join("eval/act_t1_k20-raster_1/report.json").exists());
+    std::fs::remove_dir_all(beside).unwrap();
     std::fs::remove_dir_all(root).unwrap();
 }

@@ -46,6 +46,12 @@ pub struct Args {
     /// Keep no archive.
     #[arg(long, conflicts_with = "archive")]
     no_archive: bool,
+    /// The equal-steps table: every network row (not the expert nor the still policy) trained
+    /// for ACT's step count instead of its share of the compute, in its own working folder
+    /// (out/reproduce-PRESET-equal-steps) and archive (docs/results/PRESET-equal-steps). The
+    /// whole table's docs/RESULTS.md shows it beside the equal-compute one.
+    #[arg(long)]
+    equal_steps: bool,
     /// Only write the table from the reports present (working folder, then archive); run nothing.
     #[arg(long)]
     table_only: bool,
@@ -59,6 +65,9 @@ pub fn run(a: Args) -> super::Result {
     }
     if let Some(n) = a.eval_episodes {
         plan.set_eval_episodes(n)?;
+    }
+    if a.equal_steps {
+        plan.set_equal_steps()?;
     }
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);

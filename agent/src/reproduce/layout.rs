@@ -123,7 +123,7 @@ pub fn dagger_state(plan: &Plan, layout: &Layout, dagger_key: &str, c: &Column) 
 pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
     let Actor::Dagger { t, k, control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
     let beta = if control { 1.0 } else { 0.5 };
-    let third = super::plan::budget_steps(plan.preset, plan.budget_minutes, t, k, false) / 3;
+    let third = plan.steps(t, k, false) / 3;
     crate::dagger::DaggerPlan {
         rounds: plan.dagger_rounds,
         episodes: plan.dagger_episodes,

@@ -4,7 +4,7 @@
 use super::archive::is_cell;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, dagger_state, row_job};
-use super::plan::{Plan, budget_steps};
+use super::plan::{Plan, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
 use crate::run::{RunDir, metrics};
@@ -17,120 +17,61 @@ pub const NOTES: &str = "notes.md";
 pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     let columns: Vec<&Column> = plan.columns().collect();
     let archive = plan.archive.clone().map(Layout);
-    // A cell's report: the working folder's when it is this job's (the weights' fingerprint
-    // checked), else the archive's (see `archive::is_cell`).
-    let report = |r: &Row, c: &Column| -> Option<Report> {
-        let current = read_part(&layout.eval(r, c))
-            .ok()
-            .filter(|part| row_job(plan, layout, r, c).is_ok_and(|job| part.job == job) && part.missing.is_empty());
-        let kept = || {
-            let part = read_part(&archive.as_ref()?.eval(r, c)).ok()?;
-            (is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
-        };
-        Report::new(current.or_else(kept)?).ok()
-    };
-    // A network's run: the working folder's, else the archive's small files.
-    let run_of = |key: &str, c: &Column| -> RunDir {
-        let here = RunDir(layout.run(key, c));
-        match &archive {
-            Some(a) if here.state().is_none() => RunDir(a.run(key, c)),
-            _ => here,
-        }
+    let budget = if plan.equal_steps {
+        format!(
+            "Every network trained for the same number of optimizer steps, {} (ACT's share of {} minutes \
+             of 2 CPU cores), whatever that costs it",
+            plan.steps(1, 5, false),
+            plan.budget_minutes
+        )
+    } else {
+        format!(
+            "Every network trained for the same compute, {} minutes of 2 CPU cores, fixed as a step count \
+             from measured rates (below)",
+            plan.budget_minutes
+        )
     };
     let mut out = format!(
-        "# Table I in our simulator ({} preset{})\n\n\
+        "# Table I in our simulator ({} preset{}{})\n\n\
          Scores (coverage minus penalty, 0-100) on {} held-out seeds ({}..{}), mean ± half the 95% \
          confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
-         episodes per setting (seeds 0..{}), {} px wrist images. Every network trained for the same \
-         compute, {} minutes of 2 CPU cores, fixed as a step count from measured rates (below); \
+         episodes per setting (seeds 0..{}), {} px wrist images. {budget}; \
          every network trains on independent random windows, one augmentation per window, and is \
          rolled out on {} validation seeds (700 on) {} times over its training, the best-scoring weights \
          evaluated. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
          temporal ensemble, alpha {}.\n\n",
         plan.preset.name(),
         if plan.quick { ", quick subset" } else { "" },
+        if plan.equal_steps { ", equal optimizer steps" } else { "" },
         plan.eval_episodes,
         plan.eval_seed,
         plan.eval_seed + plan.eval_episodes as u64 - 1,
         plan.demonstrations,
         plan.demonstrations - 1,
         plan.image_size,
-        plan.budget_minutes,
         plan.rollout_episodes,
         plan.rollout_checks,
         plan.te_alpha,
     );
-    out += "| Methods | T | K | Depth | TE |";
-    for c in &columns {
-        out += &format!(" {} |", c.label);
+    let (table, scores) = score_table(plan, layout, &columns);
+    out += &table;
+    if !plan.equal_steps {
+        out += &aims(&columns, &scores); // the equal-steps table's own checks are in its section
     }
-    out += "\n|---|---|---|---|---|";
-    out += &"---|".repeat(columns.len());
-    out += "\n";
-    let mut scores: Vec<(&Row, Vec<Option<f64>>)> = Vec::new();
-    for r in plan.rows().filter(|r| !matches!(r.actor, Actor::Dagger { .. })) {
-        let mark = |b: bool| if b { "✓" } else { "✗" };
-        let (t, k, d, te) = match r.actor {
-            Actor::Net { t, k, depth, te, .. } => (t.to_string(), k.to_string(), mark(depth), mark(te)),
-            _ => ("-".into(), "-".into(), "-", "-"),
-        };
-        out += &format!("| {} | {t} | {k} | {d} | {te} |", r.method);
-        let mut row_scores = Vec::new();
-        for c in &columns {
-            let i = COLUMNS.iter().position(|x| x.key == c.key).expect("known column");
-            let paper = r.paper[i].map_or("-".into(), |p| format!("{p:.1}"));
-            match report(r, c) {
-                Some(rep) => {
-                    out += &format!(" {:.1} ± {:.1} ({paper}) |", rep.summary.mean_score, rep.ci95.score.half_width());
-                    row_scores.push(Some(rep.summary.mean_score));
-                }
-                None => {
-                    out += &format!(" pending ({paper}) |");
-                    row_scores.push(None);
-                }
-            }
-        }
-        out += "\n";
-        scores.push((r, row_scores));
-    }
-    let cells = scores.iter().map(|(_, s)| s.len()).sum::<usize>();
-    let done = scores.iter().flat_map(|(_, s)| s.iter()).filter(|v| v.is_some()).count();
-    if done < cells {
-        out += &format!(
-            "\n**In progress: {done} of {cells} cells.** `mact reproduce` resumes where it stopped and \
-             rewrites this file after every evaluation.\n"
-        );
-    }
-    out += &aims(&columns, &scores);
     // The reading of the table is written by hand, beside the archive it reads.
     if let Some(path) = archive.as_ref().map(|a| a.0.join(NOTES))
         && let Ok(text) = std::fs::read_to_string(&path)
     {
         out += &format!("\n## What the table says (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
     }
-    out += &dagger_section(plan, &columns, &report, &run_of, archive.as_ref(), layout);
-    out += "\n## Training budgets\n\n| network | setting | steps | windows seen | train L1 (last) | validation L1 | weights evaluated (validation rollouts) | training wall time |\n|---|---|---:|---:|---:|---:|---|---:|\n";
-    for c in &columns {
-        for r in plan.training_rows() {
-            let key = r.run_key().expect("network row");
-            let run = run_of(&key, c);
-            let Actor::Net { t, k, depth, .. } = r.actor else { continue };
-            let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
-            let done = run.state().map_or(0, |s| s.step);
-            let (l1, val) = last_losses(&run);
-            // The run's own clock: it counts every resumed session, also interrupted ones.
-            let wall = run.state().map_or(0.0, |s| s.seconds);
-            let weights = run.best_record().map_or("last".into(), |b| {
-                format!("best: step {}, score {:.1} on {} seeds", b.step, b.score, b.episodes)
-            });
-            out += &format!(
-                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",
-                c.key,
-                done * plan.preset.batch_size() as u64,
-                wall / 60.0
-            );
-        }
+    let report = |r: &Row, c: &Column| cell_report(plan, layout, r, c);
+    let run = |key: &str, c: &Column| run_of(plan, layout, key, c);
+    out += &dagger_section(plan, &columns, &report, &run, archive.as_ref(), layout);
+    if !plan.quick && !plan.equal_steps {
+        out += &equal_steps_section(plan, layout, &columns, &scores);
     }
+    out += "\n## Training budgets\n\n";
+    out += &budgets_table(plan, layout, &columns);
     out += &format!(
         "\n## How this was made\n\n```bash\n{}   # resumes; the stages it runs are, per setting:\n",
         plan.command()
@@ -145,7 +86,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         );
         if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
             let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
-            let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
+            let steps = plan.steps(t, k, depth);
             out += &format!(
                 "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --rollout-every {} --rollout-episodes {} --ensemble-decay {} --data {} --out {}\n",
                 plan.preset.name(),
@@ -180,6 +121,147 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
         times.minutes("eval"),
         layout.0.display()
     );
+    out
+}
+
+/// A row's scores by column (None: pending).
+type Scores<'p> = (&'p Row, Vec<Option<f64>>);
+
+/// A cell's report: the working folder's when it is this job's (the weights' fingerprint
+/// checked), else the archive's (see `archive::is_cell`).
+fn cell_report(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Report> {
+    let current = read_part(&layout.eval(r, c))
+        .ok()
+        .filter(|part| row_job(plan, layout, r, c).is_ok_and(|job| part.job == job) && part.missing.is_empty());
+    let kept = || {
+        let archive = Layout(plan.archive.clone()?);
+        let part = read_part(&archive.eval(r, c)).ok()?;
+        (is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
+    };
+    Report::new(current.or_else(kept)?).ok()
+}
+
+/// A network's run: the working folder's, else the archive's small files.
+fn run_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> RunDir {
+    let here = RunDir(layout.run(key, c));
+    match &plan.archive {
+        Some(a) if here.state().is_none() => RunDir(Layout(a.clone()).run(key, c)),
+        _ => here,
+    }
+}
+
+/// The score table of the plan's rows but the DAgger ones (missing cells: "pending", and a line
+/// counting them), and the scores by row.
+fn score_table<'p>(plan: &'p Plan, layout: &Layout, columns: &[&Column]) -> (String, Vec<Scores<'p>>) {
+    let mut out = String::from("| Methods | T | K | Depth | TE |");
+    for c in columns {
+        out += &format!(" {} |", c.label);
+    }
+    out += "\n|---|---|---|---|---|";
+    out += &"---|".repeat(columns.len());
+    out += "\n";
+    let mut scores: Vec<Scores> = Vec::new();
+    for r in plan.rows().filter(|r| !matches!(r.actor, Actor::Dagger { .. })) {
+        let mark = |b: bool| if b { "✓" } else { "✗" };
+        let (t, k, d, te) = match r.actor {
+            Actor::Net { t, k, depth, te, .. } => (t.to_string(), k.to_string(), mark(depth), mark(te)),
+            _ => ("-".into(), "-".into(), "-", "-"),
+        };
+        out += &format!("| {} | {t} | {k} | {d} | {te} |", r.method);
+        let mut row_scores = Vec::new();
+        for c in columns {
+            let i = COLUMNS.iter().position(|x| x.key == c.key).expect("known column");
+            let paper = r.paper[i].map_or("-".into(), |p| format!("{p:.1}"));
+            match cell_report(plan, layout, r, c) {
+                Some(rep) => {
+                    out += &format!(" {:.1} ± {:.1} ({paper}) |", rep.summary.mean_score, rep.ci95.score.half_width());
+                    row_scores.push(Some(rep.summary.mean_score));
+                }
+                None => {
+                    out += &format!(" pending ({paper}) |");
+                    row_scores.push(None);
+                }
+            }
+        }
+        out += "\n";
+        scores.push((r, row_scores));
+    }
+    let cells = scores.iter().map(|(_, s)| s.len()).sum::<usize>();
+    let done = scores.iter().flat_map(|(_, s)| s.iter()).filter(|v| v.is_some()).count();
+    if done < cells {
+        out += &format!(
+            "\n**In progress: {done} of {cells} cells.** `{}` resumes where it stopped and \
+             rewrites its table after every evaluation.\n",
+            plan.command()
+        );
+    }
+    (out, scores)
+}
+
+/// The training budget table: per network and setting, steps done of the budget, windows, the
+/// last losses, the weights evaluated and the wall time.
+fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
+    let mut out = String::from(
+        "| network | setting | steps | windows seen | train L1 (last) | validation L1 | weights evaluated (validation rollouts) | training wall time |\n|---|---|---:|---:|---:|---:|---|---:|\n",
+    );
+    for c in columns {
+        for r in plan.training_rows() {
+            let key = r.run_key().expect("network row");
+            let run = run_of(plan, layout, &key, c);
+            let Actor::Net { t, k, depth, .. } = r.actor else { continue };
+            let steps = plan.steps(t, k, depth);
+            let done = run.state().map_or(0, |s| s.step);
+            let (l1, val) = last_losses(&run);
+            // The run's own clock: it counts every resumed session, also interrupted ones.
+            let wall = run.state().map_or(0.0, |s| s.seconds);
+            let weights = run.best_record().map_or("last".into(), |b| {
+                format!("best: step {}, score {:.1} on {} seeds", b.step, b.score, b.episodes)
+            });
+            out += &format!(
+                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",
+                c.key,
+                done * plan.preset.batch_size() as u64,
+                wall / 60.0
+            );
+        }
+    }
+    out
+}
+
+/// The equal-steps table beside this one (its working folder `layout`'s sibling, as
+/// `--equal-steps` names it by default, then its archive): the networks at ACT's step count,
+/// with memory's effect checked apart from its cost. `scores` are this table's (ACT's cells are
+/// the same in both).
+fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores: &[Scores]) -> String {
+    let twin = plan.equal_steps_twin();
+    let layout = Layout(layout.0.with_file_name(format!(
+        "{}-equal-steps",
+        layout.0.file_name().map_or("reproduce".into(), |n| n.to_string_lossy())
+    )));
+    let steps = twin.steps(1, 5, false);
+    let mut out = format!(
+        "\n## At equal optimizer steps\n\nThe networks above trained again, each for ACT's {steps} steps \
+         whatever that costs it (a T = 15 network {:.1} times ACT's compute per step), on the same \
+         demonstrations, validation and held-out seeds. ACT (K = 5), the expert and the still policy are \
+         the table's above. `{}` runs it.\n\n",
+        measured_rate(1, 5, false) / measured_rate(15, 5, false),
+        twin.command()
+    );
+    let (table, twin_scores) = score_table(&twin, &layout, columns);
+    out += &table;
+    let cell =
+        |key: &str, col: usize| twin_scores.iter().chain(scores).find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]);
+    out += "\n";
+    for (i, c) in columns.iter().enumerate() {
+        let compare = |a: &str, b: &str, what: &str| match (cell(a, i), cell(b, i)) {
+            (Some(x), Some(y)) => format!("- {}: {what} {:+.1} points ({x:.1} vs {y:.1}).\n", c.label, x - y),
+            _ => format!("- {}: {what}: pending.\n", c.label),
+        };
+        out += &compare("mact_t5_k5", "act_t1_k5", "MACT T = 5 over ACT (chunk execution)");
+        out += &compare("mact_t15_k5", "mact_t5_k5", "MACT T = 15 over T = 5");
+    }
+    out += "\nBudgets of the equal-steps networks:\n\n";
+    out += &budgets_table(&twin, &layout, columns);
     out
 }
 
@@ -296,7 +378,7 @@ fn dagger_section(
 }
 
 /// The paper's findings, checked on the cells present.
-fn aims(columns: &[&Column], scores: &[(&Row, Vec<Option<f64>>)]) -> String {
+fn aims(columns: &[&Column], scores: &[Scores]) -> String {
     let cell = |key: &str, col: usize| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]);
     let best_mact = |col: usize| {
         scores

@@ -2,7 +2,7 @@
 //! training budget, a step count fixed from the training rates measured on this machine
 //! ([`measured_rate`]), so that a rerun anywhere trains the same rows the same way.
 
-use super::table::{COLUMNS, Column, ROWS, Row};
+use super::table::{Actor, COLUMNS, Column, ROWS, Row};
 use crate::run::config::Preset;
 use std::path::PathBuf;
 
@@ -41,6 +41,9 @@ pub struct Plan {
     pub dagger_rounds: usize,
     /// DAgger rows: labelled episodes per round.
     pub dagger_episodes: usize,
+    /// The equal-steps table (`--equal-steps`): every network trains ACT's step count rather
+    /// than its own share of the compute, so memory's effect shows apart from its cost.
+    pub equal_steps: bool,
 }
 
 impl Plan {
@@ -66,6 +69,7 @@ impl Plan {
                 archive: None,
                 dagger_rounds: 4,
                 dagger_episodes: 20,
+                equal_steps: false,
             }
         } else {
             Plan {
@@ -84,6 +88,7 @@ impl Plan {
                 archive: Some(PathBuf::from("docs/results").join(preset.name())),
                 dagger_rounds: 4,
                 dagger_episodes: 20,
+                equal_steps: false,
             }
         }
     }
@@ -113,6 +118,45 @@ impl Plan {
         Ok(())
     }
 
+    /// Makes this the equal-steps table (`--equal-steps`): its network rows only, in a working
+    /// folder and an archive of their own. The expert and the still policy do not train, and
+    /// ACT (T = 1, K = 5) trains as many steps in both tables: their cells are the equal-compute
+    /// table's.
+    pub fn set_equal_steps(&mut self) -> Result<(), String> {
+        let act = budget_steps(self.preset, self.budget_minutes, 1, 5, false);
+        let retrains = |r: &Row| match r.actor {
+            Actor::Net { t, k, depth, .. } => budget_steps(self.preset, self.budget_minutes, t, k, depth) != act,
+            _ => false,
+        };
+        self.rows.retain(|key| ROWS.iter().any(|r| r.key == *key && retrains(r)));
+        if self.rows.is_empty() {
+            return Err("invalid `--equal-steps` with `--rows`: no selected row trains differently at equal steps \
+                 (the expert, the still policy and ACT with K = 5 are the equal-compute table's)"
+                .into());
+        }
+        self.equal_steps = true;
+        self.archive = self.archive.take().map(|a| a.with_file_name(format!("{}-equal-steps", self.preset.name())));
+        Ok(())
+    }
+
+    /// The equal-steps table beside this one (same preset, columns and episodes).
+    pub fn equal_steps_twin(&self) -> Plan {
+        let mut twin = self.clone();
+        twin.rows = Plan::new(self.preset, self.quick).rows;
+        twin.set_equal_steps().expect("the table has network rows");
+        twin
+    }
+
+    /// A network's training budget in optimizer steps: `budget_minutes` at its own measured
+    /// rate, or ACT's (T = 1, K = 5) step count in the equal-steps table.
+    pub fn steps(&self, t: usize, k: usize, depth: bool) -> u64 {
+        if self.equal_steps {
+            budget_steps(self.preset, self.budget_minutes, 1, 5, false)
+        } else {
+            budget_steps(self.preset, self.budget_minutes, t, k, depth)
+        }
+    }
+
     /// Sets the training budget (`--budget-minutes`), refusing what is not a positive number.
     pub fn set_budget_minutes(&mut self, minutes: f64) -> Result<(), String> {
         if !(minutes > 0.0 && minutes.is_finite()) {
@@ -133,7 +177,9 @@ impl Plan {
 
     /// The working folder when none is given: `out/reproduce-PRESET[-quick]`.
     pub fn default_out(&self) -> PathBuf {
-        PathBuf::from("out").join(format!("reproduce-{}{}", self.preset.name(), if self.quick { "-quick" } else { "" }))
+        let suffix =
+            format!("{}{}", if self.quick { "-quick" } else { "" }, if self.equal_steps { "-equal-steps" } else { "" });
+        PathBuf::from("out").join(format!("reproduce-{}{suffix}", self.preset.name()))
     }
 
     /// Where the table goes when `--results` is not given: only the whole table goes to
@@ -142,10 +188,13 @@ impl Plan {
         if self.is_whole() { "docs/RESULTS.md".into() } else { out.join("RESULTS.md") }
     }
 
-    /// Whether this is the whole table (not `--quick`, every row and column).
+    /// Whether this is the whole table (not `--quick` nor `--equal-steps`, every row and column).
     pub fn is_whole(&self) -> bool {
         let whole = Plan::new(self.preset, false);
-        !self.quick && self.selected_rows() == whole.selected_rows() && self.columns == whole.columns
+        !self.quick
+            && !self.equal_steps
+            && self.selected_rows() == whole.selected_rows()
+            && self.columns == whole.columns
     }
 
     /// The row keys in the table's order (the order `--rows` was given in does not matter).
@@ -159,6 +208,10 @@ impl Plan {
         let mut command = format!("mact reproduce --preset {}", self.preset.name());
         if self.quick {
             command += " --quick";
+        }
+        let unselected = if self.equal_steps { unselected.equal_steps_twin() } else { unselected };
+        if self.equal_steps {
+            command += " --equal-steps";
         }
         if self.selected_rows() != unselected.selected_rows() {
             command += &format!(" --rows {}", self.selected_rows().join(","));
@@ -298,5 +351,32 @@ mod tests {
         let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();
         assert!(error.contains("`--columns`") && error.contains("contour_1"), "{error}");
         assert_eq!(plan.columns, ["raster_5"], "a refused selection changes nothing");
+    }
+
+    #[test]
+    fn the_equal_steps_table_retrains_every_network_whose_budget_changes() {
+        let mut plan = Plan::new(Preset::Cpu, false);
+        let act = plan.steps(1, 5, false);
+        assert!(plan.steps(15, 5, false) < act, "equal compute: T = 15 gets fewer steps");
+        plan.set_equal_steps().unwrap();
+        assert_eq!((plan.steps(15, 5, false), plan.steps(30, 30, true)), (act, act));
+        // The expert, the still policy, ACT K = 5 (as many steps either way) and DAgger do not train here.
+        for key in ["script", "still", "act_t1_k5", "mact_t5_k5_dagger"] {
+            assert!(!plan.rows.contains(&key), "{key}");
+        }
+        assert!(plan.rows.contains(&"act_t1_k20") && plan.rows.contains(&"mact_t15_k5"));
+        assert_eq!(plan.archive, Some(PathBuf::from("docs/results/cpu-equal-steps")));
+        assert_eq!(plan.default_out(), PathBuf::from("out/reproduce-cpu-equal-steps"));
+        assert!(!plan.is_whole(), "its table is a section of docs/RESULTS.md, not the file");
+        assert_eq!(plan.command(), "mact reproduce --preset cpu --equal-steps");
+        assert_eq!(Plan::new(Preset::Cpu, false).equal_steps_twin().rows, plan.rows);
+        let mut part = Plan::new(Preset::Cpu, false);
+        part.select(&["mact_t15_k5".to_string()], &["raster_1".to_string()]).unwrap();
+        part.set_equal_steps().unwrap();
+        assert_eq!(part.command(), "mact reproduce --preset cpu --equal-steps --rows mact_t15_k5 --columns raster_1");
+        let mut none = Plan::new(Preset::Cpu, false);
+        none.select(&["still".to_string(), "act_t1_k5".to_string()], &[]).unwrap();
+        let error = none.set_equal_steps().unwrap_err();
+        assert!(error.contains("`--equal-steps`") && error.contains("ACT with K = 5"), "{error}");
     }
 }

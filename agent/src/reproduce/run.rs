@@ -6,7 +6,7 @@
 use super::archive::keep_cell;
 use super::layout::{Layout, Times, dagger_plan, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
-use super::plan::{Plan, budget_steps};
+use super::plan::Plan;
 use super::table::{Actor, Column, Row};
 use crate::demos::collect::{CollectOptions, collect};
 use crate::demos::dataset::{Dataset, Recording};
@@ -68,7 +68,7 @@ pub fn reproduce(
             {
                 let run_key = r.run_key().expect("a network row");
                 let name = format!("train {run_key}-{}", c.key);
-                let steps = budget_steps(plan.preset, plan.budget_minutes, t, k, depth);
+                let steps = plan.steps(t, k, depth);
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
                 let start = Instant::now();
                 train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
