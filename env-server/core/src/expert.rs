@@ -15,7 +15,8 @@
 //! The expert can answer at any state, not only on its own path (interactive imitation labels
 //! the states a policy visits): [`ScriptedExpert::next`] is a pure query, and when someone else
 //! moved the probe, [`ScriptedExpert::track`] marks the path it passed as visited, so the expert
-//! heads for the next point nobody has visited yet.
+//! heads for the next point nobody has visited yet, or, where the probe left the path and rejoined
+//! it further along, carries on from there.
 
 use crate::geom2d::{self, P2};
 use crate::region::{TargetRegion, lift};
@@ -30,6 +31,9 @@ pub const STEP: f32 = 0.005;
 pub const LINE_SPACING: f64 = 0.0065;
 /// Spacing of the planned path's points (metres).
 const PATH_RESOLUTION: f64 = 0.001;
+/// How far along its path (metres) the expert looks for where a probe that someone else moved
+/// rejoined it.
+const REJOIN_WINDOW: f64 = 0.08;
 
 /// Expert state for one episode.
 #[derive(Clone, Debug)]
@@ -146,11 +150,26 @@ impl ScriptedExpert {
 
     /// Someone else moved the tip from `from` to `to` (world): the path points in order from
     /// the next one that the move passed within one step of count as visited (not those still
-    /// ahead of `to`: the expert resumes where the probe is).
+    /// ahead of `to`: the expert resumes where the probe is). A probe more than a step from
+    /// the next point but within one step of a point further along (at most [`REJOIN_WINDOW`]
+    /// ahead, not past the next corner) rejoined the path there: the expert resumes at the
+    /// nearest such point rather than heading back for the stretch the probe skipped, which it
+    /// would otherwise do for the rest of the episode, and which nothing in the probe's view
+    /// tells a policy.
     pub fn track(&mut self, scene: &Scene, from: Vec3, to: Vec3) {
         let (a, b) = (scene.to_local(from), scene.to_local(to));
         while self.path.get(self.progress.cursor).is_some_and(|&p| passed(p, a, b)) {
             self.progress = Progress { cursor: self.progress.cursor + 1, on_surface: true };
+        }
+        let cursor = self.progress.cursor;
+        let away = |j: usize| (self.path[j] - b).length();
+        if self.path.get(cursor).is_none_or(|_| away(cursor) <= STEP) {
+            return;
+        }
+        let end = self.path.len().min(cursor + (REJOIN_WINDOW / PATH_RESOLUTION) as usize);
+        let stretch = (cursor..end).position(|j| self.corner[j]).map_or(end, |i| cursor + i + 1);
+        if let Some(j) = (cursor..stretch).filter(|&j| away(j) <= STEP).min_by(|&i, &j| away(i).total_cmp(&away(j))) {
+            self.progress = Progress { cursor: j, on_surface: true };
         }
     }
 }

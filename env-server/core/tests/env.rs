@@ -240,3 +240,34 @@ fn the_expert_takes_over_from_states_off_its_path() {
         }
     }
 }
+
+#[test]
+fn a_probe_that_rejoins_the_path_further_along_is_followed_from_there() {
+    let mut env = env("contour", "liver", false);
+    for seed in 0..3 {
+        let own: Vec<[f32; 3]> = expert_episode(&mut env, seed).iter().map(|s| s.observation.position).collect();
+        let mut checked = false;
+        driven_episode(&mut env, seed, |step, expert| {
+            let step = step as usize;
+            match step {
+                // Someone else leaves the path sideways by 9 mm, goes along beside it, then rejoins it.
+                20..32 => {
+                    let (p, q) = (own[step], own[step + 1]);
+                    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+                    let norm = (dx * dx + dy * dy).sqrt().max(1e-9);
+                    [p[0] - dy / norm * 0.009, p[1] + dx / norm * 0.009, p[2] + 0.003]
+                }
+                32..40 => [own[step][0] + 1e-5, own[step][1], own[step][2]],
+                40 => {
+                    // The expert carries on ahead of where the probe rejoined, not back at step 20.
+                    let gap = |o: [f32; 3]| (0..3).map(|i| (expert[i] - o[i]).powi(2)).sum::<f32>().sqrt();
+                    assert!(gap(own[41]) < 0.006, "seed {seed}: {:.1} mm from the path ahead", gap(own[41]) * 1e3);
+                    checked = true;
+                    expert
+                }
+                _ => expert,
+            }
+        });
+        assert!(checked);
+    }
+}
