@@ -386,7 +386,7 @@ fn label_episodes(
 ) -> Result<(), String> {
     let bar = crate::progress::bar(todo.len() as u64, "labelled episodes", progress);
     bar.set_message(format!("round {} beta {:.2}", mixture.round, mixture.beta));
-    let queue = WorkQueue::new(todo);
+    let queue = WorkQueue::<()>::new(todo);
     let failures = Mutex::new(Vec::new());
     let options = client_options(60.0)?;
     std::thread::scope(|s| {
@@ -404,10 +404,10 @@ fn label_episodes(
                             .map_err(|e| e.to_string())
                             .and_then(|episode| dataset.add(&episode).map_err(|e| e.to_string()));
                         if let Err(e) = added {
-                            queue.give_back(index);
+                            queue.give_back(index, |_| ());
                             return Err(format!("episode {index} (seed {seed}): {e}"));
                         }
-                        queue.done();
+                        queue.done(|_| ());
                         bar.inc(1);
                     }
                     let _ = client.close_env(&env_id);
@@ -420,7 +420,7 @@ fn label_episodes(
         }
     });
     bar.finish_and_clear();
-    let left = queue.into_pending();
+    let (left, ()) = queue.into_parts();
     let failures = failures.into_inner().unwrap();
     if !left.is_empty() {
         return Err(format!(

@@ -8,11 +8,10 @@
 use super::part::{EpisodeRecord, FailedTry, Job, Part, ServerFailure, Shard};
 use super::pictures;
 use super::policy::{Execution, Policy, PolicyError};
+use super::queue::WorkQueue;
 use super::rollout::{Agent, RolloutError, rollout};
 use crate::run::{RunDir, Weights, fingerprint_of};
-use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 use tissue_scan_client::{ClientOptions, EnvClient};
 
@@ -150,10 +149,11 @@ pub fn run(
     }
     let start = Instant::now();
     let todo = shard.episodes(job.episodes);
-    let queue = Queue::new(todo.iter().copied().collect());
+    let queue = WorkQueue::<Gathered>::new(todo.iter().copied().collect());
     let bar = crate::progress::bar(todo.len() as u64, "episodes", options.progress);
     let worker = |server: &str| {
-        let fail = |error: String| queue.server_failed(ServerFailure { server: server.to_string(), error });
+        let fail =
+            |error: String| queue.note(|g| g.server_failures.push(ServerFailure { server: server.to_string(), error }));
         let mut client = match EnvClient::connect(server, options.client.clone()) {
             Ok(c) => c,
             Err(e) => return fail(format!("unreachable: {e}")),
@@ -164,7 +164,11 @@ pub fn run(
         };
         let mut agent = match make_agent() {
             Ok(a) => a,
-            Err(e) => return queue.abort(e),
+            Err(e) => {
+                return queue.stop(|g| {
+                    g.aborted.get_or_insert(e);
+                });
+            }
         };
         while let Some(index) = queue.take() {
             let seed = job.seed + index as u64;
@@ -193,15 +197,20 @@ pub fn run(
                         retried: Vec::new(),
                     };
                     on_episode(&record);
-                    let (done, mean) = queue.finish(record);
+                    let (done, mean) = queue.done(|g| g.finish(record));
                     bar.inc(1);
                     bar.set_message(format!("mean score {mean:.1} over {done}"));
                 }
                 Err(RolloutError::Client(e)) => {
-                    queue.give_back(index, FailedTry { server: server.to_string(), error: e.to_string() });
+                    let failed = FailedTry { server: server.to_string(), error: e.to_string() };
+                    queue.give_back(index, |g| g.tries.entry(index).or_default().push(failed));
                     return fail(format!("failed mid-job: {e}"));
                 }
-                Err(RolloutError::Policy(e)) => return queue.abort(e),
+                Err(RolloutError::Policy(e)) => {
+                    return queue.stop(|g| {
+                        g.aborted.get_or_insert(e);
+                    });
+                }
             }
         }
         let _ = client.close_env(&env.env_id);
@@ -214,13 +223,13 @@ pub fn run(
         }
     });
     bar.finish_and_clear();
-    let state = queue.state.into_inner().expect("queue lock");
+    let (pending, state) = queue.into_parts();
     if let Some(e) = state.aborted {
         return Err(e.into());
     }
     let mut episodes = state.finished;
     episodes.sort_by_key(|r| r.index);
-    let mut missing: Vec<usize> = state.pending.into_iter().collect();
+    let mut missing: Vec<usize> = pending.into_iter().collect();
     missing.sort();
     Ok(Part {
         job: job.clone(),
@@ -232,16 +241,9 @@ pub fn run(
     })
 }
 
-/// The episodes still to run, shared by the workers.
-struct Queue {
-    state: Mutex<QueueState>,
-    wake: Condvar,
-}
-
+/// What the workers of a job gather under the queue's lock.
 #[derive(Default)]
-struct QueueState {
-    pending: VecDeque<usize>,
-    in_flight: usize,
+struct Gathered {
     /// Failed tries by episode index, until the episode finishes.
     tries: std::collections::HashMap<usize, Vec<FailedTry>>,
     finished: Vec<EpisodeRecord>,
@@ -250,57 +252,12 @@ struct QueueState {
     aborted: Option<PolicyError>,
 }
 
-impl Queue {
-    fn new(pending: VecDeque<usize>) -> Self {
-        Queue { state: Mutex::new(QueueState { pending, ..QueueState::default() }), wake: Condvar::new() }
-    }
-
-    /// The next episode; waits while others are still running (one may come back); `None` when
-    /// all are done or the job was aborted.
-    fn take(&self) -> Option<usize> {
-        let mut s = self.state.lock().expect("queue lock");
-        loop {
-            if s.aborted.is_some() {
-                return None;
-            }
-            if let Some(i) = s.pending.pop_front() {
-                s.in_flight += 1;
-                return Some(i);
-            }
-            if s.in_flight == 0 {
-                return None;
-            }
-            s = self.wake.wait(s).expect("queue lock");
-        }
-    }
-
+impl Gathered {
     /// Records a finished episode; returns episodes done and their mean score.
-    fn finish(&self, mut record: EpisodeRecord) -> (usize, f64) {
-        let mut s = self.state.lock().expect("queue lock");
-        record.retried = s.tries.remove(&record.index).unwrap_or_default();
-        s.in_flight -= 1;
-        s.score_sum += record.score;
-        s.finished.push(record);
-        self.wake.notify_all();
-        (s.finished.len(), s.score_sum / s.finished.len() as f64)
-    }
-
-    /// Puts an episode whose server failed back at the front of the queue.
-    fn give_back(&self, index: usize, failed: FailedTry) {
-        let mut s = self.state.lock().expect("queue lock");
-        s.in_flight -= 1;
-        s.pending.push_front(index);
-        s.tries.entry(index).or_default().push(failed);
-        self.wake.notify_all();
-    }
-
-    fn server_failed(&self, failure: ServerFailure) {
-        self.state.lock().expect("queue lock").server_failures.push(failure);
-    }
-
-    fn abort(&self, error: PolicyError) {
-        let mut s = self.state.lock().expect("queue lock");
-        s.aborted.get_or_insert(error);
-        self.wake.notify_all();
+    fn finish(&mut self, mut record: EpisodeRecord) -> (usize, f64) {
+        record.retried = self.tries.remove(&record.index).unwrap_or_default();
+        self.score_sum += record.score;
+        self.finished.push(record);
+        (self.finished.len(), self.score_sum / self.finished.len() as f64)
     }
 }
