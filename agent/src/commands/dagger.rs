@@ -27,10 +27,10 @@ pub struct Args {
     #[arg(long, default_value_t = 1000)]
     steps: u64,
     /// Probability that the expert acts at a step in round 0.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = mact::dagger::DEFAULT_BETA)]
     beta: f64,
     /// beta of round i: beta * beta_decay^i.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = mact::dagger::DEFAULT_BETA_DECAY)]
     beta_decay: f64,
     /// Seed of the first DAgger episode (episode i: seed + i; disjoint from the demonstrations',
     /// validation's and evaluation's).

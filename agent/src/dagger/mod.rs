@@ -38,6 +38,16 @@ use std::time::Instant;
 use tissue_scan_client::EnvClient;
 use tissue_scan_core::EnvConfig;
 
+/// beta of round 0 by default. MACT T = 5 on raster/1, 4 rounds of 20 episodes and 700 steps, 50
+/// held-out seeds: beta 0.5 halving a round gave rounds that fell as the policy drove more
+/// (round 3 at 59.0, 24.8 with the expert before it followed a probe that rejoined its path),
+/// and labels the network could not fit (L1 on a round's new states 0.35 -> 1.2 over the
+/// rounds); beta 0.8 decaying by 0.8 kept that L1 at 0.19-0.34 and its rounds scored 83.3 /
+/// 77.3 / 70.6 / 89.7 (see docs/agent.md).
+pub const DEFAULT_BETA: f64 = 0.8;
+/// beta's decay a round by default (see [`DEFAULT_BETA`]).
+pub const DEFAULT_BETA_DECAY: f64 = 0.8;
+
 /// What a DAgger run does (saved in `dagger.json`; a resumed run must ask the same).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DaggerPlan {

@@ -118,18 +118,21 @@ pub fn dagger_state(plan: &Plan, layout: &Layout, dagger_key: &str, c: &Column) 
 /// What a DAgger row runs: `dagger_rounds` rounds of `dagger_episodes` episodes, each retrained
 /// for a third of the base network's budget (in steps, down to a multiple of 50), so that the
 /// base network's training, the rounds' and their rollouts stay within 3 cells' compute;
-/// beta 0.5 halving per round (the control: 1), the base row's best weights, chunk execution,
-/// validation on the rollout validation seeds.
+/// beta [`DEFAULT_BETA`](crate::dagger::DEFAULT_BETA) decaying by
+/// [`DEFAULT_BETA_DECAY`](crate::dagger::DEFAULT_BETA_DECAY) a round (the control: 1, every
+/// step the expert's), the base row's best weights, chunk execution, validation on the rollout
+/// validation seeds.
 pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
     let Actor::Dagger { t, k, control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
-    let beta = if control { 1.0 } else { 0.5 };
+    let (beta, beta_decay) =
+        if control { (1.0, 1.0) } else { (crate::dagger::DEFAULT_BETA, crate::dagger::DEFAULT_BETA_DECAY) };
     let third = plan.steps(t, k, false) / 3;
     crate::dagger::DaggerPlan {
         rounds: plan.dagger_rounds,
         episodes: plan.dagger_episodes,
         steps: if third >= 50 { third / 50 * 50 } else { third.max(1) },
         beta,
-        beta_decay: beta,
+        beta_decay,
         seed: 5000,
         execution: Execution::Chunk,
         weights: Weights::Best,

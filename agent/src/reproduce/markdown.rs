@@ -283,12 +283,16 @@ fn dagger_section(
         "\n## Interactive imitation (DAgger)\n\n\
          `mact dagger` from the network of the row named (its best weights): {} rounds, each rolling the \
          current policy out on {} fresh training seeds (5000 on) with the expert acting instead at each step \
-         with probability beta (0.5, halved every round), labelling every visited state with the expert's \
+         with probability beta ({}, times {} every round), labelling every visited state with the expert's \
          K-step chunk, and retraining warm-started on the demonstrations plus every label for a third of \
          the network's budget in steps. The control does the same with beta = 1 (every step the expert's: \
          as many scripted labels, the same steps). Same {} held-out seeds as Table I; the network of the \
          round that scored best on the validation seeds (DAgger's choice; marked * below).\n\n| Methods | TE |",
-        plan.dagger_rounds, plan.dagger_episodes, plan.eval_episodes
+        plan.dagger_rounds,
+        plan.dagger_episodes,
+        crate::dagger::DEFAULT_BETA,
+        crate::dagger::DEFAULT_BETA_DECAY,
+        plan.eval_episodes
     );
     for c in columns {
         out += &format!(" {} |", c.label);
