@@ -64,9 +64,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     {
         out += &format!("\n## What the table says (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
     }
-    let report = |r: &Row, c: &Column| cell_report(plan, layout, r, c);
-    let run = |key: &str, c: &Column| run_of(plan, layout, key, c);
-    out += &dagger_section(plan, &columns, &report, &run, archive.as_ref(), layout);
+    out += &dagger_section(plan, layout, &columns);
     if !plan.quick && !plan.equal_steps {
         out += &equal_steps_section(plan, layout, &columns, &scores);
     }
@@ -267,14 +265,11 @@ fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores
 
 /// Interactive imitation: the DAgger rows' cells, each run's rounds and compute, and the aims
 /// (within 10 of the expert; MACT + DAgger above its control), when DAgger rows are selected.
-fn dagger_section(
-    plan: &Plan,
-    columns: &[&Column],
-    report: &dyn Fn(&Row, &Column) -> Option<Report>,
-    run_of: &dyn Fn(&str, &Column) -> RunDir,
-    archive: Option<&Layout>,
-    layout: &Layout,
-) -> String {
+fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
+    let report = |r: &Row, c: &Column| cell_report(plan, layout, r, c);
+    let run_of = |key: &str, c: &Column| run_of(plan, layout, key, c);
+    let archive = plan.archive.clone().map(Layout);
+    let archive = archive.as_ref();
     let rows: Vec<&Row> = plan.rows().filter(|r| matches!(r.actor, Actor::Dagger { .. })).collect();
     if rows.is_empty() {
         return String::new();
