@@ -3,7 +3,7 @@
 //! whose gradients add up to the whole batch's (see [`super::loss::loss_of_part`]) before one
 //! AdamW step, as burn's own multi-device training does. Every random draw follows from the
 //! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn in
-//! order into a [`StepInput`] before the step (while the previous one runs), and each worker
+//! order into a [`StepInput`] before the step (during the previous step's tail), and each worker
 //! seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part
 //! by its own statistics; the running statistics are shared by the copies and averaged (burn's
 //! `RunningState`).
