@@ -32,6 +32,20 @@ fn tiny_config(epochs: usize) -> TrainConfig {
     config
 }
 
+/// Every float parameter of `model` (BatchNorm's running statistics among them), in order.
+fn floats(model: &mact::learn::model::Mact) -> Vec<f32> {
+    use burn::module::{Module, ModuleVisitor, Param};
+    struct All(Vec<f32>);
+    impl ModuleVisitor for All {
+        fn visit_float<const D: usize>(&mut self, param: &Param<burn::prelude::Tensor<D>>) {
+            self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+        }
+    }
+    let mut all = All(Vec::new());
+    model.visit(&mut all);
+    all.0
+}
+
 /// Held by each test: the backend's generator is the process's.
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -108,4 +122,45 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
     let untouched = flatten(&config.init(&device));
     assert_eq!(untouched.len(), one.len());
     assert!(one.iter().zip(&untouched).any(|(a, b)| (a - b).abs() > 1e-3), "the step moved the parameters");
+}
+
+/// With `ema_decay`, the moving average is what the run validates and evaluates: it is
+/// checkpointed and resumed exactly, it is not the weights, and it leaves the weights' own
+/// trajectory (the training losses) as it was.
+#[test]
+fn the_moving_average_is_resumed_exactly_and_is_what_the_run_evaluates() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let options = |resume| TrainOptions { resume, progress: false, device: Device::flex() };
+    let averaged = |epochs| tiny_config(epochs).with_ema_decay(0.99);
+    let whole = temp_dir("ema-whole");
+    train(&whole, averaged(3), &options(false)).unwrap();
+    let split = temp_dir("ema-split");
+    train(&split, averaged(1), &options(false)).unwrap();
+    train(&split, averaged(3), &options(true)).unwrap();
+    assert_eq!(losses(&split), losses(&whole), "stopped after epoch 1 and resumed vs uninterrupted");
+    let (whole_dir, split_dir) = (RunDir(whole.clone()), RunDir(split.clone()));
+    let model = averaged(3).model;
+    let values =
+        |dir: &RunDir, path: std::path::PathBuf| floats(&dir.load_model_file(&model, &path, &Device::flex()).unwrap());
+    let average = values(&whole_dir, whole_dir.ema_model());
+    assert_eq!(average, values(&split_dir, split_dir.ema_model()), "the resumed average is the uninterrupted one");
+    assert_ne!(average, values(&whole_dir, whole_dir.model()), "the average is not the weights");
+    let (file, about) = whole_dir.weights_file(mact::run::Weights::Last).unwrap();
+    assert_eq!(file, whole_dir.ema_model());
+    assert!(about.contains("moving average"), "{about}");
+
+    // The same run without the average: the same training losses, another validation L1.
+    let plain = temp_dir("ema-plain");
+    train(&plain, tiny_config(3), &options(false)).unwrap();
+    let rows = |run: &std::path::Path| metrics::read(&RunDir(run.to_path_buf()).metrics()).unwrap();
+    let (with, without) = (rows(&whole), rows(&plain));
+    assert_eq!(with.len(), without.len());
+    for (a, b) in with.iter().zip(&without) {
+        assert_eq!((a.step, a.train_l1, a.train_kl), (b.step, b.train_l1, b.train_kl), "the weights train as before");
+        assert_ne!(a.val_l1, b.val_l1, "validation judges the average (step {})", a.step);
+    }
+    assert!(!RunDir(plain.clone()).ema_model().exists());
+    for dir in [whole, split, plain] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }

@@ -52,6 +52,10 @@ pub struct Args {
     /// whole table's docs/RESULTS.md shows it beside the equal-compute one.
     #[arg(long)]
     equal_steps: bool,
+    /// Train every network with a moving average of its weights of this decay at most, the
+    /// average validated, kept and evaluated (0: the weights themselves).
+    #[arg(long)]
+    ema_decay: Option<f64>,
     /// Only write the table from the reports present (working folder, then archive); run nothing.
     #[arg(long)]
     table_only: bool,
@@ -68,6 +72,9 @@ pub fn run(a: Args) -> super::Result {
     }
     if a.equal_steps {
         plan.set_equal_steps()?;
+    }
+    if let Some(d) = a.ema_decay {
+        plan.set_ema_decay(d)?;
     }
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);

@@ -97,6 +97,10 @@ pub struct Args {
     /// The temporal ensemble's decay alpha in validation rollouts (ACT's default).
     #[arg(long, default_value_t = 0.01)]
     ensemble_decay: f64,
+    /// Validate, keep and evaluate a moving average of the weights with this decay at most
+    /// (warming up as (1 + t) / (10 + t) over step t; 0: the weights themselves).
+    #[arg(long, default_value_t = 0.0)]
+    ema_decay: f64,
     /// Continue the run in --out from its newest checkpoint.
     #[arg(long)]
     resume: bool,
@@ -136,7 +140,8 @@ pub fn run(a: Args) -> super::Result {
         .with_rollout_episodes(a.rollout_episodes)
         .with_rollout_seed(a.rollout_seed)
         .with_rollout_execution(a.rollout_execution)
-        .with_ensemble_decay(a.ensemble_decay);
+        .with_ensemble_decay(a.ensemble_decay)
+        .with_ema_decay(a.ema_decay);
     let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
     let prepared = prepare(&a.out, config, &options)?;
     let mut judge = match prepared.config.rollout_every {

@@ -339,7 +339,9 @@ fn run_round(
 
     // 3. Validation of the retrained network.
     let clock = Instant::now();
-    let trained = run.load_model(&config.model, device).map_err(|e| e.to_string())?;
+    // (the moving average when the run keeps one: what the next round starts from)
+    let (last, _) = run.weights_file(Weights::Last).map_err(|e| e.to_string())?;
+    let trained = run.load_model_file(&config.model, &last, device).map_err(|e| e.to_string())?;
     let new_states_l1_after = l1(&trained);
     let judged = TrainConfig {
         rollout_episodes: plan.val_episodes,

@@ -1,11 +1,12 @@
 //! `mact train`: AdamW on the loss of [`super::loss`], seeded augmentations, validation each
-//! epoch, atomic resumable checkpoints, `metrics.csv` and `loss.png`. [`train`] is three parts:
+//! epoch (of the weights' moving average when the run keeps one), atomic resumable checkpoints, `metrics.csv` and `loss.png`. [`train`] is three parts:
 //! [`prepare`] (config, data, normalisation), [`resume`] (model, optimizer and loop state) and
 //! one epoch at a time ([`Trainer::epoch`]).
 
 use super::data::frames::{DataError, FrameStore};
 use super::data::normalise::Normalisation;
 use super::data::windows::{Window, WindowSampler};
+use super::ema::Ema;
 use super::loss::{inference_chunks, masked_l1, scalar};
 use super::model::Mact;
 use super::step::{StepInput, Workers, train_step_prefetching};
@@ -158,6 +159,9 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
             m.history, m.chunk, m.d_model, m.n_heads
         )));
     }
+    if !(0.0..1.0).contains(&config.ema_decay) {
+        return Err(TrainError::Invalid(format!("ema_decay {} must be in [0, 1)", config.ema_decay)));
+    }
     let store = FrameStore::load(&config.data, config.model.image_size, options.progress)?;
     let (train_episodes, val_episodes) = split(store.episodes.len(), config.val_fraction, config.seed);
     if config.normalisation.is_none() {
@@ -168,25 +172,41 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
     Ok(Prepared { run, config, resuming, store, train_episodes, val_episodes })
 }
 
-/// The model, optimizer and loop state to start from: fresh (the init seeded by the run's seed)
-/// or the newest checkpoint's.
-pub fn resume(
-    prepared: &Prepared,
-    device: &burn::prelude::Device,
-) -> Result<(Mact, burn::optim::ModuleOptimizer, LoopState), TrainError> {
+/// What a session of training starts from.
+pub struct Start {
+    /// The network.
+    pub model: Mact,
+    /// Its optimizer.
+    pub optim: burn::optim::ModuleOptimizer,
+    /// Steps, epochs, seconds.
+    pub state: LoopState,
+    /// The moving average of its weights (runs with `ema_decay > 0`).
+    pub ema: Option<Ema>,
+}
+
+/// The model, optimizer, loop state and moving average to start from: fresh (the init seeded by
+/// the run's seed, the average at the init) or the newest checkpoint's.
+pub fn resume(prepared: &Prepared, device: &burn::prelude::Device) -> Result<Start, TrainError> {
     let config = &prepared.config;
     device.seed(config.seed);
     let model = config.model.init(device);
     let optim = optimizer(config.weight_decay);
     let run = &prepared.run;
+    let averaged = config.ema_decay > 0.0;
     if !prepared.resuming {
         let model = match &config.init_from {
             Some(weights) => run.load_model_file(&config.model, weights, device)?,
             None => model,
         };
-        return Ok((model, optim, LoopState::default()));
+        let ema = averaged.then(|| Ema::new(&model));
+        return Ok(Start { model, optim, state: LoopState::default(), ema });
     }
-    Ok((run.load_model(&config.model, device)?, run.load_optimizer(optim)?, run.load_state()?))
+    let model = run.load_model(&config.model, device)?;
+    let ema = match run.load_ema(&model)? {
+        Some(average) => Some(Ema { model: average }),
+        None => averaged.then(|| Ema::new(&model)),
+    };
+    Ok(Start { model, optim: run.load_optimizer(optim)?, state: run.load_state()?, ema })
 }
 
 /// The loop's working state over one session.
@@ -211,6 +231,8 @@ pub struct Trainer<'a, 'j> {
     pub model: Option<Mact>,
     /// Its optimizer.
     pub optim: burn::optim::ModuleOptimizer,
+    /// The moving average of its weights, when the run keeps one.
+    pub ema: Option<Ema>,
     /// Steps, epochs, seconds.
     pub state: LoopState,
     /// Training L1 of the first row written this session.
@@ -277,6 +299,9 @@ impl Trainer<'_, '_> {
             );
             pending = prefetched;
             let (l1, kl) = (stats.l1, stats.kl);
+            if let Some(ema) = &mut self.ema {
+                ema.update(&next, config.ema_decay, step + 1);
+            }
             self.model = Some(next);
             sum_l1 += l1;
             sum_kl += kl;
@@ -330,8 +355,7 @@ impl Trainer<'_, '_> {
             let train_l1 = sum_l1 / n as f64;
             self.first_l1.get_or_insert(train_l1);
             self.last_l1 = train_l1;
-            let model = self.model.as_ref().expect("a model between steps").valid();
-            let validation = validate(&model, &self.sampler, &self.val_windows, &self.inference_device);
+            let validation = validate(&self.judged_model(), &self.sampler, &self.val_windows, &self.inference_device);
             let (v, val_mm) = match validation {
                 Some((l1, per_k)) => (Some(l1), per_k),
                 None => (None, Vec::new()),
@@ -371,10 +395,11 @@ impl Trainer<'_, '_> {
     fn judge_if_due(&mut self, step: u64, last: bool) -> Result<Option<f64>, TrainError> {
         let every = self.config.rollout_every;
         let due = every > 0 && (last || step.is_multiple_of(every));
-        let Some(judge) = self.judge.as_deref_mut().filter(|_| due) else {
+        if !due || self.judge.is_none() {
             return Ok(None);
-        };
-        let model = self.model.as_ref().expect("a model between steps").valid();
+        }
+        let model = self.judged_model();
+        let judge = self.judge.as_deref_mut().expect("checked above");
         self.bar.set_message(format!("step {step}: validation rollouts"));
         let result = match judge.judge(&model) {
             Ok(r) => r,
@@ -406,8 +431,18 @@ impl Trainer<'_, '_> {
         Ok(Some(result.score))
     }
 
+    /// The network that validation judges and `best/` keeps: the moving average when the run
+    /// keeps one, else the weights, in inference mode.
+    fn judged_model(&self) -> Mact {
+        match &self.ema {
+            Some(ema) => ema.model.clone(),
+            None => self.model.as_ref().expect("a model between steps").valid(),
+        }
+    }
+
     fn checkpoint(&mut self) -> Result<(), TrainError> {
-        self.run.save(self.model.as_ref().expect("a model between steps"), &self.optim, &self.state)?;
+        let model = self.model.as_ref().expect("a model between steps");
+        self.run.save(model, self.ema.as_ref().map(|e| &e.model), &self.optim, &self.state)?;
         self.last_checkpoint = Instant::now();
         Ok(())
     }
@@ -426,7 +461,7 @@ pub fn train_judged(
     judge: Option<&mut dyn RolloutJudge>,
 ) -> Result<TrainSummary, TrainError> {
     let device = options.device.clone().autodiff();
-    let (model, optim, state) = resume(&prepared, &device)?;
+    let Start { model, optim, state, ema } = resume(&prepared, &device)?;
     let config = &prepared.config;
     let norm = config.normalisation.clone().expect("set by prepare");
     let sampler = WindowSampler {
@@ -466,6 +501,7 @@ pub fn train_judged(
         bar,
         model: Some(model),
         optim,
+        ema,
         state,
         first_l1: None,
         last_l1: f64::NAN,

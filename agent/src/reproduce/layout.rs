@@ -159,6 +159,7 @@ pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64)
         .with_rollout_episodes(plan.rollout_episodes)
         .with_rollout_execution("ensemble".into())
         .with_ensemble_decay(plan.te_alpha)
+        .with_ema_decay(plan.ema_decay)
 }
 
 /// Steps between validation rollouts for `checks` of them over `steps` (0: none).

@@ -44,6 +44,9 @@ pub struct Plan {
     /// The equal-steps table (`--equal-steps`): every network trains ACT's step count rather
     /// than its own share of the compute, so memory's effect shows apart from its cost.
     pub equal_steps: bool,
+    /// The moving average's decay of every network's training (`--ema-decay`; 0: off, the table's
+    /// recipe so far).
+    pub ema_decay: f64,
 }
 
 impl Plan {
@@ -70,6 +73,7 @@ impl Plan {
                 dagger_rounds: 4,
                 dagger_episodes: 20,
                 equal_steps: false,
+                ema_decay: 0.0,
             }
         } else {
             Plan {
@@ -89,6 +93,7 @@ impl Plan {
                 dagger_rounds: 4,
                 dagger_episodes: 20,
                 equal_steps: false,
+                ema_decay: 0.0,
             }
         }
     }
@@ -166,6 +171,15 @@ impl Plan {
         Ok(())
     }
 
+    /// Sets the moving average's decay (`--ema-decay`), in [0, 1).
+    pub fn set_ema_decay(&mut self, decay: f64) -> Result<(), String> {
+        if !(0.0..1.0).contains(&decay) {
+            return Err(format!("invalid `--ema-decay` {decay}: in [0, 1)"));
+        }
+        self.ema_decay = decay;
+        Ok(())
+    }
+
     /// Sets the held-out episodes per evaluation (`--eval-episodes`), at least one.
     pub fn set_eval_episodes(&mut self, episodes: usize) -> Result<(), String> {
         if episodes == 0 {
@@ -193,6 +207,7 @@ impl Plan {
         let whole = Plan::new(self.preset, false);
         !self.quick
             && !self.equal_steps
+            && self.ema_decay == whole.ema_decay
             && self.selected_rows() == whole.selected_rows()
             && self.columns == whole.columns
     }
@@ -218,6 +233,9 @@ impl Plan {
         }
         if self.columns != unselected.columns {
             command += &format!(" --columns {}", self.columns.join(","));
+        }
+        if self.ema_decay != unselected.ema_decay {
+            command += &format!(" --ema-decay {}", self.ema_decay);
         }
         command
     }
@@ -351,6 +369,14 @@ mod tests {
         let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();
         assert!(error.contains("`--columns`") && error.contains("contour_1"), "{error}");
         assert_eq!(plan.columns, ["raster_5"], "a refused selection changes nothing");
+        // A moving average is another recipe: not the table, and its command says so.
+        let mut averaged = Plan::new(Preset::Cpu, false);
+        averaged.set_ema_decay(0.999).unwrap();
+        assert_eq!(averaged.command(), "mact reproduce --preset cpu --ema-decay 0.999");
+        assert!(!averaged.is_whole());
+        let error = averaged.set_ema_decay(1.0).unwrap_err();
+        assert!(error.contains("`--ema-decay`"), "{error}");
+        assert_eq!(averaged.ema_decay, 0.999, "a refused decay changes nothing");
     }
 
     #[test]

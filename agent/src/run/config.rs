@@ -84,6 +84,11 @@ pub struct TrainConfig {
     /// The temporal ensemble's decay alpha (ensemble rollouts).
     #[config(default = 0.01)]
     pub ensemble_decay: f64,
+    /// Validate, keep and evaluate a moving average of the weights instead of the weights
+    /// themselves, with this decay at most ([`crate::learn::ema`]; 0: off, and a run saved before
+    /// the average reads as 0).
+    #[config(default = 0.0)]
+    pub ema_decay: f64,
     /// Checkpoint every this many seconds (and at every epoch end).
     #[config(default = 120.0)]
     pub checkpoint_seconds: f64,

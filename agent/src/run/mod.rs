@@ -99,6 +99,11 @@ impl RunDir {
     pub fn model(&self) -> PathBuf {
         self.checkpoint().join("model.bpk")
     }
+    /// The moving average of the weights at the newest checkpoint (runs with `ema_decay > 0`):
+    /// what the run's last weights are for validation and evaluation.
+    pub fn ema_model(&self) -> PathBuf {
+        self.checkpoint().join("ema.bpk")
+    }
     /// The loop state of the newest checkpoint, if there is one.
     pub fn state(&self) -> Option<LoopState> {
         let text = std::fs::read_to_string(self.checkpoint().join("state.json")).ok()?;
@@ -128,11 +133,15 @@ impl RunDir {
         }
         self.recover_interrupted_save()?;
         let step = self.state().map_or("?".to_string(), |s| s.step.to_string());
-        let about = match weights {
-            Weights::Best => format!("last (step {step}; the run has no rollout-validated best)"),
-            Weights::Last => format!("last (step {step})"),
+        let (file, averaged) = match self.ema_model() {
+            ema if ema.exists() => (ema, ", moving average"),
+            _ => (self.model(), ""),
         };
-        Ok((self.model(), about))
+        let about = match weights {
+            Weights::Best => format!("last (step {step}{averaged}; the run has no rollout-validated best)"),
+            Weights::Last => format!("last (step {step}{averaged})"),
+        };
+        Ok((file, about))
     }
     /// Saves `model` as the best weights (atomically: a fresh folder renamed over the old).
     pub fn save_best(&self, model: &Mact, record: &BestRecord) -> Result<(), RunError> {
@@ -199,6 +208,19 @@ impl RunDir {
             .map_err(|e| run_error(&path, format!("does not fit the run's config.json (another config?): {e}")))
     }
 
+    /// The newest checkpoint's moving average of the weights, if it has one, loaded into a copy
+    /// of `model` (the network it averages): a record does not keep the ids of BatchNorm's
+    /// running statistics, and the average finds each parameter by id.
+    pub fn load_ema(&self, model: &Mact) -> Result<Option<Mact>, RunError> {
+        self.recover_interrupted_save()?;
+        let path = self.ema_model();
+        if !path.exists() {
+            return Ok(None);
+        }
+        let average = model.valid().try_load_file(&path);
+        average.map(Some).map_err(|e| run_error(&path, format!("does not fit the run's network: {e}")))
+    }
+
     /// The newest checkpoint's optimizer state, loaded into `optim`.
     pub fn load_optimizer(
         &self,
@@ -231,14 +253,24 @@ impl RunDir {
         Ok(())
     }
 
-    /// Writes the checkpoint atomically: into a fresh folder (every file fsynced), then renamed
-    /// over the old one.
-    pub fn save(&self, model: &Mact, optim: &burn::optim::ModuleOptimizer, state: &LoopState) -> Result<(), RunError> {
+    /// Writes the checkpoint (the weights, their moving average when the run keeps one, the
+    /// optimizer and the loop state) atomically: into a fresh folder (every file fsynced), then
+    /// renamed over the old one.
+    pub fn save(
+        &self,
+        model: &Mact,
+        ema: Option<&Mact>,
+        optim: &burn::optim::ModuleOptimizer,
+        state: &LoopState,
+    ) -> Result<(), RunError> {
         let tmp = self.0.join("checkpoint.tmp");
         let old = self.0.join("checkpoint.old");
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(|e| run_error(&tmp, e))?;
         model.clone().save_file(tmp.join("model.bpk")).map_err(|e| run_error(&tmp, e))?;
+        if let Some(ema) = ema {
+            ema.clone().save_file(tmp.join("ema.bpk")).map_err(|e| run_error(&tmp, e))?;
+        }
         optim.save(tmp.join("optimizer.bpk")).map_err(|e| run_error(&tmp, e))?;
         std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state).expect("loop state serialises"))
             .map_err(|e| run_error(&tmp, e))?;
