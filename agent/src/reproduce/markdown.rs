@@ -4,7 +4,7 @@
 use super::archive::is_cell;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, dagger_state, row_job};
-use super::plan::{Plan, measured_rate};
+use super::plan::{Plan, equal_steps_folder, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
 use crate::run::{RunDir, metrics};
@@ -232,10 +232,7 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
 /// the same in both).
 fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores: &[Scores]) -> String {
     let twin = plan.equal_steps_twin();
-    let layout = Layout(layout.0.with_file_name(format!(
-        "{}-equal-steps",
-        layout.0.file_name().map_or("reproduce".into(), |n| n.to_string_lossy())
-    )));
+    let layout = Layout(equal_steps_folder(&layout.0));
     let steps = twin.steps(1, 5, false);
     let mut out = format!(
         "\n## At equal optimizer steps\n\nThe networks above trained again, each for ACT's {steps} steps \

@@ -189,11 +189,12 @@ impl Plan {
         Ok(())
     }
 
-    /// The working folder when none is given: `out/reproduce-PRESET[-quick]`.
+    /// The working folder when none is given: `out/reproduce-PRESET[-quick]`, and its
+    /// [`equal_steps_folder`] for `--equal-steps`.
     pub fn default_out(&self) -> PathBuf {
-        let suffix =
-            format!("{}{}", if self.quick { "-quick" } else { "" }, if self.equal_steps { "-equal-steps" } else { "" });
-        PathBuf::from("out").join(format!("reproduce-{}{suffix}", self.preset.name()))
+        let suffix = if self.quick { "-quick" } else { "" };
+        let out = PathBuf::from("out").join(format!("reproduce-{}{suffix}", self.preset.name()));
+        if self.equal_steps { equal_steps_folder(&out) } else { out }
     }
 
     /// Where the table goes when `--results` is not given: only the whole table goes to
@@ -268,6 +269,12 @@ impl Plan {
     pub fn run_order(&self) -> Vec<&'static Column> {
         self.columns.iter().filter_map(|k| COLUMNS.iter().find(|c| c.key == *k)).collect()
     }
+}
+
+/// The equal-steps table's working folder beside the table's working folder `out`: `OUT-equal-steps`.
+pub fn equal_steps_folder(out: &std::path::Path) -> PathBuf {
+    let name = out.file_name().map_or("reproduce".into(), |n| n.to_string_lossy());
+    out.with_file_name(format!("{name}-equal-steps"))
 }
 
 /// Training windows per second of the `cpu` preset on this 2-core machine (`mact train --json`,
