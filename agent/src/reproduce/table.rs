@@ -108,7 +108,7 @@ const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
 /// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
 /// ablation, our still floor, and interactive imitation (DAgger, its own table).
-pub const ROWS: [Row; 16] = [
+pub const ROWS: [Row; 17] = [
     Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)] },
     Row {
         key: "act_t1_k5",
@@ -167,6 +167,7 @@ pub const ROWS: [Row; 16] = [
     },
     Row { key: "still", method: "Stay still (floor)", actor: Actor::Still, paper: [None; 3] },
     Row { key: "act_t1_k5_dagger", method: "ACT + DAgger", actor: dagger(1, false, false), paper: [None; 3] },
+    Row { key: "act_t1_k5_dagger_te", method: "ACT + DAgger (+ TE)", actor: dagger(1, true, false), paper: [None; 3] },
     Row { key: "mact_t5_k5_dagger", method: "MACT T = 5 + DAgger", actor: dagger(5, false, false), paper: [None; 3] },
     Row {
         key: "mact_t5_k5_dagger_te",
