@@ -23,14 +23,25 @@ pub fn decay_at(max: f64, step: u64) -> f64 {
 /// running statistics among them) are averaged.
 #[derive(Clone)]
 pub struct Ema {
-    /// The averaged network.
-    pub model: Mact,
+    /// The averaged network (taken out during an update only, so that it owns its buffers and
+    /// they are updated in place).
+    model: Option<Mact>,
 }
 
 impl Ema {
     /// An average that starts at `model`'s weights.
     pub fn new(model: &Mact) -> Ema {
-        Ema { model: model.valid() }
+        Ema { model: Some(model.valid()) }
+    }
+
+    /// An average that continues from `average` (a checkpoint's).
+    pub fn resumed(average: Mact) -> Ema {
+        Ema { model: Some(average) }
+    }
+
+    /// The averaged network.
+    pub fn model(&self) -> &Mact {
+        self.model.as_ref().expect("an average between updates")
     }
 
     /// One step of the average towards `current` (the network after optimizer step `step`).
@@ -38,7 +49,8 @@ impl Ema {
         let mut values = Values(HashMap::new());
         current.valid().visit(&mut values);
         let decay = decay_at(max_decay, step);
-        self.model = self.model.clone().map(&mut Towards { values: values.0, weight: 1.0 - decay });
+        let average = self.model.take().expect("an average between updates");
+        self.model = Some(average.map(&mut Towards { values: values.0, weight: 1.0 - decay }));
     }
 }
 
@@ -65,7 +77,7 @@ impl ModuleMapper for Towards {
         let weight = self.weight;
         param.map(|average| {
             let target: Tensor<D> = target.reshape(average.shape());
-            average.clone() + (target - average).mul_scalar(weight)
+            crate::learn::kernels::lerp(average, target, weight)
         })
     }
 }
@@ -107,7 +119,7 @@ mod tests {
         let other = start.clone().map(&mut Reinit { device: device.clone() });
         let mut ema = Ema::new(&start);
         ema.update(&other, 0.999, 1);
-        let (a, b, avg) = (floats(&start), floats(&other), floats(&ema.model));
+        let (a, b, avg) = (floats(&start), floats(&other), floats(ema.model()));
         assert_eq!(a.len(), avg.len());
         let w = 1.0 - decay_at(0.999, 1) as f32;
         let moved = a.iter().zip(&b).filter(|(x, y)| x != y).count();

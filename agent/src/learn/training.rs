@@ -203,7 +203,7 @@ pub fn resume(prepared: &Prepared, device: &burn::prelude::Device) -> Result<Sta
     }
     let model = run.load_model(&config.model, device)?;
     let ema = match run.load_ema(&model)? {
-        Some(average) => Some(Ema { model: average }),
+        Some(average) => Some(Ema::resumed(average)),
         None => averaged.then(|| Ema::new(&model)),
     };
     Ok(Start { model, optim: run.load_optimizer(optim)?, state: run.load_state()?, ema })
@@ -435,14 +435,14 @@ impl Trainer<'_, '_> {
     /// keeps one, else the weights, in inference mode.
     fn judged_model(&self) -> Mact {
         match &self.ema {
-            Some(ema) => ema.model.clone(),
+            Some(ema) => ema.model().clone(),
             None => self.model.as_ref().expect("a model between steps").valid(),
         }
     }
 
     fn checkpoint(&mut self) -> Result<(), TrainError> {
         let model = self.model.as_ref().expect("a model between steps");
-        self.run.save(model, self.ema.as_ref().map(|e| &e.model), &self.optim, &self.state)?;
+        self.run.save(model, self.ema.as_ref().map(Ema::model), &self.optim, &self.state)?;
         self.last_checkpoint = Instant::now();
         Ok(())
     }

@@ -7,10 +7,12 @@
 pub mod adamw;
 pub mod conv;
 pub mod flex;
+pub mod lerp;
 pub mod norm;
 pub mod pool;
 
 pub use adamw::FusedAdamW;
 pub use conv::conv2d;
+pub use lerp::lerp;
 pub use norm::batch_norm;
 pub use pool::max_pool2d;
