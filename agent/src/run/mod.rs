@@ -179,7 +179,14 @@ impl RunDir {
     pub fn load_config(&self) -> Result<TrainConfig, RunError> {
         let path = self.config();
         let text = std::fs::read_to_string(&path).map_err(|e| run_error(&path, format!("not a training run ({e})")))?;
-        serde_json::from_str(&text).map_err(|e| run_error(&path, format!("not a MACT training config: {e}")))
+        let not_a_config = |e: serde_json::Error| run_error(&path, format!("not a MACT training config: {e}"));
+        let mut value: serde_json::Value = serde_json::from_str(&text).map_err(not_a_config)?;
+        // (burn's `Config` refuses missing fields: a setting added after a run was saved reads
+        // as what that run trained with)
+        if let Some(fields) = value.as_object_mut() {
+            fields.entry("ema_decay").or_insert(0.0.into());
+        }
+        serde_json::from_value(value).map_err(not_a_config)
     }
 
     /// Writes `config.json` (atomically), creating the folder.
@@ -284,5 +291,21 @@ impl RunDir {
         crate::files::sync_dir(&self.0).map_err(|e| run_error(&self.0, e))?;
         let _ = std::fs::remove_dir_all(&old);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run saved before the moving average existed (a Table I cell's archived config) loads,
+    /// and reads as trained without it.
+    #[test]
+    fn a_config_saved_before_a_setting_existed_reads_as_trained_without_it() {
+        let cell = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results/cpu/runs/act_t1_k5-contour_1");
+        let text = std::fs::read_to_string(cell.join("config.json")).unwrap();
+        assert!(!text.contains("ema_decay"), "the archived config predates the setting");
+        let config = RunDir(cell).load_config().unwrap();
+        assert_eq!((config.ema_decay, config.max_steps), (0.0, 5850));
     }
 }
