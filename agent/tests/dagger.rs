@@ -41,6 +41,7 @@ fn plan(rounds: usize, episodes: usize) -> DaggerPlan {
         weights: Weights::Last,
         val_episodes: 1,
         val_seed: 700,
+        lr_scale: mact::dagger::DEFAULT_LR_SCALE,
     }
 }
 

@@ -42,6 +42,10 @@ pub struct Args {
     /// The temporal ensemble's decay alpha.
     #[arg(long, default_value_t = 0.01)]
     ensemble_decay: f64,
+    /// Retraining's learning rate as a share of the network's (a fresh optimizer at the full rate
+    /// shakes a converged policy).
+    #[arg(long, default_value_t = mact::dagger::DEFAULT_LR_SCALE)]
+    lr_scale: f64,
     /// Validation episodes after each round.
     #[arg(long, default_value_t = 10)]
     val_episodes: usize,
@@ -71,6 +75,7 @@ pub fn run(a: Args) -> super::Result {
         weights: a.weights,
         val_episodes: a.val_episodes,
         val_seed: a.val_seed,
+        lr_scale: a.lr_scale,
     };
     mact::dagger::run(&a.run, &a.out, &plan, &a.servers, a.resume, !a.json, &Device::default())?;
     let dir = DaggerDir(a.out.clone());

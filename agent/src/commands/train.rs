@@ -101,6 +101,10 @@ pub struct Args {
     /// (warming up as (1 + t) / (10 + t) over step t; 0: the weights themselves).
     #[arg(long, default_value_t = 0.0)]
     ema_decay: f64,
+    /// Start from these weights (a run's `model.bpk`, e.g. `RUN/best/model.bpk`) instead of a
+    /// fresh init: a warm start, with a fresh optimizer.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     /// Continue the run in --out from its newest checkpoint.
     #[arg(long)]
     resume: bool,
@@ -141,7 +145,8 @@ pub fn run(a: Args) -> super::Result {
         .with_rollout_seed(a.rollout_seed)
         .with_rollout_execution(a.rollout_execution)
         .with_ensemble_decay(a.ensemble_decay)
-        .with_ema_decay(a.ema_decay);
+        .with_ema_decay(a.ema_decay)
+        .with_init_from(a.init_from);
     let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
     let prepared = prepare(&a.out, config, &options)?;
     let mut judge = match prepared.config.rollout_every {

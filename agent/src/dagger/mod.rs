@@ -47,6 +47,13 @@ use tissue_scan_core::EnvConfig;
 pub const DEFAULT_BETA: f64 = 0.8;
 /// beta's decay a round by default (see [`DEFAULT_BETA`]).
 pub const DEFAULT_BETA_DECAY: f64 = 0.8;
+/// Retraining's learning rate as a share of the network's, by default. ACT on contour/1 (its BC
+/// network 90.2 on the 10 validation seeds): warm-started on the demonstrations alone, with no
+/// label added, for 1,950 steps at the network's 1e-4 it fell to 53.5 / 62.2 / 79.3 (steps 650 /
+/// 1,300 / 1,950), and a DAgger round at that rate to 48-60; at 2e-5 it held 85.2 / 92.6 while
+/// its training L1 still fell (0.118 -> 0.097). A fresh AdamW takes near full-size steps on every
+/// parameter at first, which shakes a converged policy (see docs/agent.md).
+pub const DEFAULT_LR_SCALE: f64 = 0.2;
 
 /// What a DAgger run does (saved in `dagger.json`; a resumed run must ask the same).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -72,6 +79,14 @@ pub struct DaggerPlan {
     pub val_episodes: usize,
     /// Seed of the first validation episode.
     pub val_seed: u64,
+    /// Retraining's learning rate as a share of the source network's (a run saved before this
+    /// setting read as 1: it retrained at the network's rate).
+    #[serde(default = "unscaled")]
+    pub lr_scale: f64,
+}
+
+fn unscaled() -> f64 {
+    1.0
 }
 
 impl DaggerPlan {
@@ -268,6 +283,9 @@ fn check_plan(plan: &DaggerPlan, base: &TrainConfig) -> Result<(), String> {
     if !(0.0..=1.0).contains(&plan.beta) || !(0.0..=1.0).contains(&plan.beta_decay) {
         return Err(format!("invalid `--beta` {} / `--beta-decay` {}: each within 0..1", plan.beta, plan.beta_decay));
     }
+    if !(plan.lr_scale > 0.0 && plan.lr_scale.is_finite()) {
+        return Err(format!("invalid `--lr-scale` {}: a positive number", plan.lr_scale));
+    }
     let seeds = plan.seeds();
     let val = plan.val_seed..plan.val_seed + plan.val_episodes as u64;
     let evaluation = EVALUATION_SEEDS..EVALUATION_SEEDS + 1000;
@@ -317,6 +335,7 @@ fn run_round(
         init_from: Some(init.clone()),
         max_steps: plan.steps,
         max_minutes: 0.0,
+        lr: base.lr * plan.lr_scale,
         // (every epoch has at least one step: the step limit is what stops)
         epochs: plan.steps as usize,
         rollout_every: 0,
@@ -481,6 +500,7 @@ mod tests {
             weights: Weights::Best,
             val_episodes: 10,
             val_seed: 700,
+            lr_scale: 1.0,
         };
         let mut state = DaggerState { source: "run".into(), source_weights: String::new(), plan, rounds: vec![] };
         assert_eq!(state.best_round(), None);

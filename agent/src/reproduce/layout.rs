@@ -121,7 +121,8 @@ pub fn dagger_state(plan: &Plan, layout: &Layout, dagger_key: &str, c: &Column) 
 /// beta [`DEFAULT_BETA`](crate::dagger::DEFAULT_BETA) decaying by
 /// [`DEFAULT_BETA_DECAY`](crate::dagger::DEFAULT_BETA_DECAY) a round (the control: 1, every
 /// step the expert's), the base row's best weights, chunk execution, validation on the rollout
-/// validation seeds.
+/// validation seeds, retraining at [`DEFAULT_LR_SCALE`](crate::dagger::DEFAULT_LR_SCALE) of the
+/// network's learning rate.
 pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
     let Actor::Dagger { t, k, control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
     let (beta, beta_decay) =
@@ -138,6 +139,7 @@ pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
         weights: Weights::Best,
         val_episodes: plan.rollout_episodes,
         val_seed: 700,
+        lr_scale: crate::dagger::DEFAULT_LR_SCALE,
     }
 }
 

@@ -148,6 +148,11 @@ fn run_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> RunDir {
     }
 }
 
+/// The learning rate the run `key` on `c` trained at ("?" before it has a config).
+fn lr_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> String {
+    run_of(plan, layout, key, c).load_config().map_or("?".into(), |config| format!("{:e}", config.lr))
+}
+
 /// The score table of the plan's rows but the DAgger ones (missing cells: "pending", and a line
 /// counting them), and the scores by row.
 fn score_table<'p>(plan: &'p Plan, layout: &Layout, columns: &[&Column]) -> (String, Vec<Scores<'p>>) {
@@ -277,13 +282,15 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
          current policy out on {} fresh training seeds (5000 on) with the expert acting instead at each step \
          with probability beta ({}, times {} every round), labelling every visited state with the expert's \
          K-step chunk, and retraining warm-started on the demonstrations plus every label for a third of \
-         the network's budget in steps. The control does the same with beta = 1 (every step the expert's: \
+         the network's budget in steps, at a share of the network's learning rate ({} by default; each \
+         run's below). The control does the same with beta = 1 (every step the expert's: \
          as many scripted labels, the same steps). Same {} held-out seeds as Table I; the network of the \
          round that scored best on the validation seeds (DAgger's choice; marked * below).\n\n| Methods | TE |",
         plan.dagger_rounds,
         plan.dagger_episodes,
         crate::dagger::DEFAULT_BETA,
         crate::dagger::DEFAULT_BETA_DECAY,
+        crate::dagger::DEFAULT_LR_SCALE,
         plan.eval_episodes
     );
     for c in columns {
@@ -310,7 +317,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
         out += "\n";
         cells.push((r, scores));
     }
-    out += "\n| DAgger run | setting | validation score by round (plot) | labelled frames | optimizer steps (network + rounds) | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|\n";
+    out += "\n| DAgger run | setting | validation score by round (plot) | labelled frames | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|---:|\n";
     for r in plan.dagger_rows() {
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
@@ -331,13 +338,15 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
             let plot = archive.map_or(here.plot(), |a| crate::dagger::DaggerDir(a.dagger(&key, c)).plot());
             let plot = plot.strip_prefix("docs").map_or(plot.clone(), |p| p.to_path_buf());
             out += &format!(
-                "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {:.1} + {:.1} = {:.1} |\n",
+                "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1} |\n",
                 c.key,
                 by_round.join(", "),
                 plot.display(),
                 last.labelled_frames,
                 base.step,
                 last.train_steps,
+                state.plan.lr_scale,
+                lr_of(plan, layout, &r.base_key().expect("a DAgger row"), c),
                 base.seconds / 60.0,
                 seconds / 60.0,
                 (base.seconds + seconds) / 60.0

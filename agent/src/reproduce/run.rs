@@ -185,6 +185,13 @@ fn dagger_row(
     }
     let out = layout.dagger(&r.dagger_key().expect("a DAgger row"), c);
     let p = dagger_plan(plan, r);
+    // A finished run is kept as it ran, like a trained cell (its plan is in the table).
+    if let Some(done) = crate::dagger::DaggerDir(out.clone()).load()?.filter(|s| s.rounds.len() >= s.plan.rounds) {
+        if done.plan != p {
+            println!("  kept {} (finished with another plan: {:?})", out.display(), done.plan);
+        }
+        return Ok(());
+    }
     let resume = out.join("dagger.json").exists();
     crate::dagger::run(&source, &out, &p, servers, resume, true, device)?;
     Ok(())
