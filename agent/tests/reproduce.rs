@@ -61,8 +61,18 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let modified = std::fs::metadata(&report).unwrap().modified().unwrap();
     assert!(root.join("eval/script-raster_1/pictures/episode_000_wrist.gif").exists());
 
+    // A DAgger run finished before a default changed (here its retraining rate, as a run from
+    // before `lr_scale` existed reads) is kept as it ran, and the table says at which rate.
+    let state_file = root.join("dagger/act_t1_k5_dagger-raster_1/dagger.json");
+    let mut saved: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_file).unwrap()).unwrap();
+    assert_eq!(saved["plan"]["lr_scale"], mact::dagger::DEFAULT_LR_SCALE);
+    saved["plan"].as_object_mut().unwrap().remove("lr_scale");
+    std::fs::write(&state_file, saved.to_string()).unwrap();
+    let table = table.replace(&format!("| {} x ", mact::dagger::DEFAULT_LR_SCALE), "| 1 x ");
+
     // Rerun: nothing is redone, the table is the same but for the wall time it reports.
     let again = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
+    assert!(again.contains("| 1 x 1e-4 |"), "{again}");
     assert_eq!(run.state().unwrap().step, steps);
     assert_eq!(std::fs::metadata(&report).unwrap().modified().unwrap(), modified, "the report was kept");
     let strip = |t: &str| {

@@ -1,7 +1,8 @@
 //! `mact train`: AdamW on the loss of [`super::loss`], seeded augmentations, validation each
-//! epoch (of the weights' moving average when the run keeps one), atomic resumable checkpoints, `metrics.csv` and `loss.png`. [`train`] is three parts:
-//! [`prepare`] (config, data, normalisation), [`resume`] (model, optimizer and loop state) and
-//! one epoch at a time ([`Trainer::epoch`]).
+//! epoch (of the weights' moving average when the run keeps one), atomic resumable checkpoints,
+//! `metrics.csv` and `loss.png`. [`train`] is three parts: [`prepare`] (config, data,
+//! normalisation), [`resume`] (model, optimizer, loop state, moving average) and one epoch at a
+//! time ([`Trainer::epoch`]).
 
 use super::data::frames::{DataError, FrameStore};
 use super::data::normalise::Normalisation;
