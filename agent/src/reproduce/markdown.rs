@@ -148,11 +148,6 @@ fn run_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> RunDir {
     }
 }
 
-/// The learning rate the run `key` on `c` trained at ("?" before it has a config).
-fn lr_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> String {
-    run_of(plan, layout, key, c).load_config().map_or("?".into(), |config| format!("{:e}", config.lr))
-}
-
 /// The score table of the plan's rows but the DAgger ones (missing cells: "pending", and a line
 /// counting them), and the scores by row.
 fn score_table<'p>(plan: &'p Plan, layout: &Layout, columns: &[&Column]) -> (String, Vec<Scores<'p>>) {
@@ -324,7 +319,9 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
             let here = crate::dagger::DaggerDir(layout.dagger(&key, c));
             let state = dagger_state(plan, layout, &key, c);
             let Some(state) = state.filter(|s| !s.rounds.is_empty()) else { continue };
-            let base = run_of(&r.base_key().expect("a DAgger row"), c).state().unwrap_or_default();
+            let base_run = run_of(&r.base_key().expect("a DAgger row"), c);
+            let base = base_run.state().unwrap_or_default();
+            let base_lr = base_run.load_config().map_or("?".into(), |config| format!("{:e}", config.lr));
             let best = state.best_round();
             let by_round: Vec<String> = state
                 .rounds
@@ -346,7 +343,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
                 base.step,
                 last.train_steps,
                 state.plan.lr_scale,
-                lr_of(plan, layout, &r.base_key().expect("a DAgger row"), c),
+                base_lr,
                 base.seconds / 60.0,
                 seconds / 60.0,
                 (base.seconds + seconds) / 60.0
