@@ -78,9 +78,10 @@ impl Times {
         self.0.values().sum()
     }
 
-    /// Minutes of the stages whose names start with `prefix` (`collect`, `train`, `eval`).
+    /// Minutes of the stages whose names start with `prefix` (`collect`, `train`, `dagger`, `eval`).
     pub fn minutes(&self, prefix: &str) -> f64 {
-        self.0.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, v)| v).sum::<f64>() / 60.0
+        // A fold from +0: an empty float sum is -0, printed "-0.0".
+        self.0.iter().filter(|(k, _)| k.starts_with(prefix)).fold(0.0, |sum, (_, v)| sum + v) / 60.0
     }
 }
 

@@ -8,13 +8,15 @@ use super::plan::{Plan, equal_steps_folder, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
 use crate::run::{RunDir, metrics};
+use std::path::Path;
 
 /// The hand-written reading of the table, a file of the archive folder.
 pub const NOTES: &str = "notes.md";
 
 /// Table I in the paper's layout from the reports present (missing cells: "pending"), with
-/// the aims checked, the training budgets, the commands, the machine and the wall time.
-pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
+/// the aims checked, the training budgets, the commands, the machine and the wall time; its
+/// links relative to `folder`, where the table is written.
+pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Path) -> String {
     let columns: Vec<&Column> = plan.columns().collect();
     let archive = plan.archive.clone().map(Layout);
     let budget = if plan.equal_steps {
@@ -64,7 +66,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     {
         out += &format!("\n## What the table says (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
     }
-    out += &dagger_section(plan, layout, &columns);
+    out += &dagger_section(plan, layout, &columns, folder);
     if !plan.quick && !plan.equal_steps {
         out += &equal_steps_section(plan, layout, &columns, &scores);
     }
@@ -110,12 +112,13 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times) -> String {
     out += "```\n\n";
     out += &format!(
         "Machine: {}, {} cores. Wall time of the finished stages: {:.1} min (collection {:.1}, training {:.1}, \
-         evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
+         DAgger {:.1}, evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
         cpu_model(),
         std::thread::available_parallelism().map_or(1, |n| n.get()),
         times.total() / 60.0,
         times.minutes("collect"),
         times.minutes("train"),
+        times.minutes("dagger"),
         times.minutes("eval"),
         layout.0.display()
     );
@@ -262,7 +265,7 @@ fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores
 
 /// Interactive imitation: the DAgger rows' cells, each run's rounds and compute, and the aims
 /// (within 10 of the expert; MACT + DAgger above its control), when DAgger rows are selected.
-fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
+fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Path) -> String {
     let report = |r: &Row, c: &Column| cell_report(plan, layout, r, c);
     let run_of = |key: &str, c: &Column| run_of(plan, layout, key, c);
     let archive = plan.archive.clone().map(Layout);
@@ -331,9 +334,9 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
             let last = state.rounds.last().expect("a round");
             let seconds: f64 =
                 state.rounds.iter().map(|x| x.rollout_seconds + x.train_seconds + x.validation_seconds).sum();
-            // The plot as the archive keeps it, linked from docs/ where the table usually is.
+            // The plot as the archive keeps it, linked from the table's folder.
             let plot = archive.map_or(here.plot(), |a| crate::dagger::DaggerDir(a.dagger(&key, c)).plot());
-            let plot = plot.strip_prefix("docs").map_or(plot.clone(), |p| p.to_path_buf());
+            let plot = plot.strip_prefix(folder).map_or(plot.clone(), |p| p.to_path_buf());
             out += &format!(
                 "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1} |\n",
                 c.key,

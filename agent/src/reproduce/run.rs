@@ -109,7 +109,7 @@ fn add_time(layout: &Layout, stage: &str, start: Instant) -> Result<(), Reproduc
 /// and returns it.
 pub fn write_results(plan: &Plan, layout: &Layout, path: &Path) -> Result<String, ReproduceError> {
     let times = Times::load(&layout.times()).map_err(|e| stage_error("read wall times")(&e))?;
-    let table = results_markdown(plan, layout, &times);
+    let table = results_markdown(plan, layout, &times, path.parent().unwrap_or(Path::new("")));
     crate::files::atomic_write(path, table.as_bytes()).map_err(|e| stage_error("write the results")(&e))?;
     Ok(table)
 }

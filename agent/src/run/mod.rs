@@ -181,11 +181,10 @@ impl RunDir {
         let text = std::fs::read_to_string(&path).map_err(|e| run_error(&path, format!("not a training run ({e})")))?;
         let not_a_config = |e: serde_json::Error| run_error(&path, format!("not a MACT training config: {e}"));
         let mut value: serde_json::Value = serde_json::from_str(&text).map_err(not_a_config)?;
-        // (burn's `Config` refuses missing fields: a setting added after a run was saved reads
-        // as what that run trained with)
-        if let Some(fields) = value.as_object_mut() {
-            fields.entry("ema_decay").or_insert(0.0.into());
-        }
+        // burn's `Config` refuses missing fields: a setting added after a run was saved reads
+        // as its default, which is what that run trained with (a new setting's default must be
+        // the old behaviour).
+        fill_missing(&mut value, &defaults());
         serde_json::from_value(value).map_err(not_a_config)
     }
 
@@ -294,6 +293,27 @@ impl RunDir {
     }
 }
 
+/// A config whose every defaulted setting, nested ones included, is its default (the required
+/// ones are arbitrary: a saved run always has them).
+fn defaults() -> serde_json::Value {
+    use crate::learn::model::resnet::ResNetConfig;
+    let model = MactConfig::new(64, 1, 1, 1, 1, ResNetConfig::new(1));
+    serde_json::to_value(TrainConfig::new(model, 1, Vec::new(), 1)).expect("a config serialises")
+}
+
+/// Adds to `saved` every field of `reference` it lacks, through nested objects.
+fn fill_missing(saved: &mut serde_json::Value, reference: &serde_json::Value) {
+    let (Some(saved), Some(reference)) = (saved.as_object_mut(), reference.as_object()) else { return };
+    for (key, value) in reference {
+        match saved.get_mut(key) {
+            Some(present) => fill_missing(present, value),
+            None => {
+                saved.insert(key.clone(), value.clone());
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -307,5 +327,33 @@ mod tests {
         assert!(!text.contains("ema_decay"), "the archived config predates the setting");
         let config = RunDir(cell).load_config().unwrap();
         assert_eq!((config.ema_decay, config.max_steps), (0.0, 5850));
+    }
+
+    /// Any setting, nested ones too, missing from a saved config reads as its default; what
+    /// the config has is kept.
+    #[test]
+    fn every_missing_setting_reads_as_its_default() {
+        let dir = std::env::temp_dir().join(format!("mact-config-fill-{}", std::process::id()));
+        let run = RunDir(dir.clone());
+        let saved = TrainConfig::new(crate::run::config::Preset::Cpu.model(5, 5, false), 16, vec![], 240)
+            .with_lr(3e-4)
+            .with_augment(0.25)
+            .with_rollout_every(500);
+        run.save_config(&saved).unwrap();
+        let mut value: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.config()).unwrap()).unwrap();
+        let fields = value.as_object_mut().unwrap();
+        for key in ["rollout_every", "window_group", "ema_decay"] {
+            fields.remove(key);
+        }
+        fields["model"].as_object_mut().unwrap().remove("temporal_embedding");
+        fields["model"]["backbone"].as_object_mut().unwrap().remove("norm");
+        std::fs::write(run.config(), value.to_string()).unwrap();
+        let loaded = run.load_config().unwrap();
+        assert_eq!((loaded.rollout_every, loaded.window_group, loaded.ema_decay), (0, 1, 0.0));
+        assert!(loaded.model.temporal_embedding);
+        assert_eq!(loaded.model.backbone.norm, crate::learn::model::resnet::NormKind::Batch);
+        assert_eq!((loaded.lr, loaded.augment, loaded.model.d_model), (3e-4, 0.25, 128));
+        let _ = std::fs::remove_dir_all(dir);
     }
 }
