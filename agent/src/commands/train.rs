@@ -77,6 +77,9 @@ pub struct Args {
     /// GroupNorm instead of BatchNorm in the backbone.
     #[arg(long)]
     group_norm: bool,
+    /// Xavier-uniform initialisation of the transformer's linears (DETR's and ACT's).
+    #[arg(long)]
+    xavier: bool,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -114,7 +117,11 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> super::Result {
-    let mut model = a.preset.model(a.history, a.chunk, a.depth).with_temporal_embedding(!a.no_temporal_embedding);
+    let mut model = a
+        .preset
+        .model(a.history, a.chunk, a.depth)
+        .with_temporal_embedding(!a.no_temporal_embedding)
+        .with_xavier(a.xavier);
     if let Some(s) = a.input_size {
         model.image_size = s;
     }

@@ -8,6 +8,12 @@ use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::softmax;
 
+/// burn's initialisation of linear layers (`LinearConfig` and `MultiHeadAttentionConfig`),
+/// PyTorch's `nn.Linear` default.
+pub fn burn_default() -> Initializer {
+    Initializer::KaimingUniform { gain: 1.0 / 3f64.sqrt(), fan_out_only: false }
+}
+
 /// Scores of padded keys before the softmax (burn's `min_float`).
 const MASKED: f32 = -1.0e4;
 
@@ -23,10 +29,10 @@ pub struct Attention {
 }
 
 impl Attention {
-    /// `d_model` wide, `n_heads` heads, dropout `dropout` on the attention weights.
-    pub fn new(d_model: usize, n_heads: usize, dropout: f64, device: &Device) -> Self {
-        // burn's MultiHeadAttentionConfig default.
-        let initializer = Initializer::KaimingUniform { gain: 1.0 / 3f64.sqrt(), fan_out_only: false };
+    /// `d_model` wide, `n_heads` heads, dropout `dropout` on the attention weights, the
+    /// projections drawn by `initializer` (burn's MultiHeadAttentionConfig default:
+    /// [`burn_default`]).
+    pub fn new(d_model: usize, n_heads: usize, dropout: f64, initializer: &Initializer, device: &Device) -> Self {
         let linear = || LinearConfig::new(d_model, d_model).with_initializer(initializer.clone()).init(device);
         Attention {
             query: linear(),

@@ -64,6 +64,10 @@ pub struct MactConfig {
     /// Add the temporal part of the positional embedding (false: the PosEmb ablation).
     #[config(default = true)]
     pub temporal_embedding: bool,
+    /// Xavier-uniform initialisation of the transformer encoder's and decoder's linears, as
+    /// DETR and ACT reset them (the CVAE encoder keeps burn's default, as ACT's keeps PyTorch's).
+    #[config(default = false)]
+    pub xavier: bool,
 }
 
 /// The network.
@@ -139,6 +143,7 @@ impl MactConfig {
         let tokens = table.len() / self.d_model;
         let image_pos = Tensor::<3>::from_data(TensorData::new(table, [1, tokens, self.d_model]), device);
         let layer = self.layer();
+        let transformer_layer = self.layer().with_xavier(self.xavier);
         Mact {
             rgb_backbone: self.backbone.init(device),
             rgb_proj: proj(),
@@ -147,9 +152,9 @@ impl MactConfig {
             state_proj: LinearConfig::new(3, self.d_model).init(device),
             latent_proj: LinearConfig::new(self.latent_dim, self.d_model).init(device),
             extra_pos: EmbeddingConfig::new(2, self.d_model).init(device),
-            encoder: (0..self.encoder_layers).map(|_| layer.init_encoder(device)).collect(),
+            encoder: (0..self.encoder_layers).map(|_| transformer_layer.init_encoder(device)).collect(),
             queries: EmbeddingConfig::new(self.chunk, self.d_model).init(device),
-            decoder: (0..self.decoder_layers).map(|_| layer.init_decoder(device)).collect(),
+            decoder: (0..self.decoder_layers).map(|_| transformer_layer.init_decoder(device)).collect(),
             decoder_norm: LayerNormConfig::new(self.d_model).init(device),
             head: LinearConfig::new(self.d_model, 3).init(device),
             cvae: CvaeEncoderConfig::new(layer, self.cvae_layers, self.chunk, self.latent_dim).init(device),

@@ -3,9 +3,9 @@
 //! transformer adds nothing per layer, so the layers are written here, over [`Attention`] and
 //! [`Dropout`] (reproducible masks under data-parallel training).
 
-use super::attention::Attention;
+use super::attention::{Attention, burn_default};
 use super::dropout::Dropout;
-use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 
@@ -21,10 +21,20 @@ pub struct LayerConfig {
     /// Dropout.
     #[config(default = 0.1)]
     pub dropout: f64,
+    /// Xavier-uniform weights and biases in the attention and feed-forward linears (DETR's and
+    /// ACT's transformer), else burn's default.
+    #[config(default = false)]
+    pub xavier: bool,
+}
+
+impl LayerConfig {
+    fn initializer(&self) -> Initializer {
+        if self.xavier { Initializer::XavierUniform { gain: 1.0 } } else { burn_default() }
+    }
 }
 
 fn attention(c: &LayerConfig, device: &Device) -> Attention {
-    Attention::new(c.d_model, c.n_heads, c.dropout, device)
+    Attention::new(c.d_model, c.n_heads, c.dropout, &c.initializer(), device)
 }
 
 /// Position-wise feed-forward: linear, relu, dropout, linear.
@@ -38,8 +48,8 @@ pub struct FeedForward {
 impl FeedForward {
     fn new(c: &LayerConfig, device: &Device) -> Self {
         FeedForward {
-            linear1: LinearConfig::new(c.d_model, c.d_ff).init(device),
-            linear2: LinearConfig::new(c.d_ff, c.d_model).init(device),
+            linear1: LinearConfig::new(c.d_model, c.d_ff).with_initializer(c.initializer()).init(device),
+            linear2: LinearConfig::new(c.d_ff, c.d_model).with_initializer(c.initializer()).init(device),
             dropout: Dropout::new(c.dropout),
         }
     }
@@ -117,5 +127,29 @@ impl DecoderLayer {
         let a = self.cross_attn.forward(tgt.clone() + query_pos, memory.clone() + memory_pos, memory, None);
         let tgt = self.norm2.forward(tgt + self.dropout.forward(a));
         self.norm3.forward(tgt.clone() + self.dropout.forward(self.ff.forward(tgt)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn largest(linear: &Linear) -> f32 {
+        linear.weight.val().abs().max().into_scalar()
+    }
+
+    /// `xavier` draws the feed-forward weights within Xavier's bound, sqrt(6 / (fan_in +
+    /// fan_out)), which for the second linear (fan_in = d_ff) is twice burn's 1 / sqrt(fan_in).
+    #[test]
+    fn xavier_draws_within_xaviers_bound_and_the_default_within_burns() {
+        let (d, d_ff) = (32, 128);
+        let device = Device::default();
+        let ff = |xavier| FeedForward::new(&LayerConfig::new(d, 4, d_ff).with_xavier(xavier), &device);
+        let (default, xavier) = (ff(false), ff(true));
+        let burn_bound = 1.0 / (d_ff as f32).sqrt();
+        let xavier_bound = (6.0 / (d + d_ff) as f32).sqrt();
+        assert!(largest(&default.linear2) <= burn_bound);
+        assert!(largest(&xavier.linear2) <= xavier_bound);
+        assert!(largest(&xavier.linear2) > 1.5 * burn_bound, "drawn with Xavier's wider bound");
     }
 }
