@@ -370,13 +370,19 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
             );
         }
         let cell = |key: &str| cells.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[i]);
-        if let (Some(d), Some(control)) = (cell("mact_t5_k5_dagger"), cell("mact_t5_k5_dagger_control")) {
-            let met = if d > control { "met" } else { "not met" };
-            out += &format!(
-                "- {}: MACT + DAgger {d:.1} vs its control {control:.1}: {:+.1} points (aim: > 0) - {met}.\n",
-                c.label,
-                d - control
-            );
+        // Like with like: each execution against the control's same execution.
+        for (dagger, control, execution) in [
+            ("mact_t5_k5_dagger", "mact_t5_k5_dagger_control", "chunk"),
+            ("mact_t5_k5_dagger_te", "mact_t5_k5_dagger_control_te", "TE"),
+        ] {
+            if let (Some(d), Some(control)) = (cell(dagger), cell(control)) {
+                let met = if d > control { "met" } else { "not met" };
+                out += &format!(
+                    "- {}: MACT + DAgger {d:.1} vs its control {control:.1} ({execution}): {:+.1} points (aim: > 0) - {met}.\n",
+                    c.label,
+                    d - control
+                );
+            }
         }
     }
     out

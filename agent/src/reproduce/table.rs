@@ -108,7 +108,7 @@ const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
 /// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
 /// ablation, our still floor, and interactive imitation (DAgger, its own table).
-pub const ROWS: [Row; 17] = [
+pub const ROWS: [Row; 18] = [
     Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)] },
     Row {
         key: "act_t1_k5",
@@ -179,6 +179,12 @@ pub const ROWS: [Row; 17] = [
         key: "mact_t5_k5_dagger_control",
         method: "MACT T = 5 + as many scripted labels (DAgger's control)",
         actor: dagger(5, false, true),
+        paper: [None; 3],
+    },
+    Row {
+        key: "mact_t5_k5_dagger_control_te",
+        method: "MACT T = 5 + as many scripted labels (+ TE)",
+        actor: dagger(5, true, true),
         paper: [None; 3],
     },
 ];
