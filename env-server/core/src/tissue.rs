@@ -90,12 +90,17 @@ pub struct TissueLibrary {
 }
 
 impl TissueLibrary {
-    /// Directory the assets are read from: `$TISSUE_SCAN_ASSETS` if set, else the workspace's
-    /// `assets/tissues`.
+    /// Directory the assets are read from: `$TISSUE_SCAN_ASSETS` if set, else the `assets/tissues`
+    /// of the workspace the binary was built from, else (that checkout gone: a build directory
+    /// shared by several clones keeps the last one's path) `assets/tissues` under the current
+    /// directory when it has one.
     pub fn default_dir() -> PathBuf {
-        std::env::var_os("TISSUE_SCAN_ASSETS")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/tissues"))
+        if let Some(dir) = std::env::var_os("TISSUE_SCAN_ASSETS") {
+            return PathBuf::from(dir);
+        }
+        let built_from = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/tissues");
+        let here = Path::new("assets/tissues");
+        if !built_from.is_dir() && here.is_dir() { here.to_path_buf() } else { built_from }
     }
 
     /// Loads all five tissues from `dir` (`NAME.ply` and `NAME.png` each).
