@@ -42,7 +42,7 @@ for run in sorted((root / "runs").iterdir()):
     with open(run / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     checks = ", ".join(f"{r['step']}: {float(r['rollout_score']):.1f}" for r in rows if r.get("rollout_score"))
-    summary = run.with_suffix(".train.json")
+    summary = run.parent / (run.name + ".train.json")  # not with_suffix: a name may hold a dot (aug_0.25)
     lines = summary.read_text().splitlines() if summary.exists() else []
     rate = f"{json.loads(lines[-1])['samples_per_s']:.0f}" if lines else "-"
     print(f"| {run.name} | {config['model']['history']} | {state['step']} | {config['window_group']} | {augment} | "
