@@ -369,17 +369,16 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
                 c.label
             );
         }
-        let cell = |key: &str| cells.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[i]);
-        // Like with like: each execution against the control's same execution.
-        for (dagger, control, execution) in [
-            ("mact_t5_k5_dagger", "mact_t5_k5_dagger_control", "chunk"),
-            ("mact_t5_k5_dagger_te", "mact_t5_k5_dagger_control_te", "TE"),
-        ] {
-            if let (Some(d), Some(control)) = (cell(dagger), cell(control)) {
+        // Like with like: each control row against the DAgger row of its network and execution.
+        for (control_row, control_scores) in &cells {
+            let Actor::Dagger { t, k, te, control: true } = control_row.actor else { continue };
+            let dagger = cells.iter().find(|(r, _)| r.actor == Actor::Dagger { t, k, te, control: false });
+            if let (Some(d), Some(control)) = (dagger.and_then(|(_, s)| s[i]), control_scores[i]) {
                 let met = if d > control { "met" } else { "not met" };
                 out += &format!(
-                    "- {}: MACT + DAgger {d:.1} vs its control {control:.1} ({execution}): {:+.1} points (aim: > 0) - {met}.\n",
+                    "- {}: MACT + DAgger {d:.1} vs its control {control:.1} ({}): {:+.1} points (aim: > 0) - {met}.\n",
                     c.label,
+                    if te { "TE" } else { "chunk" },
                     d - control
                 );
             }

@@ -143,7 +143,7 @@ impl MactConfig {
         let tokens = table.len() / self.d_model;
         let image_pos = Tensor::<3>::from_data(TensorData::new(table, [1, tokens, self.d_model]), device);
         let layer = self.layer();
-        let transformer_layer = self.layer().with_xavier(self.xavier);
+        let transformer_layer = layer.clone().with_xavier(self.xavier);
         Mact {
             rgb_backbone: self.backbone.init(device),
             rgb_proj: proj(),
