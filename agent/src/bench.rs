@@ -76,7 +76,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
     };
     let device = device.clone().autodiff();
     let mut model = model_config.init(&device);
-    let mut optim = crate::learn::training::optimizer(1e-4);
+    let mut optim = crate::learn::training::optimizer(1e-4, &device);
     let episodes: Vec<usize> = (0..store.episodes.len()).collect();
     let batch_size = preset.batch_size();
     let (mut windows, mut frames) = (0usize, 0usize);

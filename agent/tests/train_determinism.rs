@@ -8,6 +8,7 @@ use burn::prelude::Device;
 use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
 use mact::learn::data::windows::{AugmentScope, WindowSampler};
+use mact::learn::kernels::TrainingOptimizer;
 use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
 use mact::learn::step::{StepInput, Workers, train_step};
@@ -105,7 +106,7 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
         let model = config.init(&device);
         // burn initialises parameters lazily, at first use: make both start from these weights.
         flatten(&model);
-        let mut sgd = SgdConfig::new().init();
+        let mut sgd = TrainingOptimizer::Burn(SgdConfig::new().init());
         let mut rng = tissue_scan_core::rng::Rng::new(1);
         let pool = Workers::new(workers);
         let input = StepInput::new(&sampler, &windows, &mut rng, pool.len(), model.latent_dim(), &device);

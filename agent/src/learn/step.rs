@@ -1,7 +1,7 @@
 //! One optimizer step, data-parallel: the batch is split over `workers` forked copies of the
 //! model, each on its own one-thread rayon pool (so two workers never stack on two threads),
-//! whose gradients add up to the whole batch's (see [`super::loss::loss_of_part`]) before one
-//! AdamW step, as burn's own multi-device training does. Every random draw follows from the
+//! whose gradients add up to the whole batch's (see [`super::loss::loss_of_part`]) in one AdamW
+//! step over the whole model ([`TrainingOptimizer`], which sums them as it updates). Every random draw follows from the
 //! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn in
 //! order into a [`StepInput`] before the step (during the previous step's tail), and each worker
 //! seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part
@@ -9,11 +9,12 @@
 //! `RunningState`).
 
 use super::data::windows::{Batch, Window, WindowSampler};
+use super::kernels::TrainingOptimizer;
 use super::loss::{Whole, loss_of_part, scalar};
 use super::model::Mact;
 use super::model::dropout;
 use burn::module::Module;
-use burn::optim::{GradientsAccumulator, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use tissue_scan_core::rng::Rng;
 
@@ -149,7 +150,7 @@ fn standard_normal(rng: &mut Rng) -> f32 {
 /// One optimizer step on `input` with learning rate `lr`. `seed` seeds the workers' dropout.
 pub fn train_step(
     model: Mact,
-    optim: &mut burn::optim::ModuleOptimizer,
+    optim: &mut TrainingOptimizer,
     input: StepInput,
     lr: f64,
     kl_weight: f64,
@@ -163,13 +164,14 @@ pub fn train_step(
 
 /// [`train_step`] while another thread builds the next step's input with `next` (when given).
 /// It starts when the first worker finishes, on the core that worker frees: started beside two
-/// workers, it would delay one of them, while the slower worker's last milliseconds, the
-/// gradients' sum and the optimizer leave a core idle (T = 5: 141 against 131 samples/s, the
-/// medians of three interleaved rounds; T = 1 and 15 within noise).
+/// workers, it would delay one of them, while the slower worker's last milliseconds leave a core
+/// idle (T = 5: 141 against 131 samples/s, the medians of three interleaved rounds; T = 1 and 15
+/// within noise). The optimizer then takes both cores if the build has finished, else the one
+/// the build leaves.
 #[allow(clippy::too_many_arguments)]
 pub fn train_step_prefetching(
     model: Mact,
-    optim: &mut burn::optim::ModuleOptimizer,
+    optim: &mut TrainingOptimizer,
     input: StepInput,
     next: Option<impl FnOnce() -> StepInput + Send>,
     lr: f64,
@@ -217,14 +219,15 @@ pub fn train_step_prefetching(
             })
         };
         let frames = results.iter().map(|r| r.3).sum();
-        let (mut l1, mut kl) = (0.0, 0.0);
-        let mut accumulator = GradientsAccumulator::<Mact>::new();
-        for (grads, part_l1, part_kl, _) in results {
-            accumulator.accumulate(&model, grads);
+        let (mut l1, mut kl, mut grads) = (0.0, 0.0, Vec::with_capacity(results.len()));
+        for (part, part_l1, part_kl, _) in results {
+            grads.push(part);
             l1 += part_l1;
             kl += part_kl;
         }
-        let model = optim.step(lr, model, accumulator.grads());
+        // Both cores for the update unless the next input is still being built on one.
+        let spread = building.lock().expect("the next input's lock").as_ref().is_none_or(|h| h.is_finished());
+        let model = optim.step(lr, model, grads, spread);
         let built = building.into_inner().expect("the next input's lock");
         (model, StepStats { l1, kl, frames }, built.map(|h| h.join().expect("building the next batch panicked")))
     })

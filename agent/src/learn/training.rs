@@ -8,6 +8,7 @@ use super::data::frames::{DataError, FrameStore};
 use super::data::normalise::Normalisation;
 use super::data::windows::{Window, WindowSampler};
 use super::ema::Ema;
+use super::kernels::TrainingOptimizer;
 use super::loss::{inference_chunks, masked_l1, scalar};
 use super::model::Mact;
 use super::step::{StepInput, Workers, train_step_prefetching};
@@ -34,10 +35,10 @@ pub enum TrainError {
     Invalid(String),
 }
 
-/// The training optimizer: AdamW with `weight_decay`, its update fused on flex
-/// ([`crate::learn::kernels::FusedAdamW`]).
-pub fn optimizer(weight_decay: f64) -> burn::optim::ModuleOptimizer {
-    crate::learn::kernels::FusedAdamW::init(AdamWConfig::new().with_weight_decay(weight_decay as f32))
+/// The training optimizer: AdamW with `weight_decay` for parameters on `device`, over the whole
+/// model at once on flex ([`TrainingOptimizer`]).
+pub fn optimizer(weight_decay: f64, device: &Device) -> TrainingOptimizer {
+    TrainingOptimizer::new(AdamWConfig::new().with_weight_decay(weight_decay as f32), device)
 }
 
 /// Episode split: every `1 / val_fraction`-th episode (at least one, and one left to train on)
@@ -178,7 +179,7 @@ pub struct Start {
     /// The network.
     pub model: Mact,
     /// Its optimizer.
-    pub optim: burn::optim::ModuleOptimizer,
+    pub optim: TrainingOptimizer,
     /// Steps, epochs, seconds.
     pub state: LoopState,
     /// The moving average of its weights (runs with `ema_decay > 0`).
@@ -191,7 +192,7 @@ pub fn resume(prepared: &Prepared, device: &burn::prelude::Device) -> Result<Sta
     let config = &prepared.config;
     device.seed(config.seed);
     let model = config.model.init(device);
-    let optim = optimizer(config.weight_decay);
+    let optim = optimizer(config.weight_decay, device);
     let run = &prepared.run;
     let averaged = config.ema_decay > 0.0;
     if !prepared.resuming {
@@ -231,7 +232,7 @@ pub struct Trainer<'a, 'j> {
     /// The model being trained (taken and put back by each step).
     pub model: Option<Mact>,
     /// Its optimizer.
-    pub optim: burn::optim::ModuleOptimizer,
+    pub optim: TrainingOptimizer,
     /// The moving average of its weights, when the run keeps one.
     pub ema: Option<Ema>,
     /// Steps, epochs, seconds.

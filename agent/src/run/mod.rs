@@ -14,6 +14,7 @@
 pub mod config;
 pub mod metrics;
 
+use crate::learn::kernels::TrainingOptimizer;
 use crate::learn::model::{Mact, MactConfig};
 use burn::prelude::*;
 use config::TrainConfig;
@@ -228,10 +229,7 @@ impl RunDir {
     }
 
     /// The newest checkpoint's optimizer state, loaded into `optim`.
-    pub fn load_optimizer(
-        &self,
-        optim: burn::optim::ModuleOptimizer,
-    ) -> Result<burn::optim::ModuleOptimizer, RunError> {
+    pub fn load_optimizer(&self, optim: TrainingOptimizer) -> Result<TrainingOptimizer, RunError> {
         let path = self.checkpoint().join("optimizer.bpk");
         optim.load(&path).map_err(|e| run_error(&path, e))
     }
@@ -266,7 +264,7 @@ impl RunDir {
         &self,
         model: &Mact,
         ema: Option<&Mact>,
-        optim: &burn::optim::ModuleOptimizer,
+        optim: &TrainingOptimizer,
         state: &LoopState,
     ) -> Result<(), RunError> {
         let tmp = self.0.join("checkpoint.tmp");
@@ -277,7 +275,7 @@ impl RunDir {
         if let Some(ema) = ema {
             ema.clone().save_file(tmp.join("ema.bpk")).map_err(|e| run_error(&tmp, e))?;
         }
-        optim.save(tmp.join("optimizer.bpk")).map_err(|e| run_error(&tmp, e))?;
+        optim.save(&tmp.join("optimizer.bpk")).map_err(|e| run_error(&tmp, e))?;
         std::fs::write(tmp.join("state.json"), serde_json::to_string_pretty(state).expect("loop state serialises"))
             .map_err(|e| run_error(&tmp, e))?;
         crate::files::sync_tree(&tmp).map_err(|e| run_error(&tmp, e))?;

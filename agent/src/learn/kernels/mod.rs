@@ -11,7 +11,7 @@ pub mod lerp;
 pub mod norm;
 pub mod pool;
 
-pub use adamw::FusedAdamW;
+pub use adamw::TrainingOptimizer;
 pub use conv::conv2d;
 pub use lerp::lerp;
 pub use norm::batch_norm;
