@@ -16,7 +16,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let root = temp_dir("reproduce");
     let mut plan = Plan::new(Preset::Cpu, true);
     plan.rows = vec!["script", "act_t1_k5", "still", "act_t1_k5_dagger"];
-    (plan.dagger_rounds, plan.dagger_episodes) = (1, 1);
+    (plan.dagger_rounds, plan.dagger_episodes, plan.dagger_val_episodes) = (1, 1, 2);
     (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
     (plan.rollout_checks, plan.rollout_episodes) = (2, 2);
     let archive = root.join("archive");

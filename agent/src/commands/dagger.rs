@@ -46,8 +46,9 @@ pub struct Args {
     /// shakes a converged policy).
     #[arg(long, default_value_t = mact::dagger::DEFAULT_LR_SCALE)]
     lr_scale: f64,
-    /// Validation episodes after each round.
-    #[arg(long, default_value_t = 10)]
+    /// Validation episodes after each round (a run resumed with another number judges its
+    /// finished rounds again).
+    #[arg(long, default_value_t = mact::dagger::DEFAULT_VAL_EPISODES)]
     val_episodes: usize,
     /// Seed of the first validation episode.
     #[arg(long, default_value_t = 700)]

@@ -55,7 +55,15 @@ pub const DEFAULT_BETA_DECAY: f64 = 0.8;
 /// parameter at first, which shakes a converged policy (see docs/agent.md).
 pub const DEFAULT_LR_SCALE: f64 = 0.2;
 
-/// What a DAgger run does (saved in `dagger.json`; a resumed run must ask the same).
+/// Validation episodes after each round, by default. Ten left the choice of round to chance:
+/// their 95% interval is about +-20 points on raster, wider than the spread between rounds. MACT
+/// T = 5 + DAgger on raster/5 validated 64.7 / 43.5 / 53.2 / 60.6 over its rounds on 10 seeds
+/// and so kept round 0, while the 50 held-out seeds scored its rounds 53.8 / 51.4 / 53.1 / 71.2;
+/// 50 episodes narrow the interval to about +-8 at ~25 s more a round (docs/agent.md).
+pub const DEFAULT_VAL_EPISODES: usize = 50;
+
+/// What a DAgger run does (saved in `dagger.json`; a resumed run must ask the same, apart from
+/// its validation: see [`run`]).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DaggerPlan {
     /// Rounds.
@@ -90,6 +98,15 @@ fn unscaled() -> f64 {
 }
 
 impl DaggerPlan {
+    /// Whether `other` is this plan with another validation (episodes or seeds): validation
+    /// steers no round (each starts from the previous round's last weights), so the rounds
+    /// stay and only their scores need judging again.
+    pub fn differs_only_in_validation(&self, other: &DaggerPlan) -> bool {
+        let with_validation_of_other =
+            DaggerPlan { val_episodes: other.val_episodes, val_seed: other.val_seed, ..self.clone() };
+        with_validation_of_other == *other
+    }
+
     /// beta of `round`.
     pub fn beta_of(&self, round: usize) -> f64 {
         self.beta * self.beta_decay.powi(round as i32)
@@ -220,7 +237,7 @@ pub fn run(
             ));
         }
         Some(saved) => {
-            if saved.plan != *plan || saved.source_weights != source_weights {
+            if !saved.plan.differs_only_in_validation(plan) || saved.source_weights != source_weights {
                 return Err(format!(
                     "{}: started with another plan or source weights ({:?} from {}); resume with the same flags",
                     dir.state().display(),
@@ -249,6 +266,25 @@ pub fn run(
         ..EnvConfig::default()
     };
     let servers = crate::eval::servers::Servers::from_flags(servers, None)?;
+    if state.plan != *plan {
+        // Another validation: judge the finished rounds again on it. Saved once all are judged,
+        // so a run stopped midway judges them all again rather than mixing two validations.
+        state.plan = plan.clone();
+        for i in 0..state.rounds.len() {
+            let run = dir.round(state.rounds[i].round);
+            let config = run.load_config().map_err(|e| e.to_string())?;
+            let judged = validate(&run, &config, plan, &servers.addresses, device)?;
+            let record = &mut state.rounds[i];
+            println!(
+                "round {}: validation score {:.1} on {} episodes (was {:.1})",
+                record.round, judged.score, plan.val_episodes, record.val_score
+            );
+            (record.val_score, record.val_success, record.validation_seconds) =
+                (judged.score, judged.success, judged.seconds);
+        }
+        dir.save(&state)?;
+        report::write(&dir, &state.rounds)?;
+    }
     for round in state.rounds.len()..plan.rounds {
         let start = match round {
             0 => (source.to_path_buf(), plan.weights),
@@ -357,20 +393,8 @@ fn run_round(
     let train_seconds = clock.elapsed().as_secs_f64();
 
     // 3. Validation of the retrained network.
-    let clock = Instant::now();
-    // (the moving average when the run keeps one: what the next round starts from)
-    let (last, _) = run.weights_file(Weights::Last).map_err(|e| e.to_string())?;
-    let trained = run.load_model_file(&config.model, &last, device).map_err(|e| e.to_string())?;
-    let new_states_l1_after = l1(&trained);
-    let judged = TrainConfig {
-        rollout_episodes: plan.val_episodes,
-        rollout_seed: plan.val_seed,
-        rollout_execution: plan.execution.name().to_string(),
-        ensemble_decay: plan.execution.decay().unwrap_or(config.ensemble_decay),
-        ..config.clone()
-    };
-    let score = ValidationRollouts::new(&judged, servers, device)?.judge(&trained)?;
-    let validation_seconds = clock.elapsed().as_secs_f64();
+    let judged = validate(&run, &config, plan, servers, device)?;
+    let new_states_l1_after = l1(&judged.model);
 
     let all = dataset.episodes();
     let labelled_frames = all.iter().map(|e| e.length).sum();
@@ -392,12 +416,44 @@ fn run_round(
         new_states_l1_before,
         new_states_l1_after,
         train_steps: plan.steps * (round as u64 + 1),
-        val_score: score.score,
-        val_success: score.success,
+        val_score: judged.score,
+        val_success: judged.success,
         rollout_seconds,
         train_seconds,
-        validation_seconds,
+        validation_seconds: judged.seconds,
     })
+}
+
+/// A round's network as validation judged it.
+struct Judged {
+    /// Its last weights (the moving average when the run keeps one: what the next round starts
+    /// from).
+    model: crate::learn::model::Mact,
+    score: f64,
+    success: f64,
+    seconds: f64,
+}
+
+/// Rolls round `run`'s network (trained with `config`) out on the plan's validation seeds.
+fn validate(
+    run: &RunDir,
+    config: &TrainConfig,
+    plan: &DaggerPlan,
+    servers: &[String],
+    device: &Device,
+) -> Result<Judged, String> {
+    let clock = Instant::now();
+    let (last, _) = run.weights_file(Weights::Last).map_err(|e| e.to_string())?;
+    let model = run.load_model_file(&config.model, &last, device).map_err(|e| e.to_string())?;
+    let judged = TrainConfig {
+        rollout_episodes: plan.val_episodes,
+        rollout_seed: plan.val_seed,
+        rollout_execution: plan.execution.name().to_string(),
+        ensemble_decay: plan.execution.decay().unwrap_or(config.ensemble_decay),
+        ..config.clone()
+    };
+    let score = ValidationRollouts::new(&judged, servers, device)?.judge(&model)?;
+    Ok(Judged { model, score: score.score, success: score.success, seconds: clock.elapsed().as_secs_f64() })
 }
 
 /// Rolls out and labels the episodes in `todo` over `servers` (one session and one policy per

@@ -121,9 +121,9 @@ pub fn dagger_state(plan: &Plan, layout: &Layout, dagger_key: &str, c: &Column) 
 /// base network's training, the rounds' and their rollouts stay within 3 cells' compute;
 /// beta [`DEFAULT_BETA`](crate::dagger::DEFAULT_BETA) decaying by
 /// [`DEFAULT_BETA_DECAY`](crate::dagger::DEFAULT_BETA_DECAY) a round (the control: 1, every
-/// step the expert's), the base row's best weights, chunk execution, validation on the rollout
-/// validation seeds, retraining at [`DEFAULT_LR_SCALE`](crate::dagger::DEFAULT_LR_SCALE) of the
-/// network's learning rate.
+/// step the expert's), the base row's best weights, chunk execution, validation on
+/// `dagger_val_episodes` of the rollout validation seeds (700 on), retraining at
+/// [`DEFAULT_LR_SCALE`](crate::dagger::DEFAULT_LR_SCALE) of the network's learning rate.
 pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
     let Actor::Dagger { t, k, control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
     let (beta, beta_decay) =
@@ -138,7 +138,7 @@ pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
         seed: 5000,
         execution: Execution::Chunk,
         weights: Weights::Best,
-        val_episodes: plan.rollout_episodes,
+        val_episodes: plan.dagger_val_episodes,
         val_seed: 700,
         lr_scale: crate::dagger::DEFAULT_LR_SCALE,
     }

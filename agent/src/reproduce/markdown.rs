@@ -283,13 +283,14 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
          the network's budget in steps, at a share of the network's learning rate ({} by default; each \
          run's below). The control does the same with beta = 1 (every step the expert's: \
          as many scripted labels, the same steps). Same {} held-out seeds as Table I; the network of the \
-         round that scored best on the validation seeds (DAgger's choice; marked * below).\n\n| Methods | TE |",
+         round that scored best on {} validation seeds (700 on; DAgger's choice; marked * below).\n\n| Methods | TE |",
         plan.dagger_rounds,
         plan.dagger_episodes,
         crate::dagger::DEFAULT_BETA,
         crate::dagger::DEFAULT_BETA_DECAY,
         crate::dagger::DEFAULT_LR_SCALE,
-        plan.eval_episodes
+        plan.eval_episodes,
+        plan.dagger_val_episodes
     );
     for c in columns {
         out += &format!(" {} |", c.label);

@@ -41,6 +41,8 @@ pub struct Plan {
     pub dagger_rounds: usize,
     /// DAgger rows: labelled episodes per round.
     pub dagger_episodes: usize,
+    /// DAgger rows: validation episodes after each round (which choose the row's round).
+    pub dagger_val_episodes: usize,
     /// The equal-steps table (`--equal-steps`): every network trains ACT's step count rather
     /// than its own share of the compute, so memory's effect shows apart from its cost.
     pub equal_steps: bool,
@@ -72,6 +74,7 @@ impl Plan {
                 archive: None,
                 dagger_rounds: 4,
                 dagger_episodes: 20,
+                dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
                 ema_decay: 0.0,
             }
@@ -92,6 +95,7 @@ impl Plan {
                 archive: Some(PathBuf::from("docs/results").join(preset.name())),
                 dagger_rounds: 4,
                 dagger_episodes: 20,
+                dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
                 ema_decay: 0.0,
             }

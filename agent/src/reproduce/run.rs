@@ -186,9 +186,14 @@ fn dagger_row(
     let out = layout.dagger(&r.dagger_key().expect("a DAgger row"), c);
     let p = dagger_plan(plan, r);
     // A finished run with the rounds asked for is kept as it ran, like a trained cell, also when
-    // a default has changed since (the table shows its plan); fewer rounds go to `dagger::run`,
-    // which continues only the same plan.
-    let finished = |s: &crate::dagger::DaggerState| s.rounds.len() >= s.plan.rounds && s.plan.rounds >= p.rounds;
+    // a default has changed since (the table shows its plan), except its validation, which
+    // `dagger::run` judges again; fewer rounds go to `dagger::run`, which continues only the same
+    // plan.
+    let finished = |s: &crate::dagger::DaggerState| {
+        s.rounds.len() >= s.plan.rounds
+            && s.plan.rounds >= p.rounds
+            && (s.plan == p || !s.plan.differs_only_in_validation(&p))
+    };
     if let Some(done) = crate::dagger::DaggerDir(out.clone()).load()?.filter(finished) {
         if done.plan != p {
             println!("  kept {} (finished with another plan: {:?})", out.display(), done.plan);
