@@ -1,10 +1,10 @@
 //! One optimizer step, data-parallel: the batch is split over `workers` forked copies of the
 //! model, each on its own one-thread rayon pool (so two workers never stack on two threads),
 //! whose gradients add up to the whole batch's (see [`super::loss::loss_of_part`]) in one AdamW
-//! step over the whole model ([`TrainingOptimizer`], which sums them as it updates). Every random draw follows from the
-//! step's seed whatever the threads do: windows, augmentations and the CVAE's noise are drawn in
-//! order into a [`StepInput`] before the step (during the previous step's tail), and each worker
-//! seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part
+//! step over the whole model ([`TrainingOptimizer`], which sums them as it updates). Every random
+//! draw follows from the step's seed whatever the threads do: windows, augmentations and the
+//! CVAE's noise are drawn in order into a [`StepInput`] before the step (during the previous
+//! step's tail), and each worker seeds its dropout masks ([`super::model::dropout`]). BatchNorm normalises each worker's part
 //! by its own statistics; the running statistics are shared by the copies and averaged (burn's
 //! `RunningState`).
 
