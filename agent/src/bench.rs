@@ -53,12 +53,24 @@ fn unit_norm() -> Normalisation {
 }
 
 /// Training throughput: `steps` optimizer steps after one warm-up step, on `workers`
-/// data-parallel workers.
-pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, device: &Device) -> BenchResult {
+/// data-parallel workers, windows augmented as training's default does them when `augmented`
+/// (the PyTorch twin augments nothing, so the comparison with it passes false).
+pub fn train_rate(
+    history: usize,
+    batching: &str,
+    steps: usize,
+    workers: usize,
+    augmented: bool,
+    device: &Device,
+) -> BenchResult {
     let preset = Preset::Cpu;
     let model_config = preset.model(history, 5, false);
     let store = FrameStore::synthetic(model_config.image_size, 20, 150, 1);
     let norm = unit_norm();
+    let augment = match augmented {
+        true => TrainConfig::new(model_config.clone(), preset.batch_size(), vec![], model_config.image_size).augment,
+        false => 0.0,
+    };
     let (share, group) = match batching {
         "naive" => (false, 1),
         "shared" => (true, 1),
@@ -71,7 +83,7 @@ pub fn train_rate(history: usize, batching: &str, steps: usize, workers: usize, 
         chunk: 5,
         depth: false,
         share_frames: share,
-        augment: 0.5,
+        augment,
         augment_scope: AugmentScope::Window,
     };
     let device = device.clone().autodiff();

@@ -19,7 +19,8 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', default_values_t = [2])]
     workers: Vec<usize>,
     /// Beside each of our figures, the PyTorch twin's (same network, batch, data sizes, 2
-    /// threads; independent windows, no shared frames), interleaved, and the ratio.
+    /// threads; independent windows, no shared frames, no augmentation on either side),
+    /// interleaved, and the ratio.
     #[arg(long)]
     vs_pytorch: bool,
     /// Python with torch for --vs-pytorch (scripts/setup-pytorch.sh makes it).
@@ -36,10 +37,12 @@ pub struct Args {
 pub fn run(a: Args) -> super::Result {
     let device = Device::default();
     let batchings: &[&str] = if a.vs_pytorch { &["naive"] } else { &["naive", "shared", "adjacent-pairs"] };
+    // The twin builds its batches without augmentation; alone, ours is measured as training runs.
+    let augmented = !a.vs_pytorch;
     for &history in &a.history {
         for &workers in &a.workers {
             for batching in batchings {
-                let ours = train_rate(history, batching, a.steps, workers, &device);
+                let ours = train_rate(history, batching, a.steps, workers, augmented, &device);
                 print(&ours, a.json);
                 if a.vs_pytorch {
                     compare(&ours, &pytorch(&a.python, &a.twin, "train", history, a.steps)?, a.json);

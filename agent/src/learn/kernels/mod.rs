@@ -7,12 +7,16 @@
 pub mod adamw;
 pub mod conv;
 pub mod flex;
+pub mod layer_norm;
 pub mod lerp;
 pub mod norm;
 pub mod pool;
+pub mod softmax;
 
 pub use adamw::TrainingOptimizer;
 pub use conv::conv2d;
+pub use layer_norm::layer_norm;
 pub use lerp::lerp;
 pub use norm::batch_norm;
 pub use pool::max_pool2d;
+pub use softmax::softmax_last;

@@ -6,7 +6,6 @@
 use super::dropout::Dropout;
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::softmax;
 
 /// burn's initialisation of linear layers (`LinearConfig` and `MultiHeadAttentionConfig`),
 /// PyTorch's `nn.Linear` default.
@@ -66,7 +65,7 @@ impl Attention {
             let [pb, lk] = pad.dims();
             scores = scores.mask_fill(pad.reshape([pb, 1, 1, lk]), MASKED);
         }
-        let weights = self.dropout.forward(softmax(scores, 3));
+        let weights = self.dropout.forward(crate::learn::kernels::softmax_last(scores));
         let context = weights.matmul(v).swap_dims(1, 2).reshape([b, lq, d]);
         self.output.forward(context)
     }

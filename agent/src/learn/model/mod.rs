@@ -213,6 +213,6 @@ impl Mact {
         for layer in &self.decoder {
             tgt = layer.forward(tgt, query_pos.clone(), memory.clone(), pos.clone());
         }
-        self.head.forward(self.decoder_norm.forward(tgt))
+        self.head.forward(crate::learn::kernels::layer_norm(&self.decoder_norm, tgt))
     }
 }

@@ -5,6 +5,7 @@
 
 use super::attention::{Attention, burn_default};
 use super::dropout::Dropout;
+use crate::learn::kernels::layer_norm;
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
@@ -101,8 +102,8 @@ impl EncoderLayer {
     pub fn forward(&self, x: Tensor<3>, pos: Tensor<3>, pad: Option<Tensor<2, Bool>>) -> Tensor<3> {
         let qk = x.clone() + pos;
         let a = self.attn.forward(qk.clone(), qk, x.clone(), pad);
-        let x = self.norm1.forward(x + self.dropout.forward(a));
-        self.norm2.forward(x.clone() + self.dropout.forward(self.ff.forward(x)))
+        let x = layer_norm(&self.norm1, x + self.dropout.forward(a));
+        layer_norm(&self.norm2, x.clone() + self.dropout.forward(self.ff.forward(x)))
     }
 }
 
@@ -123,10 +124,10 @@ impl DecoderLayer {
     pub fn forward(&self, tgt: Tensor<3>, query_pos: Tensor<3>, memory: Tensor<3>, memory_pos: Tensor<3>) -> Tensor<3> {
         let qk = tgt.clone() + query_pos.clone();
         let a = self.self_attn.forward(qk.clone(), qk, tgt.clone(), None);
-        let tgt = self.norm1.forward(tgt + self.dropout.forward(a));
+        let tgt = layer_norm(&self.norm1, tgt + self.dropout.forward(a));
         let a = self.cross_attn.forward(tgt.clone() + query_pos, memory.clone() + memory_pos, memory, None);
-        let tgt = self.norm2.forward(tgt + self.dropout.forward(a));
-        self.norm3.forward(tgt.clone() + self.dropout.forward(self.ff.forward(tgt)))
+        let tgt = layer_norm(&self.norm2, tgt + self.dropout.forward(a));
+        layer_norm(&self.norm3, tgt.clone() + self.dropout.forward(self.ff.forward(tgt)))
     }
 }
 
