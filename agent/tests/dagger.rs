@@ -41,6 +41,7 @@ fn plan(rounds: usize, episodes: usize) -> DaggerPlan {
         weights: Weights::Last,
         val_episodes: 1,
         val_seed: 700,
+        val_ensemble_decay: None,
         lr_scale: mact::dagger::DEFAULT_LR_SCALE,
     }
 }
@@ -101,19 +102,22 @@ fn a_round_labels_the_visited_states_with_the_experts_chunks_and_retraining_lear
     let again = run(trained(), &out, &plan(1, 2), &[server().to_string()], false, false, &Device::default());
     assert!(again.unwrap_err().contains("--resume"));
 
-    // Resumed with another validation, the finished round is judged again and nothing else
-    // changes; with another plan otherwise, it is refused.
-    let revalidated = DaggerPlan { val_episodes: 2, val_seed: 710, ..plan(1, 2) };
+    // Resumed with another validation (other seeds, and the ensemble's too), the finished round
+    // is judged again and nothing else changes; with another plan otherwise, it is refused.
+    assert_eq!(r.val_score_ensemble, None, "no ensemble validation asked");
+    let revalidated = DaggerPlan { val_episodes: 2, val_seed: 710, val_ensemble_decay: Some(0.01), ..plan(1, 2) };
     let servers = [server().to_string()];
     let judged = run(trained(), &out, &revalidated, &servers, true, false, &Device::default()).unwrap();
     let unjudged = |r: &mact::dagger::RoundRecord| mact::dagger::RoundRecord {
         val_score: 0.0,
         val_success: 0.0,
+        val_score_ensemble: None,
         validation_seconds: 0.0,
         ..r.clone()
     };
     assert_eq!(unjudged(&judged[0]), unjudged(r), "the round itself is kept");
     assert_ne!(judged[0].val_score, r.val_score, "judged on other seeds");
+    assert!(judged[0].val_score_ensemble.is_some_and(f64::is_finite), "and with the ensemble");
     assert_eq!(dir.load().unwrap().unwrap().plan, revalidated);
     let csv = std::fs::read_to_string(dir.csv()).unwrap();
     assert!(csv.contains(&format!("{:.2}", judged[0].val_score)), "rounds.csv has the new score: {csv}");

@@ -53,6 +53,10 @@ pub struct Args {
     /// Seed of the first validation episode.
     #[arg(long, default_value_t = 700)]
     val_seed: u64,
+    /// Also validate each round with the temporal ensemble (at --ensemble-decay), for running
+    /// the policy with it: the round it scores best is named beside the plan's.
+    #[arg(long)]
+    val_ensemble: bool,
     /// Servers to roll out on (host:port, comma-separated); none: local ones, one per core.
     #[arg(long, value_delimiter = ',')]
     servers: Vec<String>,
@@ -76,6 +80,7 @@ pub fn run(a: Args) -> super::Result {
         weights: a.weights,
         val_episodes: a.val_episodes,
         val_seed: a.val_seed,
+        val_ensemble_decay: a.val_ensemble.then_some(a.ensemble_decay),
         lr_scale: a.lr_scale,
     };
     mact::dagger::run(&a.run, &a.out, &plan, &a.servers, a.resume, !a.json, &Device::default())?;
@@ -93,6 +98,14 @@ pub fn run(a: Args) -> super::Result {
             state.rounds[best].val_score,
             dir.round(best).0.display()
         );
+        if let Some(te) = state.best_round_ensemble().filter(|_| plan.val_ensemble_decay.is_some()) {
+            println!(
+                "  with the temporal ensemble: round {te}'s (validation score {:.1}): mact eval --policy {} --weights last --execution ensemble --ensemble-decay {}",
+                state.rounds[te].val_score_ensemble.unwrap_or(f64::NAN),
+                dir.round(te).0.display(),
+                a.ensemble_decay
+            );
+        }
     }
     Ok(())
 }

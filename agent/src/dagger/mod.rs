@@ -87,6 +87,10 @@ pub struct DaggerPlan {
     pub val_episodes: usize,
     /// Seed of the first validation episode.
     pub val_seed: u64,
+    /// Also validate each round with the temporal ensemble at this decay: the policies that
+    /// execute with it take the round it scores best (a run saved before this setting has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_ensemble_decay: Option<f64>,
     /// Retraining's learning rate as a share of the source network's (a run saved before this
     /// setting read as 1: it retrained at the network's rate).
     #[serde(default = "unscaled")]
@@ -102,8 +106,12 @@ impl DaggerPlan {
     /// steers no round (each starts from the previous round's last weights), so the rounds
     /// stay and only their scores need judging again.
     pub fn differs_only_in_validation(&self, other: &DaggerPlan) -> bool {
-        let with_validation_of_other =
-            DaggerPlan { val_episodes: other.val_episodes, val_seed: other.val_seed, ..self.clone() };
+        let with_validation_of_other = DaggerPlan {
+            val_episodes: other.val_episodes,
+            val_seed: other.val_seed,
+            val_ensemble_decay: other.val_ensemble_decay,
+            ..self.clone()
+        };
         with_validation_of_other == *other
     }
 
@@ -143,6 +151,9 @@ pub struct RoundRecord {
     pub val_score: f64,
     /// Its success rate.
     pub val_success: f64,
+    /// Its mean validation score with the temporal ensemble (plans with `val_ensemble_decay`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_score_ensemble: Option<f64>,
     /// Wall seconds of this round's labelled rollouts, retraining and validation (2 cores).
     pub rollout_seconds: f64,
     /// Retraining.
@@ -169,9 +180,22 @@ impl DaggerState {
     /// DAgger's policy (Ross et al. return the best of the rounds' policies on validation, not
     /// the last).
     pub fn best_round(&self) -> Option<usize> {
-        let best = self.rounds.iter().map(|r| r.val_score).fold(f64::NEG_INFINITY, f64::max);
-        self.rounds.iter().position(|r| r.val_score == best)
+        best_of(self.rounds.iter().map(|r| r.val_score))
     }
+
+    /// The round that scored best with the temporal ensemble on the validation seeds, for the
+    /// policies that execute with it; the rounds' [`DaggerState::best_round`] when they were not
+    /// all validated so.
+    pub fn best_round_ensemble(&self) -> Option<usize> {
+        let scores: Option<Vec<f64>> = self.rounds.iter().map(|r| r.val_score_ensemble).collect();
+        scores.map_or_else(|| self.best_round(), |s| best_of(s.into_iter()))
+    }
+}
+
+/// The position of the highest score (the earliest of equals).
+fn best_of(scores: impl Iterator<Item = f64> + Clone) -> Option<usize> {
+    let best = scores.clone().fold(f64::NEG_INFINITY, f64::max);
+    scores.into_iter().position(|s| s == best)
 }
 
 /// Where a DAgger run keeps its files.
@@ -267,20 +291,33 @@ pub fn run(
     };
     let servers = crate::eval::servers::Servers::from_flags(servers, None)?;
     if state.plan != *plan {
-        // Another validation: judge the finished rounds again on it. Saved once all are judged,
-        // so a run stopped midway judges them all again rather than mixing two validations.
+        // Another validation: judge the finished rounds again on it (with the executions whose
+        // validation changed). Saved once all are judged, so a run stopped midway judges them
+        // all again rather than mixing two validations.
+        let same_seeds = (state.plan.val_episodes, state.plan.val_seed) == (plan.val_episodes, plan.val_seed);
+        let same_ensemble = same_seeds && state.plan.val_ensemble_decay == plan.val_ensemble_decay;
         state.plan = plan.clone();
         for i in 0..state.rounds.len() {
             let run = dir.round(state.rounds[i].round);
             let config = run.load_config().map_err(|e| e.to_string())?;
-            let judged = validate(&run, &config, plan, &servers.addresses, device)?;
             let record = &mut state.rounds[i];
-            println!(
-                "round {}: validation score {:.1} on {} episodes (was {:.1})",
-                record.round, judged.score, plan.val_episodes, record.val_score
-            );
-            (record.val_score, record.val_success, record.validation_seconds) =
-                (judged.score, judged.success, judged.seconds);
+            if !same_seeds {
+                let judged = validate(&run, &config, plan, plan.execution, &servers.addresses, device)?;
+                println!(
+                    "round {}: validation score {:.1} on {} episodes (was {:.1})",
+                    record.round, judged.score, plan.val_episodes, record.val_score
+                );
+                (record.val_score, record.val_success, record.validation_seconds) =
+                    (judged.score, judged.success, judged.seconds);
+            }
+            if !(same_ensemble && record.val_score_ensemble.is_some()) {
+                let ensemble = validate_ensemble(&run, &config, plan, &servers.addresses, device)?;
+                record.val_score_ensemble = ensemble.map(|(score, _)| score);
+                if let Some((score, seconds)) = ensemble {
+                    println!("round {}: validation score {score:.1} with the temporal ensemble", record.round);
+                    record.validation_seconds += seconds;
+                }
+            }
         }
         dir.save(&state)?;
         report::write(&dir, &state.rounds)?;
@@ -393,7 +430,8 @@ fn run_round(
     let train_seconds = clock.elapsed().as_secs_f64();
 
     // 3. Validation of the retrained network.
-    let judged = validate(&run, &config, plan, servers, device)?;
+    let judged = validate(&run, &config, plan, plan.execution, servers, device)?;
+    let ensemble = validate_ensemble(&run, &config, plan, servers, device)?;
     let new_states_l1_after = l1(&judged.model);
 
     let all = dataset.episodes();
@@ -418,9 +456,10 @@ fn run_round(
         train_steps: plan.steps * (round as u64 + 1),
         val_score: judged.score,
         val_success: judged.success,
+        val_score_ensemble: ensemble.map(|(score, _)| score),
         rollout_seconds,
         train_seconds,
-        validation_seconds: judged.seconds,
+        validation_seconds: judged.seconds + ensemble.map_or(0.0, |(_, seconds)| seconds),
     })
 }
 
@@ -439,6 +478,7 @@ fn validate(
     run: &RunDir,
     config: &TrainConfig,
     plan: &DaggerPlan,
+    execution: Execution,
     servers: &[String],
     device: &Device,
 ) -> Result<Judged, String> {
@@ -448,12 +488,26 @@ fn validate(
     let judged = TrainConfig {
         rollout_episodes: plan.val_episodes,
         rollout_seed: plan.val_seed,
-        rollout_execution: plan.execution.name().to_string(),
-        ensemble_decay: plan.execution.decay().unwrap_or(config.ensemble_decay),
+        rollout_execution: execution.name().to_string(),
+        ensemble_decay: execution.decay().unwrap_or(config.ensemble_decay),
         ..config.clone()
     };
     let score = ValidationRollouts::new(&judged, servers, device)?.judge(&model)?;
     Ok(Judged { model, score: score.score, success: score.success, seconds: clock.elapsed().as_secs_f64() })
+}
+
+/// The temporal ensemble's validation score of round `run` and its seconds, when the plan asks
+/// for it.
+fn validate_ensemble(
+    run: &RunDir,
+    config: &TrainConfig,
+    plan: &DaggerPlan,
+    servers: &[String],
+    device: &Device,
+) -> Result<Option<(f64, f64)>, String> {
+    let Some(alpha) = plan.val_ensemble_decay else { return Ok(None) };
+    let judged = validate(run, config, plan, Execution::TemporalEnsemble { alpha }, servers, device)?;
+    Ok(Some((judged.score, judged.seconds)))
 }
 
 /// Rolls out and labels the episodes in `todo` over `servers` (one session and one policy per
@@ -541,6 +595,7 @@ mod tests {
             train_steps: 700,
             val_score,
             val_success: 0.5,
+            val_score_ensemble: None,
             rollout_seconds: 20.0,
             train_seconds: 220.0,
             validation_seconds: 17.0,
@@ -556,6 +611,7 @@ mod tests {
             weights: Weights::Best,
             val_episodes: 10,
             val_seed: 700,
+            val_ensemble_decay: None,
             lr_scale: 1.0,
         };
         let mut state = DaggerState { source: "run".into(), source_weights: String::new(), plan, rounds: vec![] };
@@ -564,6 +620,11 @@ mod tests {
         assert_eq!(state.best_round(), Some(1));
         state.rounds.push(round(4, 81.8));
         assert_eq!(state.best_round(), Some(1), "the earliest of equals");
+        assert_eq!(state.best_round_ensemble(), Some(1), "without the ensemble's scores: the plan's choice");
+        for (r, te) in state.rounds.iter_mut().zip([70.0, 60.0, 85.0, 50.0, 85.0]) {
+            r.val_score_ensemble = Some(te);
+        }
+        assert_eq!(state.best_round_ensemble(), Some(2), "the ensemble's own choice");
         assert_eq!((state.plan.beta_of(0), state.plan.beta_of(3)), (0.5, 0.0625));
     }
 }

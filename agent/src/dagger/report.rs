@@ -4,7 +4,7 @@
 use super::{DaggerDir, RoundRecord};
 
 /// The columns of `rounds.csv`, in order.
-pub const COLUMNS: [&str; 14] = [
+pub const COLUMNS: [&str; 15] = [
     "round",
     "beta",
     "episodes",
@@ -16,6 +16,7 @@ pub const COLUMNS: [&str; 14] = [
     "train_steps",
     "val_score",
     "val_success",
+    "val_score_ensemble",
     "rollout_seconds",
     "train_seconds",
     "validation_seconds",
@@ -37,6 +38,7 @@ pub fn write(dir: &DaggerDir, rounds: &[RoundRecord]) -> Result<(), String> {
             r.train_steps.to_string(),
             format!("{:.2}", r.val_score),
             format!("{:.3}", r.val_success),
+            r.val_score_ensemble.map_or(String::new(), |s| format!("{s:.2}")),
             format!("{:.1}", r.rollout_seconds),
             format!("{:.1}", r.train_seconds),
             format!("{:.1}", r.validation_seconds),

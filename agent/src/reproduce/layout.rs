@@ -96,12 +96,13 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
             // ACT's two settings: the temporal ensemble, or (no TE) each chunk executed whole.
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
-        // The round that scored best on validation, as the run (or its archived copy) says;
-        // the last before it has run.
+        // The round that scored best on validation in the row's execution, as the run (or its
+        // archived copy) says; the last before it has run.
         Actor::Dagger { te, .. } => PolicySpec::Run {
             dir: {
                 let key = r.dagger_key().expect("a DAgger row");
-                let best = dagger_state(plan, layout, &key, c).and_then(|s| s.best_round());
+                let state = dagger_state(plan, layout, &key, c);
+                let best = state.and_then(|s| if te { s.best_round_ensemble() } else { s.best_round() });
                 crate::dagger::DaggerDir(layout.dagger(&key, c)).round(best.unwrap_or(plan.dagger_rounds - 1)).0
             },
             weights: Weights::Last,
@@ -140,6 +141,8 @@ pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
         weights: Weights::Best,
         val_episodes: plan.dagger_val_episodes,
         val_seed: 700,
+        // The TE rows take the round the ensemble validates best.
+        val_ensemble_decay: Some(plan.te_alpha),
         lr_scale: crate::dagger::DEFAULT_LR_SCALE,
     }
 }

@@ -316,7 +316,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
         out += "\n";
         cells.push((r, scores));
     }
-    out += "\n| DAgger run | setting | validation score by round (plot) | labelled frames | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|---:|\n";
+    out += "\n| DAgger run | setting | validation score by round, chunk execution; with the temporal ensemble after TE (plot) | labelled frames | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|---:|\n";
     for r in plan.dagger_rows() {
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
@@ -326,12 +326,17 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
             let base_run = run_of(&r.base_key().expect("a DAgger row"), c);
             let base = base_run.state().unwrap_or_default();
             let base_lr = base_run.load_config().map_or("?".into(), |config| format!("{:e}", config.lr));
-            let best = state.best_round();
-            let by_round: Vec<String> = state
-                .rounds
-                .iter()
-                .map(|x| format!("{:.1}{}", x.val_score, if Some(x.round) == best { "*" } else { "" }))
-                .collect();
+            let marked = |score: f64, round: usize, best: Option<usize>| {
+                format!("{score:.1}{}", if Some(round) == best { "*" } else { "" })
+            };
+            let (best, best_te) = (state.best_round(), state.best_round_ensemble());
+            let mut by_round =
+                state.rounds.iter().map(|x| marked(x.val_score, x.round, best)).collect::<Vec<_>>().join(", ");
+            let te: Option<Vec<String>> =
+                state.rounds.iter().map(|x| Some(marked(x.val_score_ensemble?, x.round, best_te))).collect();
+            if let Some(te) = te {
+                by_round += &format!("; TE {}", te.join(", "));
+            }
             let last = state.rounds.last().expect("a round");
             let seconds: f64 =
                 state.rounds.iter().map(|x| x.rollout_seconds + x.train_seconds + x.validation_seconds).sum();
@@ -341,7 +346,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
             out += &format!(
                 "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1} |\n",
                 c.key,
-                by_round.join(", "),
+                by_round,
                 plot.display(),
                 last.labelled_frames,
                 base.step,
