@@ -113,6 +113,7 @@ fn a_round_labels_the_visited_states_with_the_experts_chunks_and_retraining_lear
         val_success: 0.0,
         val_score_ensemble: None,
         validation_seconds: 0.0,
+        validation_seconds_ensemble: None,
         ..r.clone()
     };
     assert_eq!(unjudged(&judged[0]), unjudged(r), "the round itself is kept");

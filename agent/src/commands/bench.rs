@@ -29,6 +29,11 @@ pub struct Args {
     /// The twin.
     #[arg(long, default_value = "scripts/pytorch_twin.py")]
     twin: PathBuf,
+    /// With --vs-pytorch: pairs of (ours, the twin's) measurements per figure, back to back, and
+    /// the median of their ratios (this machine's speed drifts by up to 2x within a minute, so
+    /// one pair can mislead).
+    #[arg(long, default_value_t = 1)]
+    rounds: usize,
     /// One JSON object per measurement.
     #[arg(long)]
     json: bool,
@@ -39,30 +44,60 @@ pub fn run(a: Args) -> super::Result {
     let batchings: &[&str] = if a.vs_pytorch { &["naive"] } else { &["naive", "shared", "adjacent-pairs"] };
     // The twin builds its batches without augmentation; alone, ours is measured as training runs.
     let augmented = !a.vs_pytorch;
+    let rounds = if a.vs_pytorch { a.rounds.max(1) } else { 1 };
     for &history in &a.history {
         for &workers in &a.workers {
             for batching in batchings {
-                let ours = train_rate(history, batching, a.steps, workers, augmented, &device);
-                print(&ours, a.json);
-                if a.vs_pytorch {
-                    compare(&ours, &pytorch(&a.python, &a.twin, "train", history, a.steps)?, a.json);
+                let mut ratios = Vec::with_capacity(rounds);
+                for _ in 0..rounds {
+                    let ours = train_rate(history, batching, a.steps, workers, augmented, &device);
+                    print(&ours, a.json);
+                    if a.vs_pytorch {
+                        ratios.push(compare(&ours, &pytorch(&a.python, &a.twin, "train", history, a.steps)?, a.json));
+                    }
                 }
+                summarise("train", history, &ratios, a.json);
             }
         }
     }
     for &history in &a.history {
-        let ours = policy_latency(history, a.policy_steps, &device);
-        print(&ours, a.json);
-        if a.vs_pytorch {
-            compare(&ours, &pytorch(&a.python, &a.twin, "policy", history, a.policy_steps)?, a.json);
+        let mut ratios = Vec::with_capacity(rounds);
+        for _ in 0..rounds {
+            let ours = policy_latency(history, a.policy_steps, &device);
+            print(&ours, a.json);
+            if a.vs_pytorch {
+                ratios.push(compare(&ours, &pytorch(&a.python, &a.twin, "policy", history, a.policy_steps)?, a.json));
+            }
         }
+        summarise("policy", history, &ratios, a.json);
     }
     Ok(())
 }
 
+/// The median of more than one round's ratios, with their range.
+fn summarise(what: &str, history: usize, ratios: &[f64], json: bool) {
+    if ratios.len() < 2 {
+        return;
+    }
+    let mut sorted = ratios.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    let median = if n % 2 == 1 { sorted[n / 2] } else { (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0 };
+    if json {
+        let v = serde_json::json!({"what": "median_ratio", "of": what, "history": history, "rounds": n, "ours_over_pytorch": median, "min": sorted[0], "max": sorted[n - 1]});
+        println!("{v}");
+    } else {
+        println!(
+            "{what:<6} T={history:<2} median ours / PyTorch over {n} rounds {median:.2}x (range {:.2}-{:.2})",
+            sorted[0],
+            sorted[n - 1]
+        );
+    }
+}
+
 /// Prints the twin's figure and ours as a multiple of it (training: our rate / theirs; policy:
-/// their latency / ours, so above 1 is faster for both).
-fn compare(ours: &BenchResult, theirs: &BenchResult, json: bool) {
+/// their latency / ours, so above 1 is faster for both), and returns that ratio.
+fn compare(ours: &BenchResult, theirs: &BenchResult, json: bool) -> f64 {
     print(theirs, json);
     let ratio = match (ours.samples_per_s, theirs.samples_per_s, ours.ms_per_step, theirs.ms_per_step) {
         (Some(a), Some(b), ..) => a / b,
@@ -75,6 +110,7 @@ fn compare(ours: &BenchResult, theirs: &BenchResult, json: bool) {
     } else {
         println!("       T={:<2} ours / PyTorch {ratio:.2}x", ours.history);
     }
+    ratio
 }
 
 fn print(r: &BenchResult, json: bool) {

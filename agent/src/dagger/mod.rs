@@ -160,6 +160,10 @@ pub struct RoundRecord {
     pub train_seconds: f64,
     /// Validation.
     pub validation_seconds: f64,
+    /// The temporal ensemble's validation (plans with `val_ensemble_decay`): the rows that
+    /// execute with it count this instead of `validation_seconds`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_seconds_ensemble: Option<f64>,
 }
 
 /// `dagger.json`.
@@ -312,10 +316,9 @@ pub fn run(
             }
             if !(same_ensemble && record.val_score_ensemble.is_some()) {
                 let ensemble = validate_ensemble(&run, &config, plan, &servers.addresses, device)?;
-                record.val_score_ensemble = ensemble.map(|(score, _)| score);
-                if let Some((score, seconds)) = ensemble {
+                (record.val_score_ensemble, record.validation_seconds_ensemble) = ensemble.unzip();
+                if let Some(score) = record.val_score_ensemble {
                     println!("round {}: validation score {score:.1} with the temporal ensemble", record.round);
-                    record.validation_seconds += seconds;
                 }
             }
         }
@@ -459,7 +462,8 @@ fn run_round(
         val_score_ensemble: ensemble.map(|(score, _)| score),
         rollout_seconds,
         train_seconds,
-        validation_seconds: judged.seconds + ensemble.map_or(0.0, |(_, seconds)| seconds),
+        validation_seconds: judged.seconds,
+        validation_seconds_ensemble: ensemble.map(|(_, seconds)| seconds),
     })
 }
 
@@ -599,6 +603,7 @@ mod tests {
             rollout_seconds: 20.0,
             train_seconds: 220.0,
             validation_seconds: 17.0,
+            validation_seconds_ensemble: None,
         };
         let plan = DaggerPlan {
             rounds: 4,

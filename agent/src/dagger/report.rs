@@ -4,7 +4,7 @@
 use super::{DaggerDir, RoundRecord};
 
 /// The columns of `rounds.csv`, in order.
-pub const COLUMNS: [&str; 15] = [
+pub const COLUMNS: [&str; 16] = [
     "round",
     "beta",
     "episodes",
@@ -20,6 +20,7 @@ pub const COLUMNS: [&str; 15] = [
     "rollout_seconds",
     "train_seconds",
     "validation_seconds",
+    "validation_seconds_ensemble",
 ];
 
 /// Rewrites `rounds.csv` and `rounds.png` for `rounds`.
@@ -42,6 +43,7 @@ pub fn write(dir: &DaggerDir, rounds: &[RoundRecord]) -> Result<(), String> {
             format!("{:.1}", r.rollout_seconds),
             format!("{:.1}", r.train_seconds),
             format!("{:.1}", r.validation_seconds),
+            r.validation_seconds_ensemble.map_or(String::new(), |s| format!("{s:.1}")),
         ];
         csv += &(row.join(",") + "\n");
     }

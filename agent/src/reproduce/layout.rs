@@ -36,9 +36,16 @@ impl Layout {
     }
 }
 
-/// Wall seconds spent per stage, kept across resumed sessions.
-#[derive(Default, serde::Serialize, serde::Deserialize)]
-pub struct Times(pub std::collections::BTreeMap<String, f64>);
+/// Wall seconds spent per stage, kept across resumed sessions, and the CPUs they ran on.
+#[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct Times {
+    /// The CPU models that ran a stage (`model name` of `/proc/cpuinfo`).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeSet::is_empty")]
+    pub machines: std::collections::BTreeSet<String>,
+    /// Seconds by stage name.
+    #[serde(flatten)]
+    pub stages: std::collections::BTreeMap<String, f64>,
+}
 
 impl Times {
     /// The file's wall times (none yet: empty); an unreadable file is an error naming it.
@@ -54,9 +61,10 @@ impl Times {
         serde_json::from_str(text).map_err(|e| format!("{}: not a wall-time table: {e}", path.display()))
     }
 
-    /// Adds `seconds` to `stage` in the file, under its lock: parts of the table may run at once
-    /// over one working folder (`--rows`, `--columns`), and neither loses the other's stages.
-    pub fn add(path: &Path, stage: &str, seconds: f64) -> Result<(), String> {
+    /// Adds `seconds` to `stage` in the file, run on `machine`, under its lock: parts of the table
+    /// may run at once over one working folder (`--rows`, `--columns`), and neither loses the
+    /// other's stages.
+    pub fn add(path: &Path, stage: &str, seconds: f64, machine: &str) -> Result<(), String> {
         let mut failed = None;
         crate::files::update_locked(path, |current| {
             let mut times = match current.as_deref().map(|t| Times::parse(path, t)).transpose() {
@@ -66,7 +74,8 @@ impl Times {
                     return current.unwrap_or_default();
                 }
             };
-            *times.0.entry(stage.to_string()).or_default() += seconds;
+            *times.stages.entry(stage.to_string()).or_default() += seconds;
+            times.machines.insert(machine.to_string());
             serde_json::to_string_pretty(&times).expect("wall times serialise")
         })
         .map_err(|e| format!("{}: {e}", path.display()))?;
@@ -75,14 +84,26 @@ impl Times {
 
     /// Seconds of every stage.
     pub fn total(&self) -> f64 {
-        self.0.values().sum()
+        self.stages.values().sum()
     }
 
     /// Minutes of the stages whose names start with `prefix` (`collect`, `train`, `dagger`, `eval`).
     pub fn minutes(&self, prefix: &str) -> f64 {
         // A fold from +0: an empty float sum is -0, printed "-0.0".
-        self.0.iter().filter(|(k, _)| k.starts_with(prefix)).fold(0.0, |sum, (_, v)| sum + v) / 60.0
+        self.stages.iter().filter(|(k, _)| k.starts_with(prefix)).fold(0.0, |sum, (_, v)| sum + v) / 60.0
     }
+}
+
+/// This machine's CPU model.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
 }
 
 /// Who acts in a cell.
@@ -171,4 +192,28 @@ pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64)
 /// Steps between validation rollouts for `checks` of them over `steps` (0: none).
 pub fn rollout_every(steps: u64, checks: u64) -> u64 {
     if checks == 0 { 0 } else { steps.div_ceil(checks).max(1) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Times;
+
+    #[test]
+    fn wall_times_add_up_by_stage_and_keep_their_machines() {
+        let dir = std::env::temp_dir().join(format!("mact-wall-times-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("wall_times.json");
+        // A table written before machines were kept: stages only.
+        std::fs::write(&path, r#"{"train act-raster_1": 60.0}"#).unwrap();
+        Times::add(&path, "train act-raster_1", 30.0, "CPU A").unwrap();
+        Times::add(&path, "eval act-raster_1", 120.0, "CPU B").unwrap();
+        let times = Times::load(&path).unwrap();
+        assert_eq!(times.minutes("train"), 1.5);
+        assert_eq!(times.minutes("eval"), 2.0);
+        assert_eq!(times.total(), 210.0);
+        assert_eq!(times.machines.iter().map(String::as_str).collect::<Vec<_>>(), ["CPU A", "CPU B"]);
+        std::fs::write(&path, r#"{"train": "ten"}"#).unwrap();
+        assert!(Times::load(&path).unwrap_err().contains("wall_times.json"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -3,7 +3,7 @@
 
 use super::archive::is_cell;
 use super::layout::rollout_every;
-use super::layout::{Layout, Times, dagger_state, row_job};
+use super::layout::{Layout, Times, cpu_model, dagger_state, row_job};
 use super::plan::{Plan, equal_steps_folder, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::{Report, read_part};
@@ -113,7 +113,11 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
     out += &format!(
         "Machine: {}, {} cores. Wall time of the finished stages: {:.1} min (collection {:.1}, training {:.1}, \
          DAgger {:.1}, evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
-        cpu_model(),
+        if times.machines.is_empty() {
+            cpu_model()
+        } else {
+            times.machines.iter().cloned().collect::<Vec<_>>().join(" and ")
+        },
         std::thread::available_parallelism().map_or(1, |n| n.get()),
         times.total() / 60.0,
         times.minutes("collect"),
@@ -316,7 +320,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
         out += "\n";
         cells.push((r, scores));
     }
-    out += "\n| DAgger run | setting | validation score by round, chunk execution; with the temporal ensemble after TE (plot) | labelled frames | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation) |\n|---|---|---|---:|---:|---:|---:|\n";
+    out += "\n| DAgger run | setting | validation score by round, chunk execution; with the temporal ensemble after TE (plot) | labelled frames | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation; TE rows with their own validation) |\n|---|---|---|---:|---:|---:|---:|\n";
     for r in plan.dagger_rows() {
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
@@ -340,11 +344,18 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
             let last = state.rounds.last().expect("a round");
             let seconds: f64 =
                 state.rounds.iter().map(|x| x.rollout_seconds + x.train_seconds + x.validation_seconds).sum();
+            // A TE row's compute: the same rounds, judged by the ensemble's validation instead.
+            let te_seconds: Option<f64> = state
+                .rounds
+                .iter()
+                .map(|x| Some(x.rollout_seconds + x.train_seconds + x.validation_seconds_ensemble?))
+                .sum();
+            let te_compute = te_seconds.map_or(String::new(), |s| format!(" (TE: {:.1})", (base.seconds + s) / 60.0));
             // The plot as the archive keeps it, linked from the table's folder.
             let plot = archive.map_or(here.plot(), |a| crate::dagger::DaggerDir(a.dagger(&key, c)).plot());
             let plot = plot.strip_prefix(folder).map_or(plot.clone(), |p| p.to_path_buf());
             out += &format!(
-                "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1} |\n",
+                "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1}{te_compute} |\n",
                 c.key,
                 by_round,
                 plot.display(),
@@ -445,15 +456,4 @@ fn last_losses(run: &RunDir) -> (String, String) {
     let rows = metrics::read(&run.metrics()).unwrap_or_default();
     let show = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.4}"));
     (show(rows.last().map(|r| r.train_l1)), show(rows.iter().rev().find_map(|r| r.val_l1)))
-}
-
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into())
 }

@@ -4,7 +4,7 @@
 //! job are kept, so an interrupted reproduction continues where it stopped.
 
 use super::archive::keep_cell;
-use super::layout::{Layout, Times, dagger_plan, row_config, row_job, row_spec};
+use super::layout::{Layout, Times, cpu_model, dagger_plan, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
 use super::plan::Plan;
 use super::table::{Actor, Column, Row};
@@ -61,7 +61,7 @@ pub fn reproduce(
         announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
         let start = Instant::now();
         collect_column(plan, layout, c, servers).map_err(|e| stage_error(&name)(&e))?;
-        add_time(layout, &name, start)?;
+        add_time(plan, layout, &name, start)?;
         for r in &rows {
             if let Actor::Net { t, k, depth, .. } = r.actor
                 && trains(r)
@@ -72,7 +72,7 @@ pub fn reproduce(
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
                 let start = Instant::now();
                 train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
-                add_time(layout, &name, start)?;
+                add_time(plan, layout, &name, start)?;
             }
             if let Some(key) = r.dagger_key().filter(|_| trains(r)) {
                 let name = format!("dagger {key}-{}", c.key);
@@ -83,7 +83,7 @@ pub fn reproduce(
                 ));
                 let start = Instant::now();
                 dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
-                add_time(layout, &name, start)?;
+                add_time(plan, layout, &name, start)?;
             }
             let name = format!("eval {}-{}", r.key, c.key);
             announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
@@ -93,7 +93,7 @@ pub fn reproduce(
             if let Some(archive) = &plan.archive {
                 keep_cell(layout, &Layout(archive.clone()), r, c).map_err(|e| stage_error(&name)(&e))?;
             }
-            add_time(layout, &name, start)?;
+            add_time(plan, layout, &name, start)?;
             // The table so far, after every evaluation.
             write_results(plan, layout, results)?;
         }
@@ -101,14 +101,22 @@ pub fn reproduce(
     write_results(plan, layout, results)
 }
 
-fn add_time(layout: &Layout, stage: &str, start: Instant) -> Result<(), ReproduceError> {
-    Times::add(&layout.times(), stage, start.elapsed().as_secs_f64()).map_err(|e| stage_error("record wall times")(&e))
+/// Adds a stage's wall time to the working folder's and the archive's tables: the archive's
+/// adds up every machine's part, and outlives the working folder.
+fn add_time(plan: &Plan, layout: &Layout, stage: &str, start: Instant) -> Result<(), ReproduceError> {
+    let (seconds, machine) = (start.elapsed().as_secs_f64(), cpu_model());
+    let archive = plan.archive.clone().map(Layout);
+    for l in std::iter::once(layout).chain(archive.as_ref()) {
+        Times::add(&l.times(), stage, seconds, &machine).map_err(|e| stage_error("record wall times")(&e))?;
+    }
+    Ok(())
 }
 
 /// Writes the table as the reports on disk make it (the working folder's, then the archive's),
 /// and returns it.
 pub fn write_results(plan: &Plan, layout: &Layout, path: &Path) -> Result<String, ReproduceError> {
-    let times = Times::load(&layout.times()).map_err(|e| stage_error("read wall times")(&e))?;
+    let archived = plan.archive.clone().map(|a| Layout(a).times()).filter(|t| t.exists());
+    let times = Times::load(&archived.unwrap_or(layout.times())).map_err(|e| stage_error("read wall times")(&e))?;
     let table = results_markdown(plan, layout, &times, path.parent().unwrap_or(Path::new("")));
     crate::files::atomic_write(path, table.as_bytes()).map_err(|e| stage_error("write the results")(&e))?;
     Ok(table)
