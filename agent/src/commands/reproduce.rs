@@ -56,6 +56,10 @@ pub struct Args {
     /// average validated, kept and evaluated (0: the weights themselves).
     #[arg(long)]
     ema_decay: Option<f64>,
+    /// Train every network on no frame of an episode's idle tail (the expert staying put after
+    /// its plan), as `mact train --trim-idle`; DAgger's retraining inherits it.
+    #[arg(long)]
+    trim_idle: bool,
     /// Only write the table from the reports present (working folder, then archive); run nothing.
     #[arg(long)]
     table_only: bool,
@@ -76,6 +80,7 @@ pub fn run(a: Args) -> super::Result {
     if let Some(d) = a.ema_decay {
         plan.set_ema_decay(d)?;
     }
+    plan.trim_idle = a.trim_idle;
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);
     }

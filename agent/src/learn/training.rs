@@ -164,7 +164,16 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
     if !(0.0..1.0).contains(&config.ema_decay) {
         return Err(TrainError::Invalid(format!("ema_decay {} must be in [0, 1)", config.ema_decay)));
     }
-    let store = FrameStore::load(&config.data, config.model.image_size, options.progress)?;
+    let mut store = FrameStore::load(&config.data, config.model.image_size, options.progress)?;
+    if config.trim_idle {
+        let dropped = store.trim_idle_tails(config.model.chunk);
+        if options.progress {
+            eprintln!("trim_idle: {dropped} of {} frames were idle tails, not trained on", dropped + store.frames());
+        }
+        if store.frames() == 0 {
+            return Err(TrainError::Invalid("trim_idle: every frame of the data keeps the tip still".into()));
+        }
+    }
     let (train_episodes, val_episodes) = split(store.episodes.len(), config.val_fraction, config.seed);
     if config.normalisation.is_none() {
         config.normalisation = Some(Normalisation::compute(&config.data, &store, &train_episodes, config.model.chunk)?);

@@ -187,6 +187,7 @@ pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64)
         .with_rollout_execution("ensemble".into())
         .with_ensemble_decay(plan.te_alpha)
         .with_ema_decay(plan.ema_decay)
+        .with_trim_idle(plan.trim_idle)
 }
 
 /// Steps between validation rollouts for `checks` of them over `steps` (0: none).

@@ -49,6 +49,9 @@ pub struct Plan {
     /// The moving average's decay of every network's training (`--ema-decay`; 0: off, the table's
     /// recipe so far).
     pub ema_decay: f64,
+    /// Every network trains on no frame of an episode's idle tail (`--trim-idle`; off: the
+    /// table's recipe so far).
+    pub trim_idle: bool,
 }
 
 impl Plan {
@@ -77,6 +80,7 @@ impl Plan {
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
                 ema_decay: 0.0,
+                trim_idle: false,
             }
         } else {
             Plan {
@@ -98,6 +102,7 @@ impl Plan {
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
                 ema_decay: 0.0,
+                trim_idle: false,
             }
         }
     }
@@ -213,6 +218,7 @@ impl Plan {
         !self.quick
             && !self.equal_steps
             && self.ema_decay == whole.ema_decay
+            && self.trim_idle == whole.trim_idle
             && self.selected_rows() == whole.selected_rows()
             && self.columns == whole.columns
     }
@@ -241,6 +247,9 @@ impl Plan {
         }
         if self.ema_decay != unselected.ema_decay {
             command += &format!(" --ema-decay {}", self.ema_decay);
+        }
+        if self.trim_idle != unselected.trim_idle {
+            command += " --trim-idle";
         }
         command
     }
@@ -388,6 +397,10 @@ mod tests {
         let error = averaged.set_ema_decay(1.0).unwrap_err();
         assert!(error.contains("`--ema-decay`"), "{error}");
         assert_eq!(averaged.ema_decay, 0.999, "a refused decay changes nothing");
+        let mut trimmed = Plan::new(Preset::Cpu, false);
+        trimmed.trim_idle = true;
+        assert_eq!(trimmed.command(), "mact reproduce --preset cpu --trim-idle");
+        assert!(!trimmed.is_whole());
     }
 
     #[test]

@@ -53,6 +53,11 @@ pub struct TrainConfig {
     /// Consecutive windows per group in a batch (1: independent random windows).
     #[config(default = 1)]
     pub window_group: usize,
+    /// Train on no window of an episode's idle tail, where the expert stays put after its plan
+    /// ([`crate::learn::data::frames::FrameStore::trim_idle_tails`]); a run saved before reads
+    /// as false.
+    #[config(default = false)]
+    pub trim_idle: bool,
     /// Run frames that overlapping windows share through the backbone once.
     #[config(default = true)]
     pub share_frames: bool,

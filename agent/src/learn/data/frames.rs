@@ -262,4 +262,67 @@ impl FrameStore {
     pub fn frames(&self) -> usize {
         self.episodes.iter().map(|e| e.len()).sum()
     }
+
+    /// Drops each episode's idle tail: the frames after the last one whose `chunk` targets move
+    /// the tip (more than [`IDLE_MM`] from it). The expert stays where its plan ended for the rest
+    /// of the episode (on contour/1, 45 of 100 frames), and a still probe at the start of the loop
+    /// looks like one at its end: trained on those frames, a policy that pauses once stays.
+    /// An episode that never moves is left empty (never sampled), so episode indices hold.
+    /// Returns the frames dropped.
+    pub fn trim_idle_tails(&mut self, chunk: usize) -> usize {
+        let before = self.frames();
+        let s = self.size * self.size;
+        for e in &mut self.episodes {
+            let moves = |t: usize| {
+                (0..chunk).any(|i| {
+                    let (target, real) = e.target(t, i);
+                    let tip = e.state[t];
+                    real && (0..3).map(|a| (target[a] - tip[a]).powi(2)).sum::<f32>().sqrt() * 1000.0 > IDLE_MM
+                })
+            };
+            let len = (0..e.len()).rev().find(|&t| moves(t)).map_or(0, |t| t + 1);
+            e.rgb.truncate(len * s * 3);
+            if !e.depth.is_empty() {
+                e.depth.truncate(len * s);
+            }
+            e.state.truncate(len);
+            e.action.truncate(len);
+            e.labels.truncate(len * e.label_steps);
+        }
+        before - self.frames()
+    }
+}
+
+/// A chunk whose targets all lie within this many millimetres of the tip keeps it still.
+pub const IDLE_MM: f32 = 1.0;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An episode moving 5 mm a step for 6 frames, then still for 4: the still frames go, the
+    /// last moving frame stays (its chunk still moves), and so do labelled frames whose label moves.
+    #[test]
+    fn idle_tails_are_trimmed_and_moving_frames_kept() {
+        let mut store = FrameStore::synthetic(4, 2, 10, 1);
+        for e in &mut store.episodes {
+            for t in 0..10 {
+                let x = t.min(6) as f32 * 0.005;
+                e.state[t] = [x, 0.0, 0.05];
+                e.action[t] = [(t + 1).min(6) as f32 * 0.005, 0.0, 0.05];
+            }
+        }
+        // The second episode's frames 6-9 carry labels that move (a DAgger state off the path).
+        let labelled = &mut store.episodes[1];
+        labelled.label_steps = 2;
+        labelled.labels = (0..10).flat_map(|t| [labelled.action[t], labelled.action[t]]).collect();
+        labelled.labels[8 * 2] = [0.0, 0.01, 0.05];
+        let dropped = store.trim_idle_tails(3);
+        assert_eq!(store.episodes[0].len(), 6, "frames 0-5 move the tip; 6-9 keep it at x = 30 mm");
+        assert_eq!(store.episodes[0].rgb.len(), 6 * 4 * 4 * 3);
+        assert_eq!(store.episodes[0].depth.len(), 6 * 4 * 4);
+        assert_eq!(store.episodes[1].len(), 9, "frame 8's label moves the tip");
+        assert_eq!(store.episodes[1].labels.len(), 9 * 2);
+        assert_eq!(dropped, 4 + 1);
+    }
 }
