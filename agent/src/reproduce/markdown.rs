@@ -38,7 +38,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
          Scores (coverage minus penalty, 0-100) on {} held-out seeds ({}..{}), mean ± half the 95% \
          confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
          episodes per setting (seeds 0..{}), {} px wrist images. {budget}; \
-         every network trains on independent random windows, one augmentation per window, and is \
+         every network trains on independent random windows, one augmentation per window{}, and is \
          rolled out on {} validation seeds (700 on) {} times over its training, the best-scoring weights \
          evaluated. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
          temporal ensemble, alpha {}.\n\n",
@@ -51,6 +51,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         plan.demonstrations,
         plan.demonstrations - 1,
         plan.image_size,
+        if plan.trim_idle { " and on no frame of an episode's idle tail (`--trim-idle`)" } else { "" },
         plan.rollout_episodes,
         plan.rollout_checks,
         plan.te_alpha,
