@@ -25,8 +25,7 @@ use crate::eval::policy::{Execution, Policy};
 use crate::eval::queue::WorkQueue;
 use crate::eval::servers::client_options;
 use crate::eval::validation::{EVALUATION_SEEDS, ValidationRollouts};
-use crate::learn::data::frames::FrameStore;
-use crate::learn::training::{RolloutJudge, TrainOptions, l1_on_episodes, prepare, train_judged};
+use crate::learn::training::{RolloutJudge, TrainOptions, l1_on_episodes, prepare, train_judged, training_frames};
 use crate::run::config::TrainConfig;
 use crate::run::{RunDir, Weights, fingerprint_of};
 use burn::prelude::*;
@@ -421,9 +420,9 @@ fn run_round(
     let options = TrainOptions { resume: true, progress, device: device.clone() };
     let prepared = prepare(&run.0, config, &options).map_err(|e| e.to_string())?;
     let config = prepared.config.clone();
-    // The labels alone (their frames decoded by `prepare` already, read from its cache): this
-    // round's episodes are the last `episodes` of them.
-    let labels = FrameStore::load(&[dir.data()], config.model.image_size, false).map_err(|e| e.to_string())?;
+    // The labels alone (their frames decoded by `prepare` already, read from its cache), as the
+    // retraining sees them: this round's episodes are the last `episodes` of them.
+    let labels = training_frames(&[dir.data()], &config, false).map_err(|e| e.to_string())?;
     let new_states: Vec<usize> = (round * plan.episodes..(round + 1) * plan.episodes).collect();
     let l1 = |model: &crate::learn::model::Mact| {
         l1_on_episodes(model, &config, &labels, &new_states, device).unwrap_or(f64::NAN)

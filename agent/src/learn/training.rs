@@ -17,7 +17,7 @@ use crate::run::metrics::{MetricsRow, MetricsWriter};
 use crate::run::{LoopState, RunDir, RunError, run_error};
 use burn::optim::AdamWConfig;
 use burn::prelude::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tissue_scan_core::rng::Rng;
 
@@ -164,16 +164,7 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
     if !(0.0..1.0).contains(&config.ema_decay) {
         return Err(TrainError::Invalid(format!("ema_decay {} must be in [0, 1)", config.ema_decay)));
     }
-    let mut store = FrameStore::load(&config.data, config.model.image_size, options.progress)?;
-    if config.trim_idle {
-        let dropped = store.trim_idle_tails(config.model.chunk);
-        if options.progress {
-            eprintln!("trim_idle: {dropped} of {} frames were idle tails, not trained on", dropped + store.frames());
-        }
-        if store.frames() == 0 {
-            return Err(TrainError::Invalid("trim_idle: every frame of the data keeps the tip still".into()));
-        }
-    }
+    let store = training_frames(&config.data, &config, options.progress)?;
     let (train_episodes, val_episodes) = split(store.episodes.len(), config.val_fraction, config.seed);
     if config.normalisation.is_none() {
         config.normalisation = Some(Normalisation::compute(&config.data, &store, &train_episodes, config.model.chunk)?);
@@ -181,6 +172,22 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
     config.source_image_size = store.source_size;
     run.save_config(&config)?;
     Ok(Prepared { run, config, resuming, store, train_episodes, val_episodes })
+}
+
+/// The frames of `roots` as `config` trains on them: decoded at its image size, without the
+/// idle tails when it trims them (the training data, and DAgger's new states judged alike).
+pub fn training_frames(roots: &[PathBuf], config: &TrainConfig, progress: bool) -> Result<FrameStore, TrainError> {
+    let mut store = FrameStore::load(roots, config.model.image_size, progress)?;
+    if config.trim_idle {
+        let dropped = store.trim_idle_tails(config.model.chunk);
+        if progress {
+            eprintln!("trim_idle: {dropped} of {} frames were idle tails, not trained on", dropped + store.frames());
+        }
+        if store.frames() == 0 {
+            return Err(TrainError::Invalid("trim_idle: every frame of the data keeps the tip still".into()));
+        }
+    }
+    Ok(store)
 }
 
 /// What a session of training starts from.
