@@ -79,6 +79,15 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
         t.lines().filter(|l| !l.starts_with("Machine:") && !l.contains(" min |")).collect::<Vec<_>>().join("\n")
     };
     assert_eq!(strip(&again), strip(&table));
+    // A kept network trained on another recipe is not passed off as this plan's: the plan that
+    // trains on idle tails stops at it, naming the run and the switch.
+    assert!(plan.trim_idle, "the quick plan trims idle tails by default");
+    let mut untrimmed = plan.clone();
+    untrimmed.trim_idle = false;
+    let error = reproduce(&untrimmed, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap_err();
+    let message = error.to_string();
+    assert!(message.contains("act_t1_k5-raster_1") && message.contains("trim_idle"), "{message}");
+    assert_eq!(run.state().unwrap().step, steps, "the run is left as it was");
 
     // The archive holds every cell's report and each network's small files, no weights; with
     // the working folder's runs and reports lost, the table is the same.
@@ -96,6 +105,13 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     std::fs::remove_dir_all(root.join("dagger")).unwrap();
     let restored = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
     assert_eq!(strip(&restored), strip(&table));
+    // A working folder of another name reads the same archive: a part run elsewhere with its
+    // own --out merges.
+    let other = root.join("elsewhere");
+    let elsewhere = mact::reproduce::run::write_results(&plan, &Layout(other.clone()), &results).unwrap();
+    // The same table, but for the working folder its commands name.
+    let elsewhere = elsewhere.replace(&other.display().to_string(), &root.display().to_string());
+    assert_eq!(strip(&elsewhere), strip(&table));
     // Without the archive those cells are pending.
     plan.archive = None;
     let lost = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();

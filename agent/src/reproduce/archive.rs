@@ -45,16 +45,20 @@ fn copy(from: &Path, to: &Path) -> std::io::Result<()> {
     crate::files::atomic_write(to, &std::fs::read(from)?)
 }
 
-/// Whether an archived part is this cell's evaluation: the same policy (folder name under the
-/// working folder), scene, seeds, episodes and execution. The weights' fingerprint cannot be
-/// checked (the archive holds no weights); it is in the report.
+/// Whether an archived part is this cell's evaluation: the same policy (its folder inside the
+/// working folder, wherever that working folder was: a part run elsewhere with another `--out`
+/// merges), scene, seeds, episodes and execution. The weights' fingerprint cannot be checked
+/// (the archive holds no weights); it is in the report.
 pub fn is_cell(plan: &Plan, layout: &Layout, r: &Row, c: &Column, job: &Job) -> bool {
-    let (policy, execution) = match row_spec(plan, layout, r, c) {
-        PolicySpec::Expert => ("expert".to_string(), None),
-        PolicySpec::StayStill => ("still".to_string(), None),
-        PolicySpec::Run { dir, execution, .. } => (dir.display().to_string(), Some(execution)),
+    let (same_policy, execution) = match row_spec(plan, layout, r, c) {
+        PolicySpec::Expert => (job.policy == "expert", None),
+        PolicySpec::StayStill => (job.policy == "still", None),
+        PolicySpec::Run { dir, execution, .. } => {
+            let inside = dir.strip_prefix(&layout.0).unwrap_or(&dir);
+            (Path::new(&job.policy).ends_with(inside), Some(execution))
+        }
     };
-    job.policy == policy
+    same_policy
         && job.execution == execution
         && (job.task.as_str(), job.tissue.as_str(), job.dynamic) == (c.task, c.tissue, false)
         && (job.seed, job.episodes) == (plan.eval_seed, plan.eval_episodes)

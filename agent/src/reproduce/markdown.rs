@@ -51,7 +51,11 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         plan.demonstrations,
         plan.demonstrations - 1,
         plan.image_size,
-        if plan.trim_idle { " and on no frame of an episode's idle tail (`--trim-idle`)" } else { "" },
+        if plan.trim_idle {
+            " and on no frame of an episode's idle tail (the expert staying put after its plan)"
+        } else {
+            " and on every frame, idle tails included (`--keep-idle`)"
+        },
         plan.rollout_episodes,
         plan.rollout_checks,
         plan.te_alpha,

@@ -49,8 +49,8 @@ pub struct Plan {
     /// The moving average's decay of every network's training (`--ema-decay`; 0: off, the table's
     /// recipe so far).
     pub ema_decay: f64,
-    /// Every network trains on no frame of an episode's idle tail (`--trim-idle`; off: the
-    /// table's recipe so far).
+    /// Every network trains on no frame of an episode's idle tail (the default since session
+    /// fourteen; `--keep-idle`: every frame, the recipe of the tables before it).
     pub trim_idle: bool,
 }
 
@@ -80,7 +80,7 @@ impl Plan {
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
                 ema_decay: 0.0,
-                trim_idle: false,
+                trim_idle: true,
             }
         } else {
             Plan {
@@ -102,7 +102,7 @@ impl Plan {
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
                 ema_decay: 0.0,
-                trim_idle: false,
+                trim_idle: true,
             }
         }
     }
@@ -249,7 +249,7 @@ impl Plan {
             command += &format!(" --ema-decay {}", self.ema_decay);
         }
         if self.trim_idle != unselected.trim_idle {
-            command += " --trim-idle";
+            command += " --keep-idle";
         }
         command
     }
@@ -397,10 +397,12 @@ mod tests {
         let error = averaged.set_ema_decay(1.0).unwrap_err();
         assert!(error.contains("`--ema-decay`"), "{error}");
         assert_eq!(averaged.ema_decay, 0.999, "a refused decay changes nothing");
-        let mut trimmed = Plan::new(Preset::Cpu, false);
-        trimmed.trim_idle = true;
-        assert_eq!(trimmed.command(), "mact reproduce --preset cpu --trim-idle");
-        assert!(!trimmed.is_whole());
+        // So is training on the idle tails, the recipe of the tables before trimming them.
+        let mut untrimmed = Plan::new(Preset::Cpu, false);
+        assert!(untrimmed.trim_idle && Plan::new(Preset::Cpu, true).trim_idle, "trimmed by default");
+        untrimmed.trim_idle = false;
+        assert_eq!(untrimmed.command(), "mact reproduce --preset cpu --keep-idle");
+        assert!(!untrimmed.is_whole());
     }
 
     #[test]

@@ -159,12 +159,16 @@ fn train_row(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let dir = layout.run(&r.run_key().expect("network row"), c);
     let run = RunDir(dir.clone());
+    let config = row_config(plan, layout, r, c, steps);
+    if run.exists() {
+        same_recipe(&run, &config)?;
+    }
     if run.state().is_some_and(|s| s.step >= steps) {
         println!("  kept {} ({steps} steps done)", dir.display());
         return Ok(());
     }
     let options = TrainOptions { resume: true, progress: true, device: device.clone() };
-    let prepared = prepare(&dir, row_config(plan, layout, r, c, steps), &options)?;
+    let prepared = prepare(&dir, config, &options)?;
     let mut judge = ValidationRollouts::new(&prepared.config, servers, device)?;
     let summary = train_judged(prepared, &options, Some(&mut judge))?;
     println!(
@@ -176,6 +180,29 @@ fn train_row(
         summary.best_rollout_score.map_or("-".into(), |v| format!("{v:.1}"))
     );
     Ok(())
+}
+
+/// Refuses a run of the working folder trained (or training) on another recipe than the plan's
+/// switches ask for: kept or resumed, it would pass for this plan's cell.
+fn same_recipe(run: &RunDir, wanted: &crate::run::config::TrainConfig) -> Result<(), String> {
+    let saved = run.load_config().map_err(|e| e.to_string())?;
+    let switches = [
+        ("trim_idle (`--keep-idle` trains on idle tails)", saved.trim_idle.to_string(), wanted.trim_idle.to_string()),
+        ("ema_decay (`--ema-decay`)", saved.ema_decay.to_string(), wanted.ema_decay.to_string()),
+    ];
+    let differ: Vec<String> = switches
+        .iter()
+        .filter(|(_, has, asks)| has != asks)
+        .map(|(name, has, asks)| format!("{name}: the run has {has}, this plan asks for {asks}"))
+        .collect();
+    if differ.is_empty() {
+        return Ok(());
+    }
+    Err(format!(
+        "{} was trained on another recipe ({}): choose another --out, or the flags it was trained with",
+        run.0.display(),
+        differ.join("; ")
+    ))
 }
 
 fn dagger_row(

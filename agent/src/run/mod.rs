@@ -320,7 +320,7 @@ mod tests {
     /// and reads as trained without it.
     #[test]
     fn a_config_saved_before_a_setting_existed_reads_as_trained_without_it() {
-        let cell = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results/cpu/runs/act_t1_k5-contour_1");
+        let cell = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results/untrimmed/cpu/runs/act_t1_k5-contour_1");
         let text = std::fs::read_to_string(cell.join("config.json")).unwrap();
         assert!(!text.contains("ema_decay"), "the archived config predates the setting");
         let config = RunDir(cell).load_config().unwrap();
