@@ -56,14 +56,8 @@ pub struct Args {
     /// average validated, kept and evaluated (0: the weights themselves).
     #[arg(long)]
     ema_decay: Option<f64>,
-    /// Train every network on every frame, idle tails included (the expert staying put after
-    /// its plan): the recipe of the tables made before trimming them became the default, as
-    /// `mact train --keep-idle`; DAgger's retraining inherits it.
-    #[arg(long)]
-    keep_idle: bool,
-    /// Train on no frame of an idle tail: the default (kept so that older command lines run).
-    #[arg(long, conflicts_with = "keep_idle")]
-    trim_idle: bool,
+    #[command(flatten)]
+    idle: super::IdleTailArgs,
     /// Only write the table from the reports present (working folder, then archive); run nothing.
     #[arg(long)]
     table_only: bool,
@@ -84,7 +78,7 @@ pub fn run(a: Args) -> super::Result {
     if let Some(d) = a.ema_decay {
         plan.set_ema_decay(d)?;
     }
-    plan.trim_idle = a.trim_idle || !a.keep_idle;
+    plan.trim_idle = a.idle.trim();
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);
     }

@@ -104,14 +104,8 @@ pub struct Args {
     /// (warming up as (1 + t) / (10 + t) over step t; 0: the weights themselves).
     #[arg(long, default_value_t = 0.0)]
     ema_decay: f64,
-    /// Train on every frame, idle tails included: by default no frame of an episode's idle tail
-    /// is trained on (the expert staying put after its plan; a probe still at the start of a
-    /// contour loop looks like one at its end).
-    #[arg(long)]
-    keep_idle: bool,
-    /// Train on no frame of an idle tail: the default (kept so that older command lines run).
-    #[arg(long, conflicts_with = "keep_idle")]
-    trim_idle: bool,
+    #[command(flatten)]
+    idle: super::IdleTailArgs,
     /// Start from these weights (a run's `model.bpk`, e.g. `RUN/best/model.bpk`) instead of a
     /// fresh init: a warm start, with a fresh optimizer.
     #[arg(long)]
@@ -161,7 +155,7 @@ pub fn run(a: Args) -> super::Result {
         .with_rollout_execution(a.rollout_execution)
         .with_ensemble_decay(a.ensemble_decay)
         .with_ema_decay(a.ema_decay)
-        .with_trim_idle(a.trim_idle || !a.keep_idle)
+        .with_trim_idle(a.idle.trim())
         .with_init_from(a.init_from);
     let options = TrainOptions { resume: a.resume, progress: !a.json, device: Device::default() };
     let prepared = prepare(&a.out, config, &options)?;
