@@ -81,9 +81,9 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert_eq!(strip(&again), strip(&table));
     // A kept network trained on another recipe is not passed off as this plan's: the plan that
     // trains on idle tails stops at it, naming the run and the switch.
-    assert!(plan.trim_idle, "the quick plan trims idle tails by default");
+    assert!(plan.recipe.trim_idle, "the quick plan trims idle tails by default");
     let mut untrimmed = plan.clone();
-    untrimmed.trim_idle = false;
+    untrimmed.recipe.trim_idle = false;
     let error = reproduce(&untrimmed, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap_err();
     let message = error.to_string();
     assert!(message.contains("act_t1_k5-raster_1") && message.contains("trim_idle"), "{message}");
@@ -116,6 +116,9 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     plan.archive = None;
     let lost = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
     assert!(lost.contains("pending"), "{lost}");
+    // and the budgets say its network is not trained yet, not that its last weights were used.
+    let budget = format!("| act_t1_k5 | raster_1 | 0 / {steps} | 0 | - | - | not trained yet | - |");
+    assert!(lost.contains(&budget), "{lost}");
 
     // The equal-steps table: ACT with K = 20 retrained for ACT's (K = 5) steps, in the working
     // folder beside this one, and shown by the whole table beside the equal-compute cells.

@@ -78,7 +78,7 @@ pub fn run(a: Args) -> super::Result {
     if let Some(d) = a.ema_decay {
         plan.set_ema_decay(d)?;
     }
-    plan.trim_idle = a.idle.trim();
+    plan.recipe.trim_idle = a.idle.trim();
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);
     }

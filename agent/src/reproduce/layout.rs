@@ -180,14 +180,13 @@ pub fn row_job(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Result<Job,
 pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
     let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
     let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
-    TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
+    let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
         .with_max_steps(steps)
         .with_rollout_every(rollout_every(steps, plan.rollout_checks))
         .with_rollout_episodes(plan.rollout_episodes)
         .with_rollout_execution("ensemble".into())
-        .with_ensemble_decay(plan.te_alpha)
-        .with_ema_decay(plan.ema_decay)
-        .with_trim_idle(plan.trim_idle)
+        .with_ensemble_decay(plan.te_alpha);
+    plan.recipe.apply(config)
 }
 
 /// Steps between validation rollouts for `checks` of them over `steps` (0: none).

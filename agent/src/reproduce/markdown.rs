@@ -51,7 +51,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         plan.demonstrations,
         plan.demonstrations - 1,
         plan.image_size,
-        if plan.trim_idle {
+        if plan.recipe.trim_idle {
             " and on no frame of an episode's idle tail (the expert staying put after its plan)"
         } else {
             " and on every frame, idle tails included (`--keep-idle`)"
@@ -220,18 +220,21 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
             let run = run_of(plan, layout, &key, c);
             let Actor::Net { t, k, depth, .. } = r.actor else { continue };
             let steps = plan.steps(t, k, depth);
-            let done = run.state().map_or(0, |s| s.step);
+            let Some(state) = run.state() else {
+                out += &format!("| {key} | {} | 0 / {steps} | 0 | - | - | not trained yet | - |\n", c.key);
+                continue;
+            };
             let (l1, val) = last_losses(&run);
-            // The run's own clock: it counts every resumed session, also interrupted ones.
-            let wall = run.state().map_or(0.0, |s| s.seconds);
             let weights = run.best_record().map_or("last".into(), |b| {
                 format!("best: step {}, score {:.1} on {} seeds", b.step, b.score, b.episodes)
             });
+            // The run's own clock: it counts every resumed session, also interrupted ones.
             out += &format!(
-                "| {key} | {} | {done} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",
+                "| {key} | {} | {} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",
                 c.key,
-                done * plan.preset.batch_size() as u64,
-                wall / 60.0
+                state.step,
+                state.step * plan.preset.batch_size() as u64,
+                state.seconds / 60.0
             );
         }
     }

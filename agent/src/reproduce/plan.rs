@@ -3,7 +3,7 @@
 //! ([`measured_rate`]), so that a rerun anywhere trains the same rows the same way.
 
 use super::table::{Actor, COLUMNS, Column, ROWS, Row};
-use crate::run::config::Preset;
+use crate::run::config::{Preset, TrainConfig};
 use std::path::PathBuf;
 
 /// What to reproduce and how hard.
@@ -46,12 +46,62 @@ pub struct Plan {
     /// The equal-steps table (`--equal-steps`): every network trains ACT's step count rather
     /// than its own share of the compute, so memory's effect shows apart from its cost.
     pub equal_steps: bool,
-    /// The moving average's decay of every network's training (`--ema-decay`; 0: off, the table's
-    /// recipe so far).
+    /// The training switches every network of the plan shares (flattened: its fields serialise
+    /// as the plan's own, as they were before they became one struct).
+    #[serde(flatten)]
+    pub recipe: Recipe,
+}
+
+/// The training switches every network of a table shares beyond its row's network. Listed once
+/// ([`Recipe::switches`]), so the whole-table check, the command line and the refusal of a kept
+/// run of another recipe cannot miss one.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Recipe {
+    /// The moving average's decay (`--ema-decay`; 0: off, the table's recipe so far).
     pub ema_decay: f64,
-    /// Every network trains on no frame of an episode's idle tail (the default since session
-    /// fourteen; `--keep-idle`: every frame, the recipe of the tables before it).
+    /// No frame of an episode's idle tail is trained on (the default since session fourteen;
+    /// `--keep-idle`: every frame, the recipe of the tables before it).
     pub trim_idle: bool,
+}
+
+impl Recipe {
+    /// The tables' recipe when no switch is given.
+    pub const DEFAULT: Recipe = Recipe { ema_decay: 0.0, trim_idle: true };
+
+    /// The recipe a training config runs with.
+    pub fn of(config: &TrainConfig) -> Recipe {
+        Recipe { ema_decay: config.ema_decay, trim_idle: config.trim_idle }
+    }
+
+    /// `config` with this recipe's switches.
+    pub fn apply(&self, config: TrainConfig) -> TrainConfig {
+        config.with_ema_decay(self.ema_decay).with_trim_idle(self.trim_idle)
+    }
+
+    /// Each switch: its name (with the flag that changes it), its value, the flag asking for it.
+    fn switches(&self) -> [(&'static str, String, String); 2] {
+        let idle_flag = if self.trim_idle { "--trim-idle" } else { "--keep-idle" };
+        [
+            ("trim_idle (`--keep-idle` trains on idle tails)", self.trim_idle.to_string(), idle_flag.into()),
+            ("ema_decay (`--ema-decay`)", self.ema_decay.to_string(), format!("--ema-decay {}", self.ema_decay)),
+        ]
+    }
+
+    /// The `mact reproduce` flags that turn the default recipe into this one, each after a space.
+    pub fn flags(&self) -> String {
+        let default = Recipe::DEFAULT.switches();
+        self.switches().into_iter().zip(default).filter(|(s, d)| s.1 != d.1).map(|(s, _)| format!(" {}", s.2)).collect()
+    }
+
+    /// How this recipe (a run's) differs from `wanted` (a plan's), one phrase per switch.
+    pub fn differences(&self, wanted: &Recipe) -> Vec<String> {
+        self.switches()
+            .into_iter()
+            .zip(wanted.switches())
+            .filter(|(has, asks)| has.1 != asks.1)
+            .map(|(has, asks)| format!("{}: the run has {}, this plan asks for {}", has.0, has.1, asks.1))
+            .collect()
+    }
 }
 
 impl Plan {
@@ -79,8 +129,7 @@ impl Plan {
                 dagger_episodes: 20,
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
-                ema_decay: 0.0,
-                trim_idle: true,
+                recipe: Recipe::DEFAULT,
             }
         } else {
             Plan {
@@ -101,8 +150,7 @@ impl Plan {
                 dagger_episodes: 20,
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
-                ema_decay: 0.0,
-                trim_idle: true,
+                recipe: Recipe::DEFAULT,
             }
         }
     }
@@ -185,7 +233,7 @@ impl Plan {
         if !(0.0..1.0).contains(&decay) {
             return Err(format!("invalid `--ema-decay` {decay}: in [0, 1)"));
         }
-        self.ema_decay = decay;
+        self.recipe.ema_decay = decay;
         Ok(())
     }
 
@@ -217,8 +265,7 @@ impl Plan {
         let whole = Plan::new(self.preset, false);
         !self.quick
             && !self.equal_steps
-            && self.ema_decay == whole.ema_decay
-            && self.trim_idle == whole.trim_idle
+            && self.recipe == whole.recipe
             && self.selected_rows() == whole.selected_rows()
             && self.columns == whole.columns
     }
@@ -245,13 +292,7 @@ impl Plan {
         if self.columns != unselected.columns {
             command += &format!(" --columns {}", self.columns.join(","));
         }
-        if self.ema_decay != unselected.ema_decay {
-            command += &format!(" --ema-decay {}", self.ema_decay);
-        }
-        if self.trim_idle != unselected.trim_idle {
-            command += " --keep-idle";
-        }
-        command
+        command + &self.recipe.flags()
     }
 
     /// The selected rows, in the table's order.
@@ -396,13 +437,30 @@ mod tests {
         assert!(!averaged.is_whole());
         let error = averaged.set_ema_decay(1.0).unwrap_err();
         assert!(error.contains("`--ema-decay`"), "{error}");
-        assert_eq!(averaged.ema_decay, 0.999, "a refused decay changes nothing");
+        assert_eq!(averaged.recipe.ema_decay, 0.999, "a refused decay changes nothing");
         // So is training on the idle tails, the recipe of the tables before trimming them.
         let mut untrimmed = Plan::new(Preset::Cpu, false);
-        assert!(untrimmed.trim_idle && Plan::new(Preset::Cpu, true).trim_idle, "trimmed by default");
-        untrimmed.trim_idle = false;
+        assert!(untrimmed.recipe.trim_idle && Plan::new(Preset::Cpu, true).recipe.trim_idle, "trimmed by default");
+        untrimmed.recipe.trim_idle = false;
         assert_eq!(untrimmed.command(), "mact reproduce --preset cpu --keep-idle");
         assert!(!untrimmed.is_whole());
+    }
+
+    #[test]
+    fn a_recipe_names_every_switch_it_changes_in_its_flags_and_its_differences() {
+        assert_eq!(Recipe::DEFAULT.flags(), "");
+        assert!(Recipe::DEFAULT.differences(&Recipe::DEFAULT).is_empty());
+        let other = Recipe { ema_decay: 0.99, trim_idle: false };
+        assert_eq!(other.flags(), " --keep-idle --ema-decay 0.99");
+        let differ = other.differences(&Recipe::DEFAULT);
+        assert_eq!(differ.len(), 2, "{differ:?}");
+        assert!(
+            differ[0].contains("trim_idle") && differ[0].contains("has false") && differ[0].contains("asks for true")
+        );
+        assert!(differ[1].contains("`--ema-decay`") && differ[1].contains("has 0.99"), "{differ:?}");
+        // What a config is trained with reads back as the recipe applied to it.
+        let config = TrainConfig::new(Preset::Cpu.model(5, 5, false), 16, vec![], 0);
+        assert_eq!(Recipe::of(&other.apply(config)), other);
     }
 
     #[test]

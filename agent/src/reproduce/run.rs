@@ -6,7 +6,7 @@
 use super::archive::keep_cell;
 use super::layout::{Layout, Times, cpu_model, dagger_plan, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
-use super::plan::Plan;
+use super::plan::{Plan, Recipe};
 use super::table::{Actor, Column, Row};
 use crate::demos::collect::{CollectOptions, collect};
 use crate::demos::dataset::{Dataset, Recording};
@@ -186,15 +186,7 @@ fn train_row(
 /// switches ask for: kept or resumed, it would pass for this plan's cell.
 fn same_recipe(run: &RunDir, wanted: &crate::run::config::TrainConfig) -> Result<(), String> {
     let saved = run.load_config().map_err(|e| e.to_string())?;
-    let switches = [
-        ("trim_idle (`--keep-idle` trains on idle tails)", saved.trim_idle.to_string(), wanted.trim_idle.to_string()),
-        ("ema_decay (`--ema-decay`)", saved.ema_decay.to_string(), wanted.ema_decay.to_string()),
-    ];
-    let differ: Vec<String> = switches
-        .iter()
-        .filter(|(_, has, asks)| has != asks)
-        .map(|(name, has, asks)| format!("{name}: the run has {has}, this plan asks for {asks}"))
-        .collect();
+    let differ = Recipe::of(&saved).differences(&Recipe::of(wanted));
     if differ.is_empty() {
         return Ok(());
     }
