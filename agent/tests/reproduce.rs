@@ -105,6 +105,17 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     std::fs::remove_dir_all(root.join("dagger")).unwrap();
     let restored = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
     assert_eq!(strip(&restored), strip(&table));
+    // So a fresh machine redoes none of the archived cells: no network trains, no DAgger runs,
+    // nothing is evaluated again.
+    let fresh = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
+    assert_eq!(strip(&fresh), strip(&table));
+    for stage in ["runs", "eval", "dagger"] {
+        assert!(!root.join(stage).exists(), "{stage} redone for archived cells");
+    }
+    // An archived cell is a plan's only on the recipe it was trained on.
+    let other_recipe = mact::reproduce::run::write_results(&untrimmed, &Layout(root.clone()), &results).unwrap();
+    let act_row = other_recipe.lines().find(|l| l.starts_with("| ACT | 1 | 5 |")).expect("ACT's row");
+    assert!(act_row.contains("pending"), "{other_recipe}");
     // A working folder of another name reads the same archive: a part run elsewhere with its
     // own --out merges.
     let other = root.join("elsewhere");

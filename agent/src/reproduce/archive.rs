@@ -5,11 +5,13 @@
 //! loses no finished cell, and parts of the table run on other machines are merged by
 //! committing their archives: `docs/RESULTS.md` is made from the working folder and the archive.
 
-use super::layout::{Layout, row_spec};
-use super::plan::Plan;
-use super::table::{Column, Row};
+use super::layout::{Layout, row_job, row_spec};
+use super::plan::{Plan, Recipe};
+use super::table::{Actor, Column, Row};
 use crate::eval::jobs::PolicySpec;
-use crate::eval::part::Job;
+use crate::eval::part::{Job, Part};
+use crate::eval::report::read_part;
+use crate::run::RunDir;
 use std::path::Path;
 
 /// A run's files worth keeping (relative to the run folder).
@@ -63,4 +65,34 @@ pub fn is_cell(plan: &Plan, layout: &Layout, r: &Row, c: &Column, job: &Job) -> 
         && (job.task.as_str(), job.tissue.as_str(), job.dynamic) == (c.task, c.tissue, false)
         && (job.seed, job.episodes) == (plan.eval_seed, plan.eval_episodes)
         && job.image_size == plan.image_size
+}
+
+/// The working folder's complete report of the cell's job (the weights' fingerprint checked).
+pub fn current_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Part> {
+    let part = read_part(&layout.eval(r, c)).ok()?;
+    (row_job(plan, layout, r, c).is_ok_and(|job| part.job == job) && part.missing.is_empty()).then_some(part)
+}
+
+/// The archive's complete report of the cell (see [`is_cell`]), when the plan has an archive
+/// and the cell's network (its own, or a DAgger row's first) was trained as the plan trains
+/// it: on its recipe, for its steps.
+pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Part> {
+    let archive = Layout(plan.archive.clone()?);
+    let part = read_part(&archive.eval(r, c)).ok()?;
+    let network = match r.actor {
+        Actor::Net { t, k, depth, .. } => Some((r.run_key()?, plan.steps(t, k, depth))),
+        Actor::Dagger { t, k, .. } => Some((r.base_key()?, plan.steps(t, k, false))),
+        _ => None,
+    };
+    let as_planned = network.is_none_or(|(key, steps)| {
+        let run = RunDir(archive.run(&key, c));
+        run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe)
+            && run.state().is_some_and(|s| s.step == steps)
+    });
+    (as_planned && is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
+}
+
+/// The cell's report: the working folder's, else the archive's.
+pub fn cell_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Part> {
+    current_part(plan, layout, r, c).or_else(|| archived_part(plan, layout, r, c))
 }

@@ -1,12 +1,12 @@
 //! `docs/RESULTS.md`: Table I as the reports on disk make it, with the paper's findings checked,
 //! the training budgets, the commands and the machine.
 
-use super::archive::is_cell;
+use super::archive::cell_part;
 use super::layout::rollout_every;
-use super::layout::{Layout, Times, cpu_model, dagger_state, row_job};
+use super::layout::{Layout, Times, cpu_model, dagger_state};
 use super::plan::{Plan, equal_steps_folder, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
-use crate::eval::report::{Report, read_part};
+use crate::eval::report::Report;
 use crate::run::{RunDir, metrics};
 use std::path::Path;
 
@@ -140,15 +140,7 @@ type Scores<'p> = (&'p Row, Vec<Option<f64>>);
 /// A cell's report: the working folder's when it is this job's (the weights' fingerprint
 /// checked), else the archive's (see `archive::is_cell`).
 fn cell_report(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Report> {
-    let current = read_part(&layout.eval(r, c))
-        .ok()
-        .filter(|part| row_job(plan, layout, r, c).is_ok_and(|job| part.job == job) && part.missing.is_empty());
-    let kept = || {
-        let archive = Layout(plan.archive.clone()?);
-        let part = read_part(&archive.eval(r, c)).ok()?;
-        (is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
-    };
-    Report::new(current.or_else(kept)?).ok()
+    Report::new(cell_part(plan, layout, r, c)?).ok()
 }
 
 /// A network's run: the working folder's, else the archive's small files.

@@ -1,9 +1,10 @@
 //! Running a reproduction: per column, collect the demonstrations, then per row train its
 //! network (if it has one) and evaluate it, rewriting the table after every evaluation. Every
 //! stage resumes: a dataset that is complete, a run that has its steps and a report of the same
-//! job are kept, so an interrupted reproduction continues where it stopped.
+//! job are kept, so an interrupted reproduction continues where it stopped. A stage the working
+//! folder lacks is skipped when the archive holds every cell that needs it (a fresh machine).
 
-use super::archive::keep_cell;
+use super::archive::{archived_part, cell_part, current_part, keep_cell};
 use super::layout::{Layout, Times, cpu_model, dagger_plan, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
 use super::plan::{Plan, Recipe};
@@ -12,7 +13,7 @@ use crate::demos::collect::{CollectOptions, collect};
 use crate::demos::dataset::{Dataset, Recording};
 use crate::eval::jobs::{JobOptions, run as run_job};
 use crate::eval::part::Shard;
-use crate::eval::report::{Report, read_part};
+use crate::eval::report::Report;
 use crate::eval::validation::ValidationRollouts;
 use crate::learn::training::{TrainOptions, prepare, train_judged};
 use crate::run::RunDir;
@@ -57,6 +58,11 @@ pub fn reproduce(
         println!("[{stage}/{stages}] {what}");
     };
     for c in &columns {
+        // Whether a selected cell that `uses` a stage's output has no report yet, neither the
+        // working folder's nor the archive's. A stage the working folder has is its to keep or
+        // resume; one it lacks is not redone for cells the archive holds (a fresh machine).
+        let unreported =
+            |uses: &dyn Fn(&Row) -> bool| rows.iter().any(|x| uses(x) && cell_part(plan, layout, x, c).is_none());
         let name = format!("collect {}", c.key);
         announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
         let start = Instant::now();
@@ -70,9 +76,19 @@ pub fn reproduce(
                 let name = format!("train {run_key}-{}", c.key);
                 let steps = plan.steps(t, k, depth);
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
-                let start = Instant::now();
-                train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
-                add_time(plan, layout, &name, start)?;
+                // Its cells and the DAgger runs that start from it.
+                let needs = |x: &Row| [x.run_key(), x.base_key()].contains(&Some(run_key.clone()));
+                let here = RunDir(layout.run(&run_key, c));
+                if here.exists() {
+                    same_recipe(&here, &plan.recipe).map_err(|e| stage_error(&name)(&e))?;
+                }
+                if here.exists() || unreported(&needs) {
+                    let start = Instant::now();
+                    train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
+                    add_time(plan, layout, &name, start)?;
+                } else {
+                    println!("  kept: every cell of this network is in the archive");
+                }
             }
             if let Some(key) = r.dagger_key().filter(|_| trains(r)) {
                 let name = format!("dagger {key}-{}", c.key);
@@ -81,12 +97,24 @@ pub fn reproduce(
                     "{key} on {}: {} rounds of {} episodes, {} steps each",
                     c.label, p.rounds, p.episodes, p.steps
                 ));
-                let start = Instant::now();
-                dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
-                add_time(plan, layout, &name, start)?;
+                let here = crate::dagger::DaggerDir(layout.dagger(&key, c)).state().exists();
+                if here || unreported(&|x: &Row| x.dagger_key().as_ref() == Some(&key)) {
+                    let start = Instant::now();
+                    dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
+                    add_time(plan, layout, &name, start)?;
+                } else {
+                    println!("  kept: every cell of this run is in the archive");
+                }
             }
             let name = format!("eval {}-{}", r.key, c.key);
             announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
+            if current_part(plan, layout, r, c).is_none()
+                && let Some(part) = archived_part(plan, layout, r, c)
+            {
+                let report = Report::new(part).map_err(|e| stage_error(&name)(&e))?;
+                println!("  kept the archive's report: {}", report.headline());
+                continue;
+            }
             let start = Instant::now();
             let report = eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
             println!("  {}", report.headline());
@@ -160,9 +188,6 @@ fn train_row(
     let dir = layout.run(&r.run_key().expect("network row"), c);
     let run = RunDir(dir.clone());
     let config = row_config(plan, layout, r, c, steps);
-    if run.exists() {
-        same_recipe(&run, &config)?;
-    }
     if run.state().is_some_and(|s| s.step >= steps) {
         println!("  kept {} ({steps} steps done)", dir.display());
         return Ok(());
@@ -184,9 +209,9 @@ fn train_row(
 
 /// Refuses a run of the working folder trained (or training) on another recipe than the plan's
 /// switches ask for: kept or resumed, it would pass for this plan's cell.
-fn same_recipe(run: &RunDir, wanted: &crate::run::config::TrainConfig) -> Result<(), String> {
+fn same_recipe(run: &RunDir, wanted: &Recipe) -> Result<(), String> {
     let saved = run.load_config().map_err(|e| e.to_string())?;
-    let differ = Recipe::of(&saved).differences(&Recipe::of(wanted));
+    let differ = Recipe::of(&saved).differences(wanted);
     if differ.is_empty() {
         return Ok(());
     }
@@ -242,10 +267,7 @@ fn eval_row(
 ) -> Result<Report, Box<dyn std::error::Error>> {
     let job = row_job(plan, layout, r, c)?;
     let dir = layout.eval(r, c);
-    if let Ok(part) = read_part(&dir)
-        && part.job == job
-        && part.missing.is_empty()
-    {
+    if let Some(part) = current_part(plan, layout, r, c) {
         println!("  kept {} (same job, complete)", dir.display());
         return Ok(Report::new(part)?);
     }
