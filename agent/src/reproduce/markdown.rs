@@ -138,7 +138,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
 type Scores<'p> = (&'p Row, Vec<Option<f64>>);
 
 /// A cell's report: the working folder's when it is this job's (the weights' fingerprint
-/// checked), else the archive's (see `archive::is_cell`).
+/// checked), else the archive's (see `archive::archived_part`).
 fn cell_report(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Report> {
     Report::new(cell_part(plan, layout, r, c)?).ok()
 }

@@ -108,15 +108,21 @@ pub fn reproduce(
             }
             let name = format!("eval {}-{}", r.key, c.key);
             announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
-            if current_part(plan, layout, r, c).is_none()
-                && let Some(part) = archived_part(plan, layout, r, c)
-            {
-                let report = Report::new(part).map_err(|e| stage_error(&name)(&e))?;
-                println!("  kept the archive's report: {}", report.headline());
-                continue;
-            }
             let start = Instant::now();
-            let report = eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
+            let report = match current_part(plan, layout, r, c) {
+                Some(part) => {
+                    println!("  kept {} (same job, complete)", layout.eval(r, c).display());
+                    Report::new(part).map_err(|e| stage_error(&name)(&e))?
+                }
+                None => {
+                    if let Some(part) = archived_part(plan, layout, r, c) {
+                        let report = Report::new(part).map_err(|e| stage_error(&name)(&e))?;
+                        println!("  kept the archive's report: {}", report.headline());
+                        continue;
+                    }
+                    eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?
+                }
+            };
             println!("  {}", report.headline());
             if let Some(archive) = &plan.archive {
                 keep_cell(layout, &Layout(archive.clone()), r, c).map_err(|e| stage_error(&name)(&e))?;
@@ -267,10 +273,6 @@ fn eval_row(
 ) -> Result<Report, Box<dyn std::error::Error>> {
     let job = row_job(plan, layout, r, c)?;
     let dir = layout.eval(r, c);
-    if let Some(part) = current_part(plan, layout, r, c) {
-        println!("  kept {} (same job, complete)", dir.display());
-        return Ok(Report::new(part)?);
-    }
     let spec = row_spec(plan, layout, r, c);
     let options = JobOptions {
         workers_per_server: 1,
