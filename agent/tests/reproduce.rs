@@ -70,8 +70,12 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     std::fs::write(&state_file, saved.to_string()).unwrap();
     let table = table.replace(&format!("| {} x ", mact::dagger::DEFAULT_LR_SCALE), "| 1 x ");
 
-    // Rerun: nothing is redone, the table is the same but for the wall time it reports.
+    // Rerun: nothing is redone, the table is the same but for the wall time it reports, and
+    // the kept stages add no time (the archive's file stays as it was).
+    let times = [Layout(root.clone()).times(), Layout(archive.clone()).times()];
+    let times_before = times.clone().map(|t| std::fs::read_to_string(t).unwrap());
     let again = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
+    assert_eq!(times.map(|t| std::fs::read_to_string(t).unwrap()), times_before, "kept stages timed");
     assert!(again.contains("| 1 x 1e-4 |"), "{again}");
     assert_eq!(run.state().unwrap().step, steps);
     assert_eq!(std::fs::metadata(&report).unwrap().modified().unwrap(), modified, "the report was kept");

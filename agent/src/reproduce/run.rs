@@ -66,8 +66,9 @@ pub fn reproduce(
         let name = format!("collect {}", c.key);
         announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
         let start = Instant::now();
-        collect_column(plan, layout, c, servers).map_err(|e| stage_error(&name)(&e))?;
-        add_time(plan, layout, &name, start)?;
+        if collect_column(plan, layout, c, servers).map_err(|e| stage_error(&name)(&e))? {
+            add_time(plan, layout, &name, start)?;
+        }
         for r in &rows {
             if let Actor::Net { t, k, depth, .. } = r.actor
                 && trains(r)
@@ -84,8 +85,9 @@ pub fn reproduce(
                 }
                 if here.exists() || unreported(&needs) {
                     let start = Instant::now();
-                    train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))?;
-                    add_time(plan, layout, &name, start)?;
+                    if train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))? {
+                        add_time(plan, layout, &name, start)?;
+                    }
                 } else {
                     println!("  kept: every cell of this network is in the archive");
                 }
@@ -100,8 +102,9 @@ pub fn reproduce(
                 let here = crate::dagger::DaggerDir(layout.dagger(&key, c)).state().exists();
                 if here || unreported(&|x: &Row| x.dagger_key().as_ref() == Some(&key)) {
                     let start = Instant::now();
-                    dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?;
-                    add_time(plan, layout, &name, start)?;
+                    if dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))? {
+                        add_time(plan, layout, &name, start)?;
+                    }
                 } else {
                     println!("  kept: every cell of this run is in the archive");
                 }
@@ -109,10 +112,10 @@ pub fn reproduce(
             let name = format!("eval {}-{}", r.key, c.key);
             announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
             let start = Instant::now();
-            let report = match current_part(plan, layout, r, c) {
+            let (report, evaluated) = match current_part(plan, layout, r, c) {
                 Some(part) => {
                     println!("  kept {} (same job, complete)", layout.eval(r, c).display());
-                    Report::new(part).map_err(|e| stage_error(&name)(&e))?
+                    (Report::new(part).map_err(|e| stage_error(&name)(&e))?, false)
                 }
                 None => {
                     if let Some(part) = archived_part(plan, layout, r, c) {
@@ -120,14 +123,16 @@ pub fn reproduce(
                         println!("  kept the archive's report: {}", report.headline());
                         continue;
                     }
-                    eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?
+                    (eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?, true)
                 }
             };
             println!("  {}", report.headline());
             if let Some(archive) = &plan.archive {
                 keep_cell(layout, &Layout(archive.clone()), r, c).map_err(|e| stage_error(&name)(&e))?;
             }
-            add_time(plan, layout, &name, start)?;
+            if evaluated {
+                add_time(plan, layout, &name, start)?;
+            }
             // The table so far, after every evaluation.
             write_results(plan, layout, results)?;
         }
@@ -136,7 +141,8 @@ pub fn reproduce(
 }
 
 /// Adds a stage's wall time to the working folder's and the archive's tables: the archive's
-/// adds up every machine's part, and outlives the working folder.
+/// adds up every machine's part, and outlives the working folder. Only stages that worked: a
+/// kept one would add its milliseconds (and change the archive's file) on every rerun.
 fn add_time(plan: &Plan, layout: &Layout, stage: &str, start: Instant) -> Result<(), ReproduceError> {
     let (seconds, machine) = (start.elapsed().as_secs_f64(), cpu_model());
     let archive = plan.archive.clone().map(Layout);
@@ -161,7 +167,7 @@ fn collect_column(
     layout: &Layout,
     c: &Column,
     servers: &[String],
-) -> Result<(), Box<dyn std::error::Error>> {
+) -> Result<bool, Box<dyn std::error::Error>> {
     let task: tissue_scan_core::Task = c.task.parse()?;
     let recording = Recording {
         task: c.task.into(),
@@ -175,11 +181,11 @@ fn collect_column(
     let dir = layout.data(c);
     if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {
         println!("  kept {} (complete)", dir.display());
-        return Ok(());
+        return Ok(false);
     }
     let options = CollectOptions { recording, episodes: plan.demonstrations, workers: 2, progress: true };
     collect(servers, &dir, &options)?;
-    Ok(())
+    Ok(true)
 }
 
 fn train_row(
@@ -190,13 +196,13 @@ fn train_row(
     steps: u64,
     servers: &[String],
     device: &burn::prelude::Device,
-) -> Result<(), Box<dyn std::error::Error>> {
+) -> Result<bool, Box<dyn std::error::Error>> {
     let dir = layout.run(&r.run_key().expect("network row"), c);
     let run = RunDir(dir.clone());
     let config = row_config(plan, layout, r, c, steps);
     if run.state().is_some_and(|s| s.step >= steps) {
         println!("  kept {} ({steps} steps done)", dir.display());
-        return Ok(());
+        return Ok(false);
     }
     let options = TrainOptions { resume: true, progress: true, device: device.clone() };
     let prepared = prepare(&dir, config, &options)?;
@@ -210,7 +216,7 @@ fn train_row(
         summary.val_l1.map_or("-".into(), |v| format!("{v:.4}")),
         summary.best_rollout_score.map_or("-".into(), |v| format!("{v:.1}"))
     );
-    Ok(())
+    Ok(true)
 }
 
 /// Refuses a run of the working folder trained (or training) on another recipe than the plan's
@@ -235,7 +241,7 @@ fn dagger_row(
     c: &Column,
     servers: &[String],
     device: &burn::prelude::Device,
-) -> Result<(), Box<dyn std::error::Error>> {
+) -> Result<bool, Box<dyn std::error::Error>> {
     let base = r.base_key().expect("a DAgger row");
     let source = layout.run(&base, c);
     if !RunDir(source.clone()).has_checkpoint() {
@@ -256,11 +262,11 @@ fn dagger_row(
         if done.plan != p {
             println!("  kept {} (finished with another plan: {:?})", out.display(), done.plan);
         }
-        return Ok(());
+        return Ok(false);
     }
     let resume = out.join("dagger.json").exists();
     crate::dagger::run(&source, &out, &p, servers, resume, true, device)?;
-    Ok(())
+    Ok(true)
 }
 
 fn eval_row(
