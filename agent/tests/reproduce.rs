@@ -120,6 +120,10 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let other_recipe = mact::reproduce::run::write_results(&untrimmed, &Layout(root.clone()), &results).unwrap();
     let act_row = other_recipe.lines().find(|l| l.starts_with("| ACT | 1 | 5 |")).expect("ACT's row");
     assert!(act_row.contains("pending"), "{other_recipe}");
+    // and neither its budget nor its DAgger rounds are taken from that network.
+    let budget = format!("| act_t1_k5 | raster_1 | 0 / {steps} | 0 | - | - | not trained yet | - |");
+    assert!(other_recipe.contains(&budget), "{other_recipe}");
+    assert!(!other_recipe.contains("| act_t1_k5_dagger | raster_1 | "), "{other_recipe}");
     // A working folder of another name reads the same archive: a part run elsewhere with its
     // own --out merges.
     let other = root.join("elsewhere");
@@ -132,7 +136,6 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let lost = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
     assert!(lost.contains("pending"), "{lost}");
     // and the budgets say its network is not trained yet, not that its last weights were used.
-    let budget = format!("| act_t1_k5 | raster_1 | 0 / {steps} | 0 | - | - | not trained yet | - |");
     assert!(lost.contains(&budget), "{lost}");
 
     // The equal-steps table: ACT with K = 20 retrained for ACT's (K = 5) steps, in the working

@@ -85,11 +85,16 @@ pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Optio
         _ => None,
     };
     let as_planned = network.is_none_or(|(key, steps)| {
-        let run = RunDir(archive.run(&key, c));
-        run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe)
-            && run.state().is_some_and(|s| s.step == steps)
+        archived_run(plan, &key, c).is_some_and(|run| run.state().is_some_and(|s| s.step == steps))
     });
     (as_planned && is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
+}
+
+/// The archive's files of a network, when it was trained on the plan's recipe (another
+/// recipe's run is not this plan's, whatever its steps).
+pub fn archived_run(plan: &Plan, key: &str, c: &Column) -> Option<RunDir> {
+    let run = RunDir(Layout(plan.archive.clone()?).run(key, c));
+    run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe).then_some(run)
 }
 
 /// The cell's report: the working folder's, else the archive's.

@@ -1,6 +1,7 @@
 //! Where a reproduction keeps its parts (datasets, runs, evaluations, wall times) and what
 //! each cell is: its evaluation job and its network's training config.
 
+use super::archive::archived_run;
 use super::plan::Plan;
 use super::table::{Actor, Column, Row};
 use crate::eval::jobs::PolicySpec;
@@ -122,7 +123,7 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
         Actor::Dagger { te, .. } => PolicySpec::Run {
             dir: {
                 let key = r.dagger_key().expect("a DAgger row");
-                let state = dagger_state(plan, layout, &key, c);
+                let state = dagger_state(plan, layout, r, c);
                 let best = state.and_then(|s| if te { s.best_round_ensemble() } else { s.best_round() });
                 crate::dagger::DaggerDir(layout.dagger(&key, c)).round(best.unwrap_or(plan.dagger_rounds - 1)).0
             },
@@ -132,10 +133,15 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
     }
 }
 
-/// The DAgger run `dagger_key` on `c` as the working folder has it, else as the archive does.
-pub fn dagger_state(plan: &Plan, layout: &Layout, dagger_key: &str, c: &Column) -> Option<crate::dagger::DaggerState> {
-    let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(dagger_key, c)).load().ok().flatten();
-    state(layout).or_else(|| state(&Layout(plan.archive.clone()?)))
+/// The DAgger row's run on `c` as the working folder has it, else as the archive does when
+/// its base network there was trained on the plan's recipe.
+pub fn dagger_state(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<crate::dagger::DaggerState> {
+    let key = r.dagger_key()?;
+    let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(&key, c)).load().ok().flatten();
+    state(layout).or_else(|| {
+        archived_run(plan, &r.base_key()?, c)?;
+        state(&Layout(plan.archive.clone()?))
+    })
 }
 
 /// What a DAgger row runs: `dagger_rounds` rounds of `dagger_episodes` episodes, each retrained

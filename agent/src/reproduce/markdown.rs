@@ -1,7 +1,7 @@
 //! `docs/RESULTS.md`: Table I as the reports on disk make it, with the paper's findings checked,
 //! the training budgets, the commands and the machine.
 
-use super::archive::cell_part;
+use super::archive::{archived_run, cell_part};
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, cpu_model, dagger_state};
 use super::plan::{Plan, equal_steps_folder, measured_rate};
@@ -143,13 +143,14 @@ fn cell_report(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Repo
     Report::new(cell_part(plan, layout, r, c)?).ok()
 }
 
-/// A network's run: the working folder's, else the archive's small files.
+/// A network's run: the working folder's, else the archive's small files when they are of a
+/// network trained on the plan's recipe.
 fn run_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> RunDir {
     let here = RunDir(layout.run(key, c));
-    match &plan.archive {
-        Some(a) if here.state().is_none() => RunDir(Layout(a.clone()).run(key, c)),
-        _ => here,
+    if here.state().is_some() {
+        return here;
     }
+    archived_run(plan, key, c).unwrap_or(here)
 }
 
 /// The score table of the plan's rows but the DAgger ones (missing cells: "pending", and a line
@@ -325,7 +326,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
             let here = crate::dagger::DaggerDir(layout.dagger(&key, c));
-            let state = dagger_state(plan, layout, &key, c);
+            let state = dagger_state(plan, layout, r, c);
             let Some(state) = state.filter(|s| !s.rounds.is_empty()) else { continue };
             let base_run = run_of(&r.base_key().expect("a DAgger row"), c);
             let base = base_run.state().unwrap_or_default();
