@@ -5,13 +5,12 @@
 //! loses no finished cell, and parts of the table run on other machines are merged by
 //! committing their archives: `docs/RESULTS.md` is made from the working folder and the archive.
 
-use super::layout::{Layout, row_job, row_spec};
-use super::plan::{Plan, Recipe};
+use super::layout::{Layout, archived_run, row_job, row_spec};
+use super::plan::Plan;
 use super::table::{Actor, Column, Row};
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::{Job, Part};
 use crate::eval::report::read_part;
-use crate::run::RunDir;
 use std::path::Path;
 
 /// A run's files worth keeping (relative to the run folder).
@@ -88,13 +87,6 @@ pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Optio
         archived_run(plan, &key, c).is_some_and(|run| run.state().is_some_and(|s| s.step == steps))
     });
     (as_planned && is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
-}
-
-/// The archive's files of a network, when it was trained on the plan's recipe (another
-/// recipe's run is not this plan's, whatever its steps).
-pub fn archived_run(plan: &Plan, key: &str, c: &Column) -> Option<RunDir> {
-    let run = RunDir(Layout(plan.archive.clone()?).run(key, c));
-    run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe).then_some(run)
 }
 
 /// The cell's report: the working folder's, else the archive's.

@@ -1,14 +1,13 @@
 //! Where a reproduction keeps its parts (datasets, runs, evaluations, wall times) and what
 //! each cell is: its evaluation job and its network's training config.
 
-use super::archive::archived_run;
-use super::plan::Plan;
+use super::plan::{Plan, Recipe};
 use super::table::{Actor, Column, Row};
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::Job;
 use crate::eval::policy::Execution;
-use crate::run::Weights;
 use crate::run::config::TrainConfig;
+use crate::run::{RunDir, Weights};
 use std::path::{Path, PathBuf};
 
 /// Where a reproduction keeps its parts.
@@ -131,6 +130,13 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
     }
+}
+
+/// The archive's files of a network, when it was trained on the plan's recipe (another
+/// recipe's run is not this plan's, whatever its steps).
+pub fn archived_run(plan: &Plan, key: &str, c: &Column) -> Option<RunDir> {
+    let run = RunDir(Layout(plan.archive.clone()?).run(key, c));
+    run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe).then_some(run)
 }
 
 /// The DAgger row's run on `c` as the working folder has it, else as the archive does when

@@ -1,9 +1,9 @@
 //! `docs/RESULTS.md`: Table I as the reports on disk make it, with the paper's findings checked,
 //! the training budgets, the commands and the machine.
 
-use super::archive::{archived_run, cell_part};
+use super::archive::cell_part;
 use super::layout::rollout_every;
-use super::layout::{Layout, Times, cpu_model, dagger_state};
+use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state};
 use super::plan::{Plan, equal_steps_folder, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::Report;
