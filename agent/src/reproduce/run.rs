@@ -111,20 +111,22 @@ pub fn reproduce(
             }
             let name = format!("eval {}-{}", r.key, c.key);
             announce(format!("evaluate {} on {}, {} held-out episodes", r.key, c.label, plan.eval_episodes));
+            let current = current_part(plan, layout, r, c);
+            if current.is_none()
+                && let Some(part) = archived_part(plan, layout, r, c)
+            {
+                let report = Report::new(part).map_err(|e| stage_error(&name)(&e))?;
+                println!("  kept the archive's report: {}", report.headline());
+                continue;
+            }
+            let evaluated = current.is_none();
             let start = Instant::now();
-            let (report, evaluated) = match current_part(plan, layout, r, c) {
+            let report = match current {
                 Some(part) => {
                     println!("  kept {} (same job, complete)", layout.eval(r, c).display());
-                    (Report::new(part).map_err(|e| stage_error(&name)(&e))?, false)
+                    Report::new(part).map_err(|e| stage_error(&name)(&e))?
                 }
-                None => {
-                    if let Some(part) = archived_part(plan, layout, r, c) {
-                        let report = Report::new(part).map_err(|e| stage_error(&name)(&e))?;
-                        println!("  kept the archive's report: {}", report.headline());
-                        continue;
-                    }
-                    (eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?, true)
-                }
+                None => eval_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))?,
             };
             println!("  {}", report.headline());
             if let Some(archive) = &plan.archive {
