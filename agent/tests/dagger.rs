@@ -43,6 +43,7 @@ fn plan(rounds: usize, episodes: usize) -> DaggerPlan {
         val_seed: 700,
         val_ensemble_decay: None,
         lr_scale: mact::dagger::DEFAULT_LR_SCALE,
+        skip_still_labels: true,
     }
 }
 

@@ -61,14 +61,21 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let modified = std::fs::metadata(&report).unwrap().modified().unwrap();
     assert!(root.join("eval/script-raster_1/pictures/episode_000_wrist.gif").exists());
 
-    // A DAgger run finished before a default changed (here its retraining rate, as a run from
-    // before `lr_scale` existed reads) is kept as it ran, and the table says at which rate.
+    // A DAgger run finished before a default changed (here its retraining rate and the still
+    // labels it skips, as a run from before `lr_scale` and `skip_still_labels` existed reads)
+    // is kept as it ran, and the table says at which rate and that it trained on still labels.
     let state_file = root.join("dagger/act_t1_k5_dagger-raster_1/dagger.json");
     let mut saved: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_file).unwrap()).unwrap();
     assert_eq!(saved["plan"]["lr_scale"], mact::dagger::DEFAULT_LR_SCALE);
-    saved["plan"].as_object_mut().unwrap().remove("lr_scale");
+    assert_eq!(saved["plan"]["skip_still_labels"], true);
+    assert!(table.contains("| skipped |"), "{table}");
+    for old in ["lr_scale", "skip_still_labels"] {
+        saved["plan"].as_object_mut().unwrap().remove(old);
+    }
     std::fs::write(&state_file, saved.to_string()).unwrap();
-    let table = table.replace(&format!("| {} x ", mact::dagger::DEFAULT_LR_SCALE), "| 1 x ");
+    let table = table
+        .replace(&format!("| {} x ", mact::dagger::DEFAULT_LR_SCALE), "| 1 x ")
+        .replace("| skipped |", "| trained |");
 
     // Rerun: nothing is redone, the table is the same but for the wall time it reports, and
     // the kept stages add no time (the archive's file stays as it was).
@@ -76,7 +83,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let times_before = times.clone().map(|t| std::fs::read_to_string(t).unwrap());
     let again = reproduce(&plan, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap();
     assert_eq!(times.map(|t| std::fs::read_to_string(t).unwrap()), times_before, "kept stages timed");
-    assert!(again.contains("| 1 x 1e-4 |"), "{again}");
+    assert!(again.contains("| 1 x 1e-4 |") && again.contains("| trained |"), "{again}");
     assert_eq!(run.state().unwrap().step, steps);
     assert_eq!(std::fs::metadata(&report).unwrap().modified().unwrap(), modified, "the report was kept");
     let strip = |t: &str| {
@@ -116,6 +123,20 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     for stage in ["runs", "eval", "dagger"] {
         assert!(!root.join(stage).exists(), "{stage} redone for archived cells");
     }
+    // A DAgger run in the working folder that is not the archive's (here: its rounds rerun to
+    // other scores) makes the archive's report of its rows stale: they are pending.
+    let rerun = root.join("dagger/act_t1_k5_dagger-raster_1");
+    std::fs::create_dir_all(&rerun).unwrap();
+    let mut other: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(archive.join("dagger/act_t1_k5_dagger-raster_1/dagger.json")).unwrap(),
+    )
+    .unwrap();
+    other["rounds"][0]["val_score"] = serde_json::json!(-5.0);
+    std::fs::write(rerun.join("dagger.json"), other.to_string()).unwrap();
+    let stale = mact::reproduce::run::write_results(&plan, &Layout(root.clone()), &results).unwrap();
+    let dagger_row = stale.lines().find(|l| l.starts_with("| ACT + DAgger |")).expect("ACT + DAgger's row");
+    assert!(dagger_row.contains("pending"), "{stale}");
+    std::fs::remove_dir_all(root.join("dagger")).unwrap();
     // An archived cell is a plan's only on the recipe it was trained on.
     let other_recipe = mact::reproduce::run::write_results(&untrimmed, &Layout(root.clone()), &results).unwrap();
     let act_row = other_recipe.lines().find(|l| l.starts_with("| ACT | 1 | 5 |")).expect("ACT's row");

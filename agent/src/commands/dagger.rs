@@ -82,6 +82,7 @@ pub fn run(a: Args) -> super::Result {
         val_seed: a.val_seed,
         val_ensemble_decay: a.val_ensemble.then_some(a.ensemble_decay),
         lr_scale: a.lr_scale,
+        skip_still_labels: true,
     };
     mact::dagger::run(&a.run, &a.out, &plan, &a.servers, a.resume, !a.json, &Device::default())?;
     let dir = DaggerDir(a.out.clone());

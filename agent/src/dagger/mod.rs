@@ -94,6 +94,13 @@ pub struct DaggerPlan {
     /// setting read as 1: it retrained at the network's rate).
     #[serde(default = "unscaled")]
     pub lr_scale: f64,
+    /// Retraining skips every frame whose expert label keeps the tip still
+    /// ([`FrameStore::drop_idle_frames`](crate::learn::data::frames::FrameStore::drop_idle_frames)),
+    /// the only rule now. A run saved before it reads as false: it trained on the still labels
+    /// that came before a moving one (after the expert had finished, the policy's steps move the
+    /// probe and the expert's labels bring it back), which taught MACT on contour to stay put.
+    #[serde(default)]
+    pub skip_still_labels: bool,
 }
 
 fn unscaled() -> f64 {
@@ -361,6 +368,9 @@ fn check_plan(plan: &DaggerPlan, base: &TrainConfig) -> Result<(), String> {
     if !(plan.lr_scale > 0.0 && plan.lr_scale.is_finite()) {
         return Err(format!("invalid `--lr-scale` {}: a positive number", plan.lr_scale));
     }
+    if !plan.skip_still_labels {
+        return Err("invalid plan: `skip_still_labels` false (retraining on still labels, the rule before it) no longer runs: retraining skips them".into());
+    }
     let seeds = plan.seeds();
     let val = plan.val_seed..plan.val_seed + plan.val_episodes as u64;
     let evaluation = EVALUATION_SEEDS..EVALUATION_SEEDS + 1000;
@@ -617,6 +627,7 @@ mod tests {
             val_seed: 700,
             val_ensemble_decay: None,
             lr_scale: 1.0,
+            skip_still_labels: true,
         };
         let mut state = DaggerState { source: "run".into(), source_weights: String::new(), plan, rounds: vec![] };
         assert_eq!(state.best_round(), None);

@@ -175,15 +175,16 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
 }
 
 /// The frames of `roots` as `config` trains on them: decoded at its image size, without the
-/// idle tails when it trims them (the training data, and DAgger's new states judged alike).
+/// idle frames when it trims them (the training data, and DAgger's new states judged alike).
 pub fn training_frames(roots: &[PathBuf], config: &TrainConfig, progress: bool) -> Result<FrameStore, TrainError> {
     let mut store = FrameStore::load(roots, config.model.image_size, progress)?;
     if config.trim_idle {
-        let dropped = store.trim_idle_tails(config.model.chunk);
+        let dropped = store.drop_idle_frames(config.model.chunk);
         if progress {
-            eprintln!("trim_idle: {dropped} of {} frames were idle tails, not trained on", dropped + store.frames());
+            let total = dropped + store.trained_frames();
+            eprintln!("trim_idle: {dropped} of {total} frames keep the tip still (idle), not trained on");
         }
-        if store.frames() == 0 {
+        if store.trained_frames() == 0 {
             return Err(TrainError::Invalid("trim_idle: every frame of the data keeps the tip still".into()));
         }
     }
@@ -492,7 +493,7 @@ pub fn train_judged(
         augment: config.augment,
         augment_scope: config.augment_scope,
     };
-    let train_frames: usize = prepared.train_episodes.iter().map(|&e| prepared.store.episodes[e].len()).sum();
+    let train_frames: usize = prepared.train_episodes.iter().map(|&e| prepared.store.episodes[e].steps.len()).sum();
     let steps_per_epoch = train_frames.div_ceil(config.batch_size).max(1);
     let mut total_steps = (config.epochs * steps_per_epoch) as u64;
     if config.max_steps > 0 {

@@ -86,7 +86,23 @@ pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Optio
     let as_planned = network.is_none_or(|(key, steps)| {
         archived_run(plan, &key, c).is_some_and(|run| run.state().is_some_and(|s| s.step == steps))
     });
-    (as_planned && is_cell(plan, layout, r, c, &part.job) && part.missing.is_empty()).then_some(part)
+    (as_planned
+        && archived_rounds(layout, &archive, r, c)
+        && is_cell(plan, layout, r, c, &part.job)
+        && part.missing.is_empty())
+    .then_some(part)
+}
+
+/// Whether a DAgger row's rounds are the archive's: a DAgger run in the working folder that is
+/// not (rerun, or run on another plan) makes the archive's report of the row stale. Other rows:
+/// true.
+fn archived_rounds(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> bool {
+    let Some(key) = r.dagger_key() else { return true };
+    let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(&key, c)).load().ok().flatten();
+    let same = |a: &crate::dagger::DaggerState, b: &crate::dagger::DaggerState| {
+        (&a.source_weights, &a.plan, &a.rounds) == (&b.source_weights, &b.plan, &b.rounds)
+    };
+    state(layout).is_none_or(|here| state(archive).is_some_and(|kept| same(&here, &kept)))
 }
 
 /// The cell's report: the working folder's, else the archive's.

@@ -177,6 +177,7 @@ pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
         // The TE rows take the round the ensemble validates best.
         val_ensemble_decay: Some(plan.te_alpha),
         lr_scale: crate::dagger::DEFAULT_LR_SCALE,
+        skip_still_labels: true,
     }
 }
 

@@ -284,8 +284,9 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
          `mact dagger` from the network of the row named (its best weights): {} rounds, each rolling the \
          current policy out on {} fresh training seeds (5000 on) with the expert acting instead at each step \
          with probability beta ({}, times {} every round), labelling every visited state with the expert's \
-         K-step chunk, and retraining warm-started on the demonstrations plus every label for a third of \
-         the network's budget in steps, at a share of the network's learning rate ({} by default; each \
+         K-step chunk, and retraining warm-started on the demonstrations plus every label that moves the tip (a \
+         label keeping it still, where the expert has finished, is not trained on: each run's below) \
+         for a third of the network's budget in steps, at a share of the network's learning rate ({} by default; each \
          run's below). The control does the same with beta = 1 (every step the expert's: \
          as many scripted labels, the same steps). Same {} held-out seeds as Table I; the network of the \
          round that scored best on {} validation seeds (700 on; DAgger's choice; marked * below).\n\n| Methods | TE |",
@@ -321,7 +322,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
         out += "\n";
         cells.push((r, scores));
     }
-    out += "\n| DAgger run | setting | validation score by round, chunk execution; with the temporal ensemble after TE (plot) | labelled frames | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation; TE rows with their own validation) |\n|---|---|---|---:|---:|---:|---:|\n";
+    out += "\n| DAgger run | setting | validation score by round, chunk execution; with the temporal ensemble after TE (plot) | labelled frames | still labels (skipped; trained: a run from before that rule) | optimizer steps (network + rounds) | retraining learning rate | compute, min of 2 cores (network + rollouts + retraining + validation; TE rows with their own validation) |\n|---|---|---|---:|---|---:|---:|---:|\n";
     for r in plan.dagger_rows() {
         let key = r.dagger_key().expect("a DAgger row");
         for c in columns {
@@ -356,11 +357,12 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
             let plot = archive.map_or(here.plot(), |a| crate::dagger::DaggerDir(a.dagger(&key, c)).plot());
             let plot = plot.strip_prefix(folder).map_or(plot.clone(), |p| p.to_path_buf());
             out += &format!(
-                "| {key} | {} | {} ([rounds.png]({})) | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1}{te_compute} |\n",
+                "| {key} | {} | {} ([rounds.png]({})) | {} | {} | {} + {} | {} x {} | {:.1} + {:.1} = {:.1}{te_compute} |\n",
                 c.key,
                 by_round,
                 plot.display(),
                 last.labelled_frames,
+                if state.plan.skip_still_labels { "skipped" } else { "trained" },
                 base.step,
                 last.train_steps,
                 state.plan.lr_scale,

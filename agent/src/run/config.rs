@@ -54,7 +54,7 @@ pub struct TrainConfig {
     #[config(default = 1)]
     pub window_group: usize,
     /// Train on no window of an episode's idle tail, where the expert stays put after its plan
-    /// ([`crate::learn::data::frames::FrameStore::trim_idle_tails`]); a run saved before reads
+    /// ([`crate::learn::data::frames::FrameStore::drop_idle_frames`]); a run saved before reads
     /// as false.
     #[config(default = false)]
     pub trim_idle: bool,

@@ -45,6 +45,9 @@ pub struct EpisodeFrames {
     pub labels: Vec<[f32; 3]>,
     /// Targets per frame in `labels` (0: none).
     pub label_steps: usize,
+    /// The steps training windows end at, ascending: every frame unless idle ones were dropped
+    /// ([`FrameStore::drop_idle_frames`]); a dropped frame stays in the episode as history.
+    pub steps: Vec<usize>,
 }
 
 impl EpisodeFrames {
@@ -111,6 +114,7 @@ fn decode_episode(dataset: &Dataset, index: usize, size: usize, root: &Path) -> 
         action: Vec::with_capacity(n),
         labels: Vec::new(),
         label_steps: dataset.recording().label_steps as usize,
+        steps: (0..n).collect(),
     };
     for f in &episode.frames {
         let rgb = decode_png(&f.rgb_png).map_err(|e| file_error(root, e))?;
@@ -181,7 +185,7 @@ fn read_cache(path: &Path, key: &str, size: usize) -> Option<Vec<EpisodeFrames>>
         let state = floats(take(n * 12)?);
         let action = floats(take(n * 12)?);
         let labels = floats(take(n * label_steps * 12)?);
-        episodes.push(EpisodeFrames { rgb, depth, state, action, labels, label_steps });
+        episodes.push(EpisodeFrames { rgb, depth, state, action, labels, label_steps, steps: (0..n).collect() });
     }
     Some(episodes)
 }
@@ -253,6 +257,7 @@ impl FrameStore {
                 action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.012, 0.049]).collect(),
                 labels: Vec::new(),
                 label_steps: 0,
+                steps: (0..len).collect(),
             })
             .collect();
         FrameStore { size, source_size: size, episodes }
@@ -263,14 +268,22 @@ impl FrameStore {
         self.episodes.iter().map(|e| e.len()).sum()
     }
 
-    /// Drops each episode's idle tail: the frames after the last one whose `chunk` targets move
-    /// the tip (more than [`IDLE_MM`] from it). The expert stays where its plan ended for the rest
-    /// of the episode (on contour/1, 45 of 100 frames), and a still probe at the start of the loop
-    /// looks like one at its end: trained on those frames, a policy that pauses once stays.
-    /// An episode that never moves is left empty (never sampled), so episode indices hold.
-    /// Returns the frames dropped.
-    pub fn trim_idle_tails(&mut self, chunk: usize) -> usize {
-        let before = self.frames();
+    /// Frames that training windows end at.
+    pub fn trained_frames(&self) -> usize {
+        self.episodes.iter().map(|e| e.steps.len()).sum()
+    }
+
+    /// Trains on no frame whose `chunk` targets keep the tip still (all within [`IDLE_MM`] of
+    /// it), and drops each episode's tail of such frames. The expert stays where its plan ended
+    /// for the rest of the episode (on contour/1, 45 of 100 frames), and a still probe at the
+    /// start of the loop looks like one at its end: trained on those frames, a policy that pauses
+    /// once stays. In a demonstration they are the tail; in a DAgger rollout the policy's own
+    /// steps move the probe after the expert has finished and its labels bring it back, so
+    /// still labels lie between moving ones (a third of contour/1's DAgger frames), and those
+    /// stay in the episode as history only. An episode that never moves is left empty (never
+    /// sampled), so episode indices hold. Returns the frames no longer trained on.
+    pub fn drop_idle_frames(&mut self, chunk: usize) -> usize {
+        let before = self.trained_frames();
         let s = self.size * self.size;
         for e in &mut self.episodes {
             let moves = |t: usize| {
@@ -280,7 +293,8 @@ impl FrameStore {
                     real && (0..3).map(|a| (target[a] - tip[a]).powi(2)).sum::<f32>().sqrt() * 1000.0 > IDLE_MM
                 })
             };
-            let len = (0..e.len()).rev().find(|&t| moves(t)).map_or(0, |t| t + 1);
+            let steps: Vec<usize> = e.steps.iter().copied().filter(|&t| moves(t)).collect();
+            let len = steps.last().map_or(0, |&t| t + 1);
             e.rgb.truncate(len * s * 3);
             if !e.depth.is_empty() {
                 e.depth.truncate(len * s);
@@ -288,8 +302,9 @@ impl FrameStore {
             e.state.truncate(len);
             e.action.truncate(len);
             e.labels.truncate(len * e.label_steps);
+            e.steps = steps;
         }
-        before - self.frames()
+        before - self.trained_frames()
     }
 }
 
@@ -301,9 +316,10 @@ mod tests {
     use super::*;
 
     /// An episode moving 5 mm a step for 6 frames, then still for 4: the still frames go, the
-    /// last moving frame stays (its chunk still moves), and so do labelled frames whose label moves.
+    /// last moving frame stays (its chunk still moves). In a labelled episode (DAgger) a still
+    /// frame before a moving label stays as history but no window ends at it.
     #[test]
-    fn idle_tails_are_trimmed_and_moving_frames_kept() {
+    fn idle_frames_are_not_trained_on_and_moving_frames_kept() {
         let mut store = FrameStore::synthetic(4, 2, 10, 1);
         for e in &mut store.episodes {
             for t in 0..10 {
@@ -312,17 +328,22 @@ mod tests {
                 e.action[t] = [(t + 1).min(6) as f32 * 0.005, 0.0, 0.05];
             }
         }
-        // The second episode's frames 6-9 carry labels that move (a DAgger state off the path).
+        // The second episode's labels are its actions, but frame 8's moves (the policy pushed
+        // the probe off where the expert had finished, and the expert brings it back).
         let labelled = &mut store.episodes[1];
         labelled.label_steps = 2;
         labelled.labels = (0..10).flat_map(|t| [labelled.action[t], labelled.action[t]]).collect();
         labelled.labels[8 * 2] = [0.0, 0.01, 0.05];
-        let dropped = store.trim_idle_tails(3);
+        let dropped = store.drop_idle_frames(3);
         assert_eq!(store.episodes[0].len(), 6, "frames 0-5 move the tip; 6-9 keep it at x = 30 mm");
+        assert_eq!(store.episodes[0].steps, (0..6).collect::<Vec<_>>());
         assert_eq!(store.episodes[0].rgb.len(), 6 * 4 * 4 * 3);
         assert_eq!(store.episodes[0].depth.len(), 6 * 4 * 4);
-        assert_eq!(store.episodes[1].len(), 9, "frame 8's label moves the tip");
+        assert_eq!(store.episodes[1].len(), 9, "frame 8's label moves the tip: frames 0-8 stay as history");
         assert_eq!(store.episodes[1].labels.len(), 9 * 2);
-        assert_eq!(dropped, 4 + 1);
+        assert_eq!(store.episodes[1].steps, vec![0, 1, 2, 3, 4, 5, 8], "still labels at 6 and 7 are not trained on");
+        assert_eq!(dropped, 4 + 3);
+        assert_eq!(store.trained_frames(), 6 + 7);
+        assert_eq!(store.frames(), 6 + 9);
     }
 }

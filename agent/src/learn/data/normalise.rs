@@ -45,7 +45,7 @@ impl Normalisation {
         let (mut m, mut s2, mut count) = ([0.0f64; 3], [0.0f64; 3], 0.0f64);
         for &e in train {
             let ep = &store.episodes[e];
-            for t in 0..ep.len() {
+            for &t in &ep.steps {
                 for (target, _) in (0..chunk).map(|k| ep.target(t, k)).filter(|(_, real)| *real) {
                     for i in 0..3 {
                         let d = (target[i] - ep.state[t][i]) as f64;

@@ -71,9 +71,11 @@ pub enum AugmentScope {
 
 impl WindowSampler<'_> {
     /// `batch` windows from `episodes`: groups of `group` consecutive windows of one episode,
-    /// each group at an independent random place (group 1: independent random windows).
+    /// each group at an independent random place (group 1: independent random windows); they
+    /// end at the episodes' trained steps only.
     pub fn sample(&self, episodes: &[usize], batch: usize, group: usize, rng: &mut Rng) -> Vec<Window> {
-        let total: usize = episodes.iter().map(|&e| self.store.episodes[e].len()).sum();
+        let steps = |e: usize| &self.store.episodes[e].steps;
+        let total: usize = episodes.iter().map(|&e| steps(e).len()).sum();
         let group = group.max(1);
         let mut out = Vec::with_capacity(batch);
         while out.len() < batch {
@@ -81,7 +83,7 @@ impl WindowSampler<'_> {
             let e = *episodes
                 .iter()
                 .find(|&&e| {
-                    let n = self.store.episodes[e].len();
+                    let n = steps(e).len();
                     if at < n {
                         true
                     } else {
@@ -90,9 +92,9 @@ impl WindowSampler<'_> {
                     }
                 })
                 .expect("index within the total");
-            let n = self.store.episodes[e].len();
+            let n = steps(e).len();
             let start = at.min(n.saturating_sub(group));
-            for t in start..(start + group).min(n) {
+            for &t in &steps(e)[start..(start + group).min(n)] {
                 if out.len() < batch {
                     out.push((e, t));
                 }
@@ -101,11 +103,11 @@ impl WindowSampler<'_> {
         out
     }
 
-    /// Every window of `episodes` whose step is a multiple of `stride` (validation).
+    /// Every `stride`-th window of `episodes` (validation), at their trained steps.
     pub fn all(&self, episodes: &[usize], stride: usize) -> Vec<Window> {
         episodes
             .iter()
-            .flat_map(|&e| (0..self.store.episodes[e].len()).step_by(stride.max(1)).map(move |t| (e, t)))
+            .flat_map(|&e| self.store.episodes[e].steps.iter().step_by(stride.max(1)).map(move |&t| (e, t)))
             .collect()
     }
 
@@ -193,5 +195,42 @@ impl WindowSampler<'_> {
             frames: n,
             real_actions,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Windows end at trained steps only, and a window ending after an untrained frame still
+    /// shows it in its history.
+    #[test]
+    fn windows_end_at_trained_steps_and_keep_the_others_as_history() {
+        let mut store = FrameStore::synthetic(4, 2, 10, 3);
+        store.episodes[1].steps = vec![0, 1, 2, 5, 8, 9];
+        let norm =
+            Normalisation { state_mean: [0.0; 3], state_std: [1.0; 3], offset_mean: [0.0; 3], offset_std: [1.0; 3] };
+        let sampler = WindowSampler {
+            store: &store,
+            norm: &norm,
+            history: 4,
+            chunk: 2,
+            depth: false,
+            share_frames: true,
+            augment: 0.0,
+            augment_scope: AugmentScope::Window,
+        };
+        let trained = |&(e, t): &Window| store.episodes[e].steps.contains(&t);
+        let mut rng = Rng::new(7);
+        for group in [1, 2, 4] {
+            let drawn: Vec<Window> = (0..200).flat_map(|_| sampler.sample(&[0, 1], 8, group, &mut rng)).collect();
+            assert!(drawn.iter().all(trained), "group {group}: a window ended at an untrained frame");
+            let ends: std::collections::HashSet<Window> = drawn.into_iter().collect();
+            assert_eq!(ends.len(), 10 + 6, "group {group}: every trained step is drawn");
+        }
+        let all = sampler.all(&[1], 2);
+        assert_eq!(all, vec![(1, 0), (1, 2), (1, 8)], "every second trained step of episode 1");
+        let batch = sampler.batch(&[(1, 8)], None, &Device::default());
+        assert_eq!(batch.frames, 4, "frames 5-8 are its history, 6 and 7 included");
     }
 }
