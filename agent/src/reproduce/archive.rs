@@ -98,11 +98,10 @@ pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Optio
 /// true.
 fn archived_rounds(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> bool {
     let Some(key) = r.dagger_key() else { return true };
-    let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(&key, c)).load().ok().flatten();
     let same = |a: &crate::dagger::DaggerState, b: &crate::dagger::DaggerState| {
         (&a.source_weights, &a.plan, &a.rounds) == (&b.source_weights, &b.plan, &b.rounds)
     };
-    state(layout).is_none_or(|here| state(archive).is_some_and(|kept| same(&here, &kept)))
+    layout.dagger_run(&key, c).is_none_or(|here| archive.dagger_run(&key, c).is_some_and(|kept| same(&here, &kept)))
 }
 
 /// The cell's report: the working folder's, else the archive's.

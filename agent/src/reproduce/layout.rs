@@ -26,6 +26,10 @@ impl Layout {
     pub fn dagger(&self, dagger_key: &str, c: &Column) -> PathBuf {
         self.0.join("dagger").join(format!("{dagger_key}-{}", c.key))
     }
+    /// The saved state of a DAgger run on a column, if there is one.
+    pub fn dagger_run(&self, dagger_key: &str, c: &Column) -> Option<crate::dagger::DaggerState> {
+        crate::dagger::DaggerDir(self.dagger(dagger_key, c)).load().ok().flatten()
+    }
     /// The evaluation of a row on a column.
     pub fn eval(&self, r: &Row, c: &Column) -> PathBuf {
         self.0.join("eval").join(format!("{}-{}", r.key, c.key))
@@ -143,10 +147,9 @@ pub fn archived_run(plan: &Plan, key: &str, c: &Column) -> Option<RunDir> {
 /// its base network there was trained on the plan's recipe.
 pub fn dagger_state(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<crate::dagger::DaggerState> {
     let key = r.dagger_key()?;
-    let state = |l: &Layout| crate::dagger::DaggerDir(l.dagger(&key, c)).load().ok().flatten();
-    state(layout).or_else(|| {
+    layout.dagger_run(&key, c).or_else(|| {
         archived_run(plan, &r.base_key()?, c)?;
-        state(&Layout(plan.archive.clone()?))
+        Layout(plan.archive.clone()?).dagger_run(&key, c)
     })
 }
 
