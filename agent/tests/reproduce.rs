@@ -182,3 +182,34 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     std::fs::remove_dir_all(beside).unwrap();
     std::fs::remove_dir_all(root).unwrap();
 }
+
+/// The committed `docs/RESULTS.md` is what the generator makes from the committed archives
+/// (and their hand-written notes) as they stand, so a reader never sees a stale or hand-edited
+/// table. Left out of the comparison: lines naming the working folder (its path is the
+/// writer's) and the progress of a network the archive does not have yet.
+#[test]
+fn the_committed_results_are_generated_from_the_committed_archive() {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    let docs = repo.join("docs");
+    let mut plan = Plan::new(Preset::Cpu, false);
+    plan.archive = Some(docs.join("results/cpu"));
+    let no_working_folder = temp_dir("results-doc");
+    let layout = Layout(no_working_folder.clone());
+    let times = mact::reproduce::layout::Times::load(&docs.join("results/cpu/wall_times.json")).unwrap();
+    let generated = mact::reproduce::markdown::results_markdown(&plan, &layout, &times, &docs);
+    let generated = generated.replace(&format!("{}/", repo.display()), "");
+    let committed = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
+    let (generated, committed): (Vec<&str>, Vec<&str>) = (generated.lines().collect(), committed.lines().collect());
+    assert_eq!(
+        generated.len(),
+        committed.len(),
+        "docs/RESULTS.md is stale: rerun `mact reproduce --preset cpu --table-only`"
+    );
+    let working = no_working_folder.file_name().unwrap().to_string_lossy().into_owned();
+    for (i, (g, c)) in generated.iter().zip(&committed).enumerate() {
+        if g.contains(&working) || g.ends_with("| not trained yet | - |") {
+            continue;
+        }
+        assert_eq!(g, c, "docs/RESULTS.md line {} is stale: rerun `mact reproduce --preset cpu --table-only`", i + 1);
+    }
+}
