@@ -32,7 +32,8 @@ pub struct Args {
     /// Local servers to evaluate on (default: one per core).
     #[arg(long)]
     local_servers: Option<usize>,
-    /// Only these rows (keys, comma-separated: script, act_t1_k5, mact_t5_k5, ... still).
+    /// Only these rows (keys, comma-separated: script, act_t1_k5, mact_t5_k5, ... still), their
+    /// networks run in the order given.
     #[arg(long, value_delimiter = ',')]
     rows: Vec<String>,
     /// Only these settings (raster_1, contour_1, raster_5), run in the order given.

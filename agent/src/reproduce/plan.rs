@@ -157,6 +157,7 @@ impl Plan {
 
     /// Keeps only the named rows and columns (`--rows`, `--columns`), so a part of the table can
     /// run on its own, e.g. one setting per machine over a shared working folder. Empty: all.
+    /// Both run in the order given (see [`Plan::run_rows`]); the table keeps its own order.
     pub fn select(&mut self, rows: &[String], columns: &[String]) -> Result<(), String> {
         fn keys(flag: &str, wanted: &[String], known: Vec<&'static str>) -> Result<Vec<&'static str>, String> {
             let key = |w: &String| {
@@ -300,6 +301,20 @@ impl Plan {
         ROWS.iter().filter(|r| self.rows.contains(&r.key))
     }
 
+    /// The selected rows in the order they are run: a network's rows together (its first-action
+    /// row, its TE row, the DAgger runs that start from it, in the table's order), the networks
+    /// in the order `--rows` first names one of their rows. So a planner can run the shortest
+    /// first, and a row is never evaluated before the network it uses has trained.
+    pub fn run_rows(&self) -> Vec<&'static Row> {
+        let network = |r: &Row| r.run_key().or_else(|| r.base_key()).unwrap_or_else(|| r.key.to_string());
+        let first_named =
+            |r: &Row| self.rows.iter().position(|key| ROWS.iter().any(|x| x.key == *key && network(x) == network(r)));
+        let mut rows: Vec<&'static Row> = self.rows().collect();
+        // Stable: the table's order within a network.
+        rows.sort_by_key(|r| first_named(r));
+        rows
+    }
+
     /// The rows that train a network: the first row of each network. A TE row trains its own
     /// when no first-action row of the same network comes before it (T = 15, K = 30 has only
     /// the TE row in the paper).
@@ -422,9 +437,20 @@ mod tests {
         // Table order, whatever the order given; the TE row alone trains its network.
         assert_eq!(plan.rows().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te", "still"]);
         assert_eq!(plan.training_rows().iter().map(|r| r.key).collect::<Vec<_>>(), ["mact_t15_k5_depth_te"]);
+        let run_rows = |plan: &Plan| plan.run_rows().iter().map(|r| r.key).collect::<Vec<_>>();
+        assert_eq!(run_rows(&plan), ["still", "mact_t15_k5_depth_te"], "run in the order given");
         assert_eq!(plan.run_order().iter().map(|c| c.key).collect::<Vec<_>>(), ["raster_5"]);
         assert_eq!(plan.command(), "mact reproduce --preset cpu --rows mact_t15_k5_depth_te,still --columns raster_5");
         assert!(!plan.is_whole());
+        // A network's rows run together, trained before they are evaluated or DAgger starts from it.
+        let mut shortest_first = Plan::new(Preset::Cpu, false);
+        let given =
+            ["mact_t15_k5_depth_te", "still", "mact_t5_k5_dagger", "mact_t15_k5_depth", "act_t1_k5", "mact_t5_k5"];
+        shortest_first.select(&strings(&given), &[]).unwrap();
+        assert_eq!(
+            run_rows(&shortest_first),
+            ["mact_t15_k5_depth", "mact_t15_k5_depth_te", "still", "mact_t5_k5", "mact_t5_k5_dagger", "act_t1_k5"]
+        );
         let error = plan.select(&strings(&["act"]), &[]).unwrap_err();
         assert!(error.contains("`--rows`") && error.contains("\"act\"") && error.contains("act_t1_k5"), "{error}");
         let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();

@@ -45,7 +45,7 @@ pub fn reproduce(
     device: &burn::prelude::Device,
 ) -> Result<String, ReproduceError> {
     let columns = plan.run_order();
-    let rows: Vec<&Row> = plan.rows().collect();
+    let rows = plan.run_rows();
     let training_rows = plan.training_rows();
     let dagger_rows = plan.dagger_rows();
     let trains = |r: &Row| training_rows.iter().chain(&dagger_rows).any(|t| t.key == r.key);
