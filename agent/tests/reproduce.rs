@@ -38,6 +38,13 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert!(table.contains("- Raster, 1 tissue: best DAgger row (act_t1_k5_dagger)"), "{table}");
     let dagger = mact::dagger::DaggerDir(root.join("dagger/act_t1_k5_dagger-raster_1")).load().unwrap().unwrap();
     assert_eq!(dagger.rounds.len(), 1);
+    // A network's training and a DAgger run are timed by their own clocks, which count every
+    // part that a session's end cut off and a later one resumed, not by the last invocation.
+    let times = mact::reproduce::layout::Times::load(&archive.join("wall_times.json")).unwrap();
+    let rounds: f64 = dagger.rounds.iter().map(|x| x.seconds()).sum();
+    assert_eq!(times.stages["dagger act_t1_k5_dagger-raster_1"], rounds);
+    let trained = RunDir(root.join("runs/act_t1_k5-raster_1")).state().unwrap().seconds;
+    assert_eq!(times.stages["train act_t1_k5-raster_1"], trained);
     // Every network trains on independent windows with validation rollouts over its budget.
     let row = |key: &str| mact::reproduce::table::ROWS.iter().find(|r| r.key == key).unwrap();
     let column = &mact::reproduce::table::COLUMNS[1];

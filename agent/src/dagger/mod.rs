@@ -172,6 +172,16 @@ pub struct RoundRecord {
     pub validation_seconds_ensemble: Option<f64>,
 }
 
+impl RoundRecord {
+    /// Wall seconds the round took: its labelled rollouts, retraining and every validation.
+    pub fn seconds(&self) -> f64 {
+        self.rollout_seconds
+            + self.train_seconds
+            + self.validation_seconds
+            + self.validation_seconds_ensemble.unwrap_or(0.0)
+    }
+}
+
 /// `dagger.json`.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct DaggerState {

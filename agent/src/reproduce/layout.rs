@@ -67,8 +67,19 @@ impl Times {
 
     /// Adds `seconds` to `stage` in the file, run on `machine`, under its lock: parts of the table
     /// may run at once over one working folder (`--rows`, `--columns`), and neither loses the
-    /// other's stages.
+    /// other's stages. For a stage that keeps no clock of its own (collection, evaluation): a
+    /// stage run again after a machine was lost counts twice, as wall time spent.
     pub fn add(path: &Path, stage: &str, seconds: f64, machine: &str) -> Result<(), String> {
+        Times::update(path, stage, machine, |entry| *entry += seconds)
+    }
+
+    /// Sets `stage` to `seconds`, a resumable stage's own clock (a network's training, a DAgger
+    /// run), which already counts every part that a session's end cut off and a later one resumed.
+    pub fn set(path: &Path, stage: &str, seconds: f64, machine: &str) -> Result<(), String> {
+        Times::update(path, stage, machine, |entry| *entry = seconds)
+    }
+
+    fn update(path: &Path, stage: &str, machine: &str, change: impl FnOnce(&mut f64)) -> Result<(), String> {
         let mut failed = None;
         crate::files::update_locked(path, |current| {
             let mut times = match current.as_deref().map(|t| Times::parse(path, t)).transpose() {
@@ -78,7 +89,7 @@ impl Times {
                     return current.unwrap_or_default();
                 }
             };
-            *times.stages.entry(stage.to_string()).or_default() += seconds;
+            change(times.stages.entry(stage.to_string()).or_default());
             times.machines.insert(machine.to_string());
             serde_json::to_string_pretty(&times).expect("wall times serialise")
         })
@@ -215,7 +226,7 @@ mod tests {
     use super::Times;
 
     #[test]
-    fn wall_times_add_up_by_stage_and_keep_their_machines() {
+    fn wall_times_add_up_or_take_a_runs_clock_and_keep_their_machines() {
         let dir = std::env::temp_dir().join(format!("mact-wall-times-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("wall_times.json");
@@ -227,6 +238,9 @@ mod tests {
         assert_eq!(times.minutes("train"), 1.5);
         assert_eq!(times.minutes("eval"), 2.0);
         assert_eq!(times.total(), 210.0);
+        // A resumed run's own clock replaces what the entry held.
+        Times::set(&path, "train act-raster_1", 45.0, "CPU A").unwrap();
+        assert_eq!(Times::load(&path).unwrap().minutes("train"), 0.75);
         assert_eq!(times.machines.iter().map(String::as_str).collect::<Vec<_>>(), ["CPU A", "CPU B"]);
         std::fs::write(&path, r#"{"train": "ten"}"#).unwrap();
         assert!(Times::load(&path).unwrap_err().contains("wall_times.json"));

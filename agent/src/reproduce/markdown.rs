@@ -117,7 +117,9 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
     out += "```\n\n";
     out += &format!(
         "Machine: {}, {} cores. Wall time of the finished stages: {:.1} min (collection {:.1}, training {:.1}, \
-         DAgger {:.1}, evaluation {:.1}). Per-episode results, CSVs and pictures: `{}/eval/`.\n",
+         DAgger {:.1}, evaluation {:.1}; training and DAgger by each run's own clock, resumed parts included; \
+         collection and evaluation by every time they ran, a stage redone on a fresh machine counted again). \
+         Per-episode results, CSVs and pictures: `{}/eval/`.\n",
         if times.machines.is_empty() {
             cpu_model()
         } else {

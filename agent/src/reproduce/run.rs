@@ -67,7 +67,7 @@ pub fn reproduce(
         announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
         let start = Instant::now();
         if collect_column(plan, layout, c, servers).map_err(|e| stage_error(&name)(&e))? {
-            add_time(plan, layout, &name, start)?;
+            record_time(plan, layout, &name, StageTime::Spent(start))?;
         }
         for r in &rows {
             if let Actor::Net { t, k, depth, .. } = r.actor
@@ -84,9 +84,9 @@ pub fn reproduce(
                     same_recipe(&here, &plan.recipe).map_err(|e| stage_error(&name)(&e))?;
                 }
                 if here.exists() || unreported(&needs) {
-                    let start = Instant::now();
                     if train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))? {
-                        add_time(plan, layout, &name, start)?;
+                        let clock = here.state().map_or(0.0, |s| s.seconds);
+                        record_time(plan, layout, &name, StageTime::Clock(clock))?;
                     }
                 } else {
                     println!("  kept: every cell of this network is in the archive");
@@ -99,11 +99,12 @@ pub fn reproduce(
                     "{key} on {}: {} rounds of {} episodes, {} steps each",
                     c.label, p.rounds, p.episodes, p.steps
                 ));
-                let here = crate::dagger::DaggerDir(layout.dagger(&key, c)).state().exists();
-                if here || unreported(&|x: &Row| x.dagger_key().as_ref() == Some(&key)) {
-                    let start = Instant::now();
+                let here = crate::dagger::DaggerDir(layout.dagger(&key, c));
+                if here.state().exists() || unreported(&|x: &Row| x.dagger_key().as_ref() == Some(&key)) {
                     if dagger_row(plan, layout, r, c, servers, device).map_err(|e| stage_error(&name)(&e))? {
-                        add_time(plan, layout, &name, start)?;
+                        let state = here.load().map_err(|e| stage_error(&name)(&e))?;
+                        let clock = state.map_or(0.0, |s| s.rounds.iter().map(|x| x.seconds()).sum());
+                        record_time(plan, layout, &name, StageTime::Clock(clock))?;
                     }
                 } else {
                     println!("  kept: every cell of this run is in the archive");
@@ -133,7 +134,7 @@ pub fn reproduce(
                 keep_cell(layout, &Layout(archive.clone()), r, c).map_err(|e| stage_error(&name)(&e))?;
             }
             if evaluated {
-                add_time(plan, layout, &name, start)?;
+                record_time(plan, layout, &name, StageTime::Spent(start))?;
             }
             // The table so far, after every evaluation.
             write_results(plan, layout, results)?;
@@ -142,14 +143,34 @@ pub fn reproduce(
     write_results(plan, layout, results)
 }
 
-/// Adds a stage's wall time to the working folder's and the archive's tables: the archive's
-/// adds up every machine's part, and outlives the working folder. Only stages that worked: a
+/// A finished stage's wall time.
+#[derive(Clone, Copy)]
+enum StageTime {
+    /// This invocation's, from its start: a stage without a clock of its own (collection,
+    /// evaluation) adds it to what earlier invocations spent.
+    Spent(Instant),
+    /// A resumable stage's own clock (training, DAgger), which counts every part a session's
+    /// end cut off and a later one resumed: it replaces the entry, so no part is lost or
+    /// counted twice.
+    Clock(f64),
+}
+
+/// Records a stage's wall time in the working folder's and the archive's tables: the archive's
+/// keeps every machine's part, and outlives the working folder. Only stages that worked: a
 /// kept one would add its milliseconds (and change the archive's file) on every rerun.
-fn add_time(plan: &Plan, layout: &Layout, stage: &str, start: Instant) -> Result<(), ReproduceError> {
-    let (seconds, machine) = (start.elapsed().as_secs_f64(), cpu_model());
+fn record_time(plan: &Plan, layout: &Layout, stage: &str, time: StageTime) -> Result<(), ReproduceError> {
+    let machine = cpu_model();
+    let seconds = match time {
+        StageTime::Spent(start) => start.elapsed().as_secs_f64(),
+        StageTime::Clock(seconds) => seconds,
+    };
     let archive = plan.archive.clone().map(Layout);
     for l in std::iter::once(layout).chain(archive.as_ref()) {
-        Times::add(&l.times(), stage, seconds, &machine).map_err(|e| stage_error("record wall times")(&e))?;
+        match time {
+            StageTime::Spent(_) => Times::add(&l.times(), stage, seconds, &machine),
+            StageTime::Clock(_) => Times::set(&l.times(), stage, seconds, &machine),
+        }
+        .map_err(|e| stage_error("record wall times")(&e))?;
     }
     Ok(())
 }
