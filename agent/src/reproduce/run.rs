@@ -85,7 +85,7 @@ pub fn reproduce(
                 }
                 if here.exists() || unreported(&needs) {
                     if train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))? {
-                        let clock = here.state().map_or(0.0, |s| s.seconds);
+                        let clock = here.load_state().map_err(|e| stage_error(&name)(&e))?.seconds;
                         record_time(plan, layout, &name, StageTime::Clock(clock))?;
                     }
                 } else {
