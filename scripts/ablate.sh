@@ -4,7 +4,7 @@
 # (first, chunk, ensemble). Resumable: a finished run or report is kept. Each finished variant's
 # small files (reports, config, metrics, state; no weights) are copied to
 # docs/results/ablation/TASK/, and the table is made from them into docs/ablation-TASK.md
-# (python3 scripts/ablation_table.py DIR).
+# (`mact ablation-table DIR`).
 #
 #   bash scripts/ablate.sh [TASK] [STEPS] [VARIANT ...]     (defaults: raster 1000, all variants)
 #
@@ -47,5 +47,5 @@ done
 keep="docs/results/ablation/$task"
 (cd "$root" && find runs eval -name report.json -o -name config.json -o -name metrics.csv -o -name state.json -o -name best.json -o -name '*.train.json') |
   while read -r f; do mkdir -p "$keep/$(dirname "$f")"; cp "$root/$f" "$keep/$f"; done
-python3 scripts/ablation_table.py "$keep" > "docs/ablation-$task.md"
+mact ablation-table "$keep" > "docs/ablation-$task.md"
 cat "docs/ablation-$task.md"

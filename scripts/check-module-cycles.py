@@ -12,6 +12,11 @@ belong to their file. Cycles are found as strongly connected components of more 
 Any import of the crate root itself (`crate::Item`) is reported too: roots declare and
 re-export, and nothing imports through them.
 
+Folders too: for every depth d, each module is taken as its ancestor of depth d (`learn::data::
+frames` as `learn` at depth 1), and the graph of those must have no cycle either, so that the
+folders of a crate (`agent/src/learn/`, `agent/src/run/`, ...) import one another one way even
+when no two files do.
+
 Usage: scripts/check-module-cycles.py [ROOT.rs ...]
 """
 from __future__ import annotations
@@ -196,6 +201,21 @@ def cycles(graph: dict[tuple[str, ...], set[tuple[str, ...]]]) -> list[list[tupl
     return out
 
 
+def collapse(graph: dict[tuple[str, ...], set[tuple[str, ...]]], depth: int) -> dict[tuple[str, ...], set[tuple[str, ...]]]:
+    """The graph with every module replaced by its ancestor of `depth` segments (a shallower
+    module stays itself); edges inside one such folder are dropped."""
+    out: dict[tuple[str, ...], set[tuple[str, ...]]] = {}
+    for module, targets in graph.items():
+        node = out.setdefault(module[:depth], set())
+        for t in targets:
+            if t[:depth] != module[:depth]:
+                node.add(t[:depth])
+    for targets in list(out.values()):
+        for t in targets:
+            out.setdefault(t, set())
+    return out
+
+
 def name(module: tuple[str, ...]) -> str:
     return "::".join(("crate",) + module)
 
@@ -209,6 +229,17 @@ def main(argv: list[str]) -> int:
         crate = Crate(root)
         graph = crate.edges()
         found = cycles(graph)
+        for depth in range(1, max(map(len, graph), default=0)):
+            for component in cycles(collapse(graph, depth)):
+                failed = True
+                rel = root.relative_to(REPO) if root.is_relative_to(REPO) else root
+                print(f"{rel}: the folders {', '.join(name(m) for m in component)} import each other")
+                for a in component:
+                    for b in component:
+                        via = sorted(f"{name(m)} -> {name(t)}" for m, ts in graph.items() for t in ts
+                                     if a != b and m[:depth] == a and t[:depth] == b)
+                        if via:
+                            print(f"    {name(a)} imports {name(b)}: {'; '.join(via[:4])}")
         rel = root.relative_to(REPO) if root.is_relative_to(REPO) else root
         through_root = sorted(name(m) for m, targets in graph.items() if m != () and () in targets)
         if through_root:

@@ -45,7 +45,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 # ---------------------------------------------------------------------------------------------
-# Sizes of `Preset::Cpu.model(T, 5, false)` (agent/src/run/config.rs and the config defaults in
+# Sizes of `Preset::Cpu.model(T, 5, false)` (agent/src/learn/config.rs and the config defaults in
 # agent/src/learn/model/mod.rs).
 
 IMAGE = 64

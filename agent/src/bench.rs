@@ -3,11 +3,11 @@
 //! so it needs no dataset; the model and the batch shapes are the real ones.
 
 use crate::eval::policy::{Execution, Policy, PolicyInput};
+use crate::learn::config::{Preset, TrainConfig};
 use crate::learn::data::frames::FrameStore;
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::windows::{AugmentScope, WindowSampler};
 use crate::learn::step::{StepInput, Workers, train_step_prefetching};
-use crate::run::config::{Preset, TrainConfig};
 use burn::prelude::*;
 use std::time::Instant;
 use tissue_scan_core::rng::Rng;

@@ -2,9 +2,10 @@
 //!
 //! - [`demos`]: recording scripted-expert demonstrations ([`demos::collect`]) into the
 //!   LeRobot-layout dataset ([`demos::dataset`]);
-//! - [`learn`]: the network ([`learn::model`]), its training data ([`learn::data`]), the loss
+//! - [`learn`]: a run's config ([`learn::config`]), the network ([`learn::model`]) and its
+//!   checkpoints ([`learn::checkpoint`]), its training data ([`learn::data`]), the loss
 //!   ([`learn::loss`]), the training loop ([`learn::training`]) and loss curves ([`learn::plot`]);
-//! - [`run`]: a training run's folder: its saved config ([`run::config`]), checkpoints and the one
+//! - [`run`]: a training run's folder on disk: its layout, loop state, best record and the one
 //!   reader and writer of `metrics.csv` ([`run::metrics`]);
 //! - [`eval`]: the policy ([`eval::policy`]), rollouts ([`eval::rollout`]), jobs over many
 //!   servers ([`eval::jobs`], [`eval::servers`], [`eval::part`]), reports ([`eval::report`]) and
@@ -13,7 +14,9 @@
 //! - [`dagger`]: interactive imitation through the server's expert (DAgger);
 //! - [`bench`]: training and policy throughput; [`files`], [`progress`]: shared helpers.
 //!
-//! The crate root only declares these modules: nothing is imported through it.
+//! Folders import one way: `files`, `progress` <- `demos`, `run` <- `learn` <- `eval` <- `dagger`
+//! <- `reproduce` (checked by `scripts/check-module-cycles.py`). The crate root only declares these modules:
+//! nothing is imported through it.
 #![warn(missing_docs)]
 
 pub mod bench;

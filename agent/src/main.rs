@@ -31,6 +31,11 @@ enum Command {
     /// Interactive imitation: roll a trained run out, label the visited states with the
     /// server's expert, retrain; R rounds (resumable).
     Dagger(Box<dagger::Args>),
+    /// The recipe-ablation table of `scripts/ablate.sh`, made from the runs and reports in DIR.
+    AblationTable {
+        /// The ablation's folder (runs/, eval/), e.g. docs/results/ablation/raster.
+        dir: std::path::PathBuf,
+    },
     /// Inspect datasets.
     Dataset {
         #[command(subcommand)]
@@ -46,6 +51,9 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Reproduce(args) => reproduce::run(args),
         Command::Dagger(args) => dagger::run(*args),
+        Command::AblationTable { dir } => {
+            mact::reproduce::ablation::table(&dir).map(|t| print!("{t}")).map_err(Into::into)
+        }
         Command::Dataset { command } => dataset::run(command),
     };
     match result {

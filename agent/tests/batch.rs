@@ -30,7 +30,7 @@ fn policy_run() -> &'static Path {
 
 fn options(timeout: Duration) -> JobOptions {
     JobOptions {
-        workers_per_server: 1,
+        sessions_per_server: 1,
         client: ClientOptions { timeout, connect_timeout: Duration::from_secs(1), ..ClientOptions::default() },
         progress: false,
         pictures: 0,

@@ -64,7 +64,7 @@ fn a_round_labels_the_visited_states_with_the_experts_chunks_and_retraining_lear
 
     // Replayed in-process, every label is what the expert says at that state, whoever acted.
     let data = Dataset::open(&DaggerDir(out.clone()).data()).unwrap();
-    assert_eq!(data.recording().label_steps, 3, "the network's K");
+    assert_eq!(data.recording().chunk, 3, "the network's K");
     let library = Arc::new(TissueLibrary::load_default().unwrap());
     let config = EnvConfig {
         task: "raster".parse().unwrap(),
@@ -130,13 +130,25 @@ fn a_round_labels_the_visited_states_with_the_experts_chunks_and_retraining_lear
 
 fn dagger_command(out: &Path, servers: &str) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_mact"));
-    c.args(["dagger", "--weights", "last", "--rounds", "2", "--episodes", "3", "--steps", "40", "--val-episodes", "1"])
-        .args(["--servers", servers, "--json", "--run"])
-        .arg(trained())
-        .arg("--out")
-        .arg(out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+    c.args([
+        "dagger",
+        "--weights",
+        "last",
+        "--rounds",
+        "2",
+        "--episodes",
+        "3",
+        "--retrain-steps",
+        "40",
+        "--val-episodes",
+        "1",
+    ])
+    .args(["--servers", servers, "--json", "--run"])
+    .arg(trained())
+    .arg("--out")
+    .arg(out)
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
     c
 }
 

@@ -20,14 +20,14 @@ fn recording(steps: u32) -> Recording {
         image_size: 48,
         episode_steps: steps,
         seed: 100,
-        label_steps: 0,
+        chunk: 0,
     }
 }
 
 #[test]
 fn recorded_episodes_round_trip_exactly() {
     let out = temp_dir("roundtrip");
-    let options = CollectOptions { recording: recording(12), episodes: 3, workers: 2, progress: false };
+    let options = CollectOptions { recording: recording(12), episodes: 3, sessions: 2, progress: false };
     collect(&[server().to_string()], &out, &options).unwrap();
     let dataset = Dataset::open(&out).unwrap();
     assert_eq!(dataset.episodes().iter().map(|e| e.index).collect::<Vec<_>>(), vec![0, 1, 2]);
@@ -89,7 +89,7 @@ fn recorded_episodes_round_trip_exactly() {
     let expected =
         format!("invalid `--seed` 95: DAgger seeds 95..101 include seed 100 of {}'s episode 0", out.display());
     assert_eq!(err, expected);
-    assert!(check_seeds_unused("--rollout-seed", 103, "validation", &(103..110), &dirs).is_ok());
+    assert!(check_seeds_unused("--val-seed", 103, "validation", &(103..110), &dirs).is_ok());
     std::fs::remove_dir_all(out).unwrap();
 }
 
@@ -99,7 +99,7 @@ fn foreign_and_corrupt_files_are_named_in_the_error() {
     collect(
         &[server().to_string()],
         &out,
-        &CollectOptions { recording: recording(5), episodes: 2, workers: 1, progress: false },
+        &CollectOptions { recording: recording(5), episodes: 2, sessions: 1, progress: false },
     )
     .unwrap();
     std::fs::write(out.join("data/notes.txt"), "hello").unwrap();
@@ -132,7 +132,7 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
             "48",
             "--max-episode-steps",
             "40",
-            "--workers",
+            "--sessions",
             "1",
             "--seed",
             "100",

@@ -14,7 +14,7 @@ use common::temp_dir;
 fn collect(address: &str, out: &Path, episodes: usize) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_mact"));
     command
-        .args(["collect", "--task", "contour", "--image-size", "32", "--max-episode-steps", "20", "--workers", "2"])
+        .args(["collect", "--task", "contour", "--image-size", "32", "--max-episode-steps", "20", "--sessions", "2"])
         .args(["--episodes", &episodes.to_string(), "--servers", address, "--out"])
         .arg(out)
         .stdout(Stdio::null())
@@ -105,7 +105,8 @@ fn a_server_killed_mid_collection_keeps_every_finished_episode() {
     std::fs::remove_dir_all(dir.parent().unwrap()).unwrap();
 }
 
-/// Needs root for a tmpfs of a fixed size; elsewhere it says so and passes.
+/// Needs root for a tmpfs of a fixed size. As root (CI runs as root) a failed mount fails the
+/// test; as another user it prints that it was skipped and how to run it.
 #[test]
 fn a_disk_that_fills_up_under_collect_is_a_clear_error_and_resuming_completes() {
     let mount = temp_dir("faults-tmpfs");
@@ -113,7 +114,9 @@ fn a_disk_that_fills_up_under_collect_is_a_clear_error_and_resuming_completes() 
     let run = |args: &[&str]| Command::new(args[0]).args(&args[1..]).output().is_ok_and(|o| o.status.success());
     let m = mount.to_str().unwrap();
     if !run(&["mount", "-t", "tmpfs", "-o", "size=320k", "tmpfs", m]) {
-        println!("skipped: cannot mount a tmpfs here (needs root)");
+        let root = Command::new("id").arg("-u").output().is_ok_and(|o| o.stdout.trim_ascii() == b"0");
+        assert!(!root, "running as root, yet `mount -t tmpfs` failed: the disk-full test cannot run");
+        eprintln!("SKIPPED a_disk_that_fills_up_under_collect: mounting a tmpfs needs root (run the tests as root)");
         return;
     }
     let server = LocalServer::start().unwrap();

@@ -14,7 +14,13 @@ use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
 
 fn small(history: usize, depth: bool) -> MactConfig {
-    MactConfig::new(32, history, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
+    MactConfig::new()
+        .with_image_size(32)
+        .with_history(history)
+        .with_chunk(3)
+        .with_d_model(32)
+        .with_d_ff(64)
+        .with_backbone(ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
         .with_n_heads(4)
         .with_encoder_layers(1)
         .with_cvae_layers(1)

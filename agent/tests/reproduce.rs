@@ -2,11 +2,11 @@
 //! a second call resumes and keeps every finished stage.
 
 use burn::prelude::Device;
+use mact::learn::config::Preset;
 use mact::reproduce::layout::Layout;
 use mact::reproduce::plan::Plan;
 use mact::reproduce::run::reproduce;
 use mact::run::RunDir;
-use mact::run::config::Preset;
 mod common;
 
 use common::{server, temp_dir};
@@ -218,5 +218,19 @@ fn the_committed_results_are_generated_from_the_committed_archive() {
             continue;
         }
         assert_eq!(g, c, "docs/RESULTS.md line {} is stale: rerun `mact reproduce --preset cpu --table-only`", i + 1);
+    }
+}
+
+/// The committed recipe-ablation tables are what `mact ablation-table` makes from their reports.
+#[test]
+fn the_committed_ablation_tables_are_generated_from_their_reports() {
+    let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+    for task in ["raster", "contour"] {
+        let generated = mact::reproduce::ablation::table(&docs.join("results/ablation").join(task)).unwrap();
+        let committed = std::fs::read_to_string(docs.join(format!("ablation-{task}.md"))).unwrap();
+        assert_eq!(
+            generated, committed,
+            "docs/ablation-{task}.md is stale: mact ablation-table docs/results/ablation/{task} > docs/ablation-{task}.md"
+        );
     }
 }

@@ -4,11 +4,11 @@
 use burn::prelude::Device;
 use mact::eval::jobs::{JobOptions, PolicySpec};
 use mact::eval::part::Shard;
-use mact::eval::policy::{Execution, Policy};
+use mact::eval::policy::{Execution, ExecutionMode, Policy};
 use mact::eval::validation::ValidationRollouts;
+use mact::learn::config::TrainConfig;
 use mact::learn::data::frames::cache_path;
 use mact::learn::training::{TrainError, TrainOptions, prepare, train, train_judged};
-use mact::run::config::TrainConfig;
 use mact::run::{RunDir, Weights};
 use tissue_scan_client::ClientOptions;
 mod common;
@@ -57,7 +57,7 @@ fn training_drives_the_l1_down_and_the_policy_drives_the_server() {
 
     // The policy drives the real server for whole episodes, with and without the ensemble.
     let options = JobOptions {
-        workers_per_server: 1,
+        sessions_per_server: 1,
         client: ClientOptions::default(),
         progress: false,
         pictures: 0,
@@ -120,14 +120,14 @@ fn validation_rollouts_log_a_score_and_keep_the_best_weights() {
     let overlapping = config(1).with_rollout_every(10).with_rollout_seed(2).with_rollout_episodes(2);
     let prepared = prepare(&temp_dir("train-rollouts-overlap"), overlapping, &options).unwrap();
     let err = ValidationRollouts::new(&prepared.config, &servers, &options.device).err().unwrap();
-    assert!(err.contains("--rollout-seed") && err.contains("seed 2"), "{err}");
+    assert!(err.contains("--val-seed") && err.contains("seed 2"), "{err}");
     let into_evaluation = config(1).with_rollout_every(10).with_rollout_seed(995).with_rollout_episodes(10);
     let prepared = prepare(&temp_dir("train-rollouts-eval"), into_evaluation, &options).unwrap();
     let err = ValidationRollouts::new(&prepared.config, &servers, &options.device).err().unwrap();
-    assert!(err.contains("--rollout-seed") && err.contains("1000"), "{err}");
+    assert!(err.contains("--val-seed") && err.contains("1000"), "{err}");
 
     // Two epochs of 12 steps, a check every 10 steps and at the end: steps 10, 20 and 24.
-    let config = config(2).with_rollout_every(10).with_rollout_episodes(2).with_rollout_execution("chunk".into());
+    let config = config(2).with_rollout_every(10).with_rollout_episodes(2).with_rollout_execution(ExecutionMode::Chunk);
     let prepared = prepare(&run, config, &options).unwrap();
     let mut judge = ValidationRollouts::new(&prepared.config, &servers, &options.device).unwrap();
     let summary = train_judged(prepared, &options, Some(&mut judge)).unwrap();
@@ -138,7 +138,7 @@ fn validation_rollouts_log_a_score_and_keep_the_best_weights() {
     let best = dir.best_record().expect("best/ written");
     let top = scored.iter().map(|s| s.1).fold(f64::NEG_INFINITY, f64::max);
     assert!((best.score - top).abs() < 1e-3 && summary.best_rollout_score == Some(best.score), "{best:?} {scored:?}");
-    assert_eq!((best.episodes, best.seed, best.execution.as_str()), (2, 700, "chunk"));
+    assert_eq!((best.episodes, best.seed, best.execution), (2, 700, ExecutionMode::Chunk));
     // The rollouts' time is training time.
     assert!(rows.last().unwrap().seconds > 0.0);
 

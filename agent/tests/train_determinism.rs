@@ -5,6 +5,7 @@
 
 use burn::optim::SgdConfig;
 use burn::prelude::Device;
+use mact::learn::config::TrainConfig;
 use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
 use mact::learn::data::windows::{AugmentScope, WindowSampler};
@@ -13,7 +14,6 @@ use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
 use mact::learn::step::{StepInput, Workers, train_step};
 use mact::learn::training::{TrainOptions, train};
-use mact::run::config::TrainConfig;
 use mact::run::{RunDir, metrics};
 use std::sync::Mutex;
 mod common;
@@ -77,7 +77,13 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
     // give the one-worker gradients (the parts' losses add up to the batch's).
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
-    let config = MactConfig::new(32, 3, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
+    let config = MactConfig::new()
+        .with_image_size(32)
+        .with_history(3)
+        .with_chunk(3)
+        .with_d_model(32)
+        .with_d_ff(64)
+        .with_backbone(ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
         .with_n_heads(4)
         .with_encoder_layers(1)
         .with_cvae_layers(1)

@@ -1,7 +1,8 @@
 //! The GPU path is built and runs: with `--features wgpu`, the trainer takes 3 steps and the
 //! policy acts 10 steps on burn's wgpu backend (Mesa's lavapipe where there is no GPU: slow but
 //! real), so a user with a GPU is not the first to compile it. `bash scripts/check-wgpu.sh`
-//! builds and runs it; without the feature this file holds no test.
+//! (the test command's last step) builds and runs it; without the feature this file holds no
+//! test.
 #![cfg(feature = "wgpu")]
 
 mod common;

@@ -36,7 +36,7 @@ spec:
             - "1000"
             - --servers
             - tissue-scan:50051
-            - --workers-per-server
+            - --sessions-per-server
             - "1"
             - --out
             - /results/mact_t15_k5-raster

@@ -237,17 +237,29 @@ pub fn pb_tissue(m: &TissueMesh) -> pb::Tissue {
 
 /// The values of a float tensor (float32 or float64), checked against its shape.
 pub fn floats(t: &pb::Tensor, name: &'static str) -> Result<Vec<f32>, Status> {
-    let invalid = |why: String| Status::invalid_argument(format!("invalid `{name}`: {why}"));
-    let count: i64 = t.shape.iter().product();
     let (size, decode): (usize, fn(&[u8]) -> f32) = match pb::Dtype::try_from(t.dtype) {
         Ok(pb::Dtype::Float32) => (4, |b| f32::from_le_bytes(b.try_into().unwrap())),
         Ok(pb::Dtype::Float64) => (8, |b| f64::from_le_bytes(b.try_into().unwrap()) as f32),
-        _ => return Err(invalid(format!("dtype {} is not float32 or float64", t.dtype))),
+        _ => {
+            return Err(Status::invalid_argument(format!(
+                "invalid `{name}`: dtype {} is not float32 or float64",
+                t.dtype
+            )));
+        }
     };
-    if t.shape.iter().any(|&d| d < 0) || t.data.len() != count as usize * size {
-        return Err(invalid(format!("{} bytes do not hold shape {:?}", t.data.len(), t.shape)));
-    }
+    check_data_length(t, size, name)?;
     Ok(t.data.chunks_exact(size).map(decode).collect())
+}
+
+/// Checks that a tensor's data holds exactly its shape's elements of `element_bytes` each. The
+/// shape is the client's: its product is computed with checked arithmetic, so a shape such as
+/// `[3, 2^62]` is an error naming the field, never an overflow.
+fn check_data_length(t: &pb::Tensor, element_bytes: usize, name: &str) -> Result<(), Status> {
+    let expected = t.shape.iter().try_fold(element_bytes, |bytes, &d| bytes.checked_mul(usize::try_from(d).ok()?));
+    if expected == Some(t.data.len()) {
+        return Ok(());
+    }
+    Err(Status::invalid_argument(format!("invalid `{name}`: {} bytes do not hold shape {:?}", t.data.len(), t.shape)))
 }
 
 /// The action carried by a step request: three finite values (the core checks the values).
@@ -298,14 +310,7 @@ fn depth_metres(t: &pb::Tensor) -> Result<Vec<f32>, Status> {
     if t.dtype != pb::Dtype::Uint16 as i32 {
         return floats(t, "depth");
     }
-    let count: i64 = t.shape.iter().product();
-    if t.shape.iter().any(|&d| d < 0) || t.data.len() != count as usize * 2 {
-        return Err(Status::invalid_argument(format!(
-            "invalid `depth`: {} bytes do not hold shape {:?}",
-            t.data.len(),
-            t.shape
-        )));
-    }
+    check_data_length(t, 2, "depth")?;
     Ok(t.data.chunks_exact(2).map(|b| f32::from(u16::from_le_bytes([b[0], b[1]])) / 1000.0).collect())
 }
 

@@ -67,8 +67,8 @@ def test_a_dagger_dataset_opens_like_the_demonstrations(tmp_path: pathlib.Path):
     demos, run, dagger = tmp_path / "demo", tmp_path / "run", tmp_path / "dagger"
     common = ["--task", "raster", "--tissue", "liver"]
     subprocess.run([str(mact), "collect", *common, "--episodes", "2", "--image-size", "32", "--max-episode-steps", "8", "--out", str(demos)], check=True, capture_output=True)
-    subprocess.run([str(mact), "train", "--data", str(demos), "--out", str(run), "--input-size", "32", "--max-steps", "2", "--rollout-every", "0", "--K", "4"], check=True, capture_output=True)
-    subprocess.run([str(mact), "dagger", "--run", str(run), "--out", str(dagger), "--rounds", "1", "--episodes", "2", "--steps", "2", "--val-episodes", "1", "--json"], check=True, capture_output=True)
+    subprocess.run([str(mact), "train", "--data", str(demos), "--out", str(run), "--input-size", "32", "--max-steps", "2", "--val-every", "0", "--K", "4"], check=True, capture_output=True)
+    subprocess.run([str(mact), "dagger", "--run", str(run), "--out", str(dagger), "--rounds", "1", "--episodes", "2", "--retrain-steps", "2", "--val-episodes", "1", "--json"], check=True, capture_output=True)
     data = dagger / "data"
     info = json.loads((data / "meta" / "info.json").read_text())
     assert (info["total_episodes"], info["total_frames"]) == (2, 16)

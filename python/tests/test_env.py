@@ -249,7 +249,7 @@ def test_a_server_killed_mid_episode_is_a_clear_error_naming_it():
 @pytest.mark.parametrize("mode", ["single", "sync", "vector"])
 def test_the_bench_module_measures_each_python_path(mode):
     out = subprocess.run(
-        [sys.executable, "-m", "tissue_scan_gym.bench", mode, "--image-size", "16", "--steps", "160", "--envs", "2"],
+        [sys.executable, "-m", "tissue_scan_gym.bench", mode, "--image-size", "16", "--steps", "160", "--sessions", "2"],
         capture_output=True, text=True, timeout=300, cwd=pathlib.Path(tissue_scan_gym.__file__).parents[1],
     )
     assert out.returncode == 0, out.stderr

@@ -19,7 +19,9 @@ from PIL import Image
 from tissue_scan_gym.env import _find_server_binary
 
 if os.environ.get("TISSUESCAN_REQUIRE_LEROBOT") != "1":
-    pytest.importorskip("lerobot")
+    pytest.importorskip(
+        "lerobot", reason="lerobot is not in the test venv (it pulls PyTorch): run `bash scripts/check-lerobot.sh`"
+    )
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 STEPS = 6
@@ -91,10 +93,10 @@ def test_lerobot_serves_memory_windows_and_action_chunks(demos: pathlib.Path):
 def test_lerobot_opens_a_dagger_dataset(demos: pathlib.Path, tmp_path: pathlib.Path):
     run = tmp_path / "run"
     mact("train", "--data", str(demos), "--out", str(run), "--T", "2", "--K", "3", "--input-size", str(SIZE),
-         "--d-model", "32", "--backbone-width", "4", "--batch-size", "4", "--max-steps", "2", "--rollout-every", "0")
+         "--d-model", "32", "--backbone-width", "4", "--batch-size", "4", "--max-steps", "2", "--val-every", "0")
     out = tmp_path / "dagger"
     mact("dagger", "--run", str(run), "--weights", "last", "--out", str(out), "--rounds", "1", "--episodes", "2",
-         "--steps", "2", "--val-episodes", "1")
+         "--retrain-steps", "2", "--val-episodes", "1")
     ds = check_frames_match_our_reading(out / "data")
     assert ds.num_episodes == 2
     item = ds[0]

@@ -1,7 +1,7 @@
 """Step throughput as a Python user gets it: ``python -m tissue_scan_gym.bench MODE``.
 
 Modes: ``single`` (``gym.make``, one env), ``sync`` (``gym.make_vec`` with SyncVectorEnv over
-``--envs`` single envs), ``vector`` (the native vector env, ``vectorization_mode=
+``--sessions`` single envs), ``vector`` (the native vector env, ``vectorization_mode=
 "vector_entry_point"``), and ``pybullet``: the paper's simulator as a peer, the same work per step
 in PyBullet (TinyRenderer ``getCameraImage`` at the wrist camera, 240x240-style RGB + depth, of
 the liver's 20k-triangle collider mesh, plus one closest-point query of the probe). Prints one
@@ -58,7 +58,7 @@ def bench_vector(args, mode: str) -> tuple[int, float]:
 
     envs = gym.make_vec(
         "TissueScan-v0",
-        num_envs=args.envs,
+        num_envs=args.sessions,
         vectorization_mode=mode,
         task="raster",
         tissue="all",
@@ -67,7 +67,7 @@ def bench_vector(args, mode: str) -> tuple[int, float]:
     )
     begin = time.perf_counter()
     obs, _ = envs.reset(seed=0)
-    start, t = obs["position"].copy(), np.zeros(args.envs, dtype=np.int64)
+    start, t = obs["position"].copy(), np.zeros(args.sessions, dtype=np.int64)
     for _ in range(args.steps):
         obs, _, terminated, truncated, _ = envs.step(motion(start, t))
         t += 1
@@ -78,7 +78,7 @@ def bench_vector(args, mode: str) -> tuple[int, float]:
         start[restarted] = obs["position"][restarted]
     elapsed = time.perf_counter() - begin
     envs.close()
-    return args.steps * args.envs, elapsed
+    return args.steps * args.sessions, elapsed
 
 
 def bench_pybullet(args) -> tuple[int, float]:
@@ -140,7 +140,8 @@ def main() -> None:
     parser.add_argument("--address", help="host:port of a running server (default: start a private one)")
     parser.add_argument("--image-size", "--size", dest="image_size", type=int, default=240, help="wrist image side")
     parser.add_argument("--steps", type=int, default=1000, help="steps per environment")
-    parser.add_argument("--envs", type=int, default=8, help="environments (sync, vector)")
+    parser.add_argument("--sessions", type=int, default=8, help="environments (sync, vector), as tissue-scan bench --sessions")
+    parser.add_argument("--envs", dest="sessions", type=int, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     args = parser.parse_args()
     run = {
         "single": bench_single,

@@ -102,6 +102,14 @@ fn every_error_has_its_code_and_names_the_field() {
         let e = raw.step(short).await.unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument);
         assert!(e.message().contains("action"), "{}", e.message());
+        // A shape whose element count overflows 64 bits: refused, the stream and server intact.
+        let overflowing = pb::StepRequest {
+            env_id: env.clone(),
+            action: Some(pb::Tensor { dtype: 2, shape: vec![3, 1 << 62], data: vec![0; 12] }),
+        };
+        let e = raw.step(overflowing).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("action"), "{}", e.message());
         let huge = pb::StepRequest {
             env_id: env.clone(),
             action: Some(pb::Tensor { dtype: 2, shape: vec![3], data: vec![0; 4 << 20] }),

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 #[derive(clap::Args)]
 pub struct Args {
     /// Optimizer steps measured per training configuration.
-    #[arg(long, default_value_t = 8)]
-    steps: usize,
+    #[arg(long, alias = "steps", default_value_t = 8)]
+    train_steps: usize,
     /// Policy steps measured per T.
     #[arg(long, default_value_t = 50)]
     policy_steps: usize,
@@ -32,8 +32,8 @@ pub struct Args {
     /// With --vs-pytorch: pairs of (ours, the twin's) measurements per figure, back to back, and
     /// the median of their ratios (this machine's speed drifts by up to 2x within a minute, so
     /// one pair can mislead).
-    #[arg(long, default_value_t = 1)]
-    rounds: usize,
+    #[arg(long, alias = "rounds", default_value_t = 1)]
+    repeats: usize,
     /// One JSON object per measurement.
     #[arg(long)]
     json: bool,
@@ -44,16 +44,20 @@ pub fn run(a: Args) -> super::Result {
     let batchings: &[&str] = if a.vs_pytorch { &["naive"] } else { &["naive", "shared", "adjacent-pairs"] };
     // The twin builds its batches without augmentation; alone, ours is measured as training runs.
     let augmented = !a.vs_pytorch;
-    let rounds = if a.vs_pytorch { a.rounds.max(1) } else { 1 };
+    let rounds = if a.vs_pytorch { a.repeats.max(1) } else { 1 };
     for &history in &a.history {
         for &workers in &a.workers {
             for batching in batchings {
                 let mut ratios = Vec::with_capacity(rounds);
                 for _ in 0..rounds {
-                    let ours = train_rate(history, batching, a.steps, workers, augmented, &device);
+                    let ours = train_rate(history, batching, a.train_steps, workers, augmented, &device);
                     print(&ours, a.json);
                     if a.vs_pytorch {
-                        ratios.push(compare(&ours, &pytorch(&a.python, &a.twin, "train", history, a.steps)?, a.json));
+                        ratios.push(compare(
+                            &ours,
+                            &pytorch(&a.python, &a.twin, "train", history, a.train_steps)?,
+                            a.json,
+                        ));
                     }
                 }
                 summarise("train", history, &ratios, a.json);

@@ -20,9 +20,9 @@ pub struct Args {
     /// them. Default: start a local server.
     #[arg(long, alias = "server", value_delimiter = ',')]
     servers: Vec<String>,
-    /// Parallel sessions.
+    /// Parallel environment sessions.
     #[arg(long, default_value_t = 2)]
-    workers: usize,
+    sessions: usize,
     /// Seed of episode 0 (episode i uses seed + i).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -41,11 +41,11 @@ pub fn run(a: Args) -> super::Result {
     let episode_steps =
         if a.max_episode_steps > 0 { a.max_episode_steps } else { task_kind.default_max_episode_steps() };
     let recording =
-        Recording { task, tissue, dynamic, image_size: a.image_size, episode_steps, seed: a.seed, label_steps: 0 };
+        Recording { task, tissue, dynamic, image_size: a.image_size, episode_steps, seed: a.seed, chunk: 0 };
     let servers = Servers::from_flags(&a.servers, Some(1))?;
     let start = std::time::Instant::now();
     let before = Dataset::create_or_resume(&a.out, recording.clone())?.episodes().len();
-    let options = CollectOptions { recording, episodes: a.episodes, workers: a.workers, progress: true };
+    let options = CollectOptions { recording, episodes: a.episodes, sessions: a.sessions, progress: true };
     let dataset = collect(&servers.addresses, &a.out, &options)?;
     let recorded = dataset.episodes().len() - before;
     let secs = start.elapsed().as_secs_f64();

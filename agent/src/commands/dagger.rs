@@ -2,7 +2,6 @@
 
 use burn::prelude::Device;
 use mact::dagger::{DaggerDir, DaggerPlan};
-use mact::eval::policy::Execution;
 use mact::run::Weights;
 use std::path::PathBuf;
 
@@ -24,8 +23,8 @@ pub struct Args {
     #[arg(long, default_value_t = 20)]
     episodes: usize,
     /// Optimizer steps of retraining per round (warm-started).
-    #[arg(long, default_value_t = 1000)]
-    steps: u64,
+    #[arg(long, alias = "steps", default_value_t = 1000)]
+    retrain_steps: u64,
     /// Probability that the expert acts at a step in round 0.
     #[arg(long, default_value_t = mact::dagger::DEFAULT_BETA)]
     beta: f64,
@@ -36,12 +35,8 @@ pub struct Args {
     /// validation's and evaluation's).
     #[arg(long, default_value_t = 5000)]
     seed: u64,
-    /// How the policy executes its chunks: first, chunk or ensemble.
-    #[arg(long, default_value = "chunk")]
-    execution: String,
-    /// The temporal ensemble's decay alpha.
-    #[arg(long, default_value_t = 0.01)]
-    ensemble_decay: f64,
+    #[command(flatten)]
+    execution: super::ExecutionArgs,
     /// Retraining's learning rate as a share of the network's (a fresh optimizer at the full rate
     /// shakes a converged policy).
     #[arg(long, default_value_t = mact::dagger::DEFAULT_LR_SCALE)]
@@ -72,15 +67,15 @@ pub fn run(a: Args) -> super::Result {
     let plan = DaggerPlan {
         rounds: a.rounds,
         episodes: a.episodes,
-        steps: a.steps,
+        steps: a.retrain_steps,
         beta: a.beta,
         beta_decay: a.beta_decay,
         seed: a.seed,
-        execution: Execution::parse(&a.execution, a.ensemble_decay)?,
+        execution: a.execution.execution()?,
         weights: a.weights,
         val_episodes: a.val_episodes,
         val_seed: a.val_seed,
-        val_ensemble_decay: a.val_ensemble.then_some(a.ensemble_decay),
+        val_ensemble_decay: a.val_ensemble.then_some(a.execution.ensemble_decay),
         lr_scale: a.lr_scale,
         skip_still_labels: true,
     };
@@ -104,7 +99,7 @@ pub fn run(a: Args) -> super::Result {
                 "  with the temporal ensemble: round {te}'s (validation score {:.1}): mact eval --policy {} --weights last --execution ensemble --ensemble-decay {}",
                 state.rounds[te].val_score_ensemble.unwrap_or(f64::NAN),
                 dir.round(te).0.display(),
-                a.ensemble_decay
+                a.execution.ensemble_decay
             );
         }
     }

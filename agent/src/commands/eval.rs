@@ -4,7 +4,6 @@ use super::TaskArgs;
 use burn::prelude::Device;
 use mact::eval::jobs::{JobOptions, PolicySpec};
 use mact::eval::part::Shard;
-use mact::eval::policy::Execution;
 use mact::eval::report::{Report, merge_into};
 use mact::eval::servers::{Servers, client_options};
 use mact::run::Weights;
@@ -52,9 +51,9 @@ struct Args {
     /// Local servers to start when no --servers are given (default: one per core).
     #[arg(long)]
     local_servers: Option<usize>,
-    /// Sessions (worker threads) per server.
-    #[arg(long, default_value_t = 1)]
-    workers_per_server: usize,
+    /// Sessions per server (one thread each).
+    #[arg(long, alias = "workers-per-server", default_value_t = 1)]
+    sessions_per_server: usize,
     /// Run shard I of N (episodes i with i % N == I); also read from JOB_COMPLETION_INDEX /
     /// JOB_COMPLETION_COUNT (Kubernetes Indexed Job) or SLURM_ARRAY_TASK_ID / _COUNT.
     #[arg(long)]
@@ -62,23 +61,12 @@ struct Args {
     /// Seconds a server may take to answer one request before it counts as hung.
     #[arg(long, default_value_t = 30.0)]
     timeout: f64,
-    /// How chunks are executed: first (the newest chunk's first action, a chunk every step),
-    /// chunk (ACT's open loop: a chunk every K steps, executed whole) or ensemble (ACT's temporal
-    /// ensemble of every chunk covering the step). Default chunk: first scored worst in the
-    /// recipe ablations (docs/agent.md).
-    #[arg(long, default_value = "chunk")]
-    execution: String,
-    /// The temporal ensemble's decay alpha (weights exp(-alpha i), i = 0 the oldest chunk); ACT's
-    /// default.
-    #[arg(long, default_value_t = 0.01)]
-    ensemble_decay: f64,
+    #[command(flatten)]
+    execution: super::ExecutionArgs,
     /// Which weights of a run: best (by validation rollout score, when the run kept one) or last
     /// (the newest checkpoint's).
     #[arg(long, value_enum, default_value = "best")]
     weights: Weights,
-    /// The temporal ensemble with this alpha (the same as --execution ensemble --ensemble-decay A).
-    #[arg(long, hide = true)]
-    temporal_ensemble: Option<f64>,
     /// Side of the wrist images the environment renders (default: what the checkpoint's
     /// recordings were made at; a trained policy accepts only that).
     #[arg(long)]
@@ -106,10 +94,7 @@ pub fn run(command: Command) -> super::Result {
         None => command.args,
     };
     let device = Device::default();
-    let execution = match a.temporal_ensemble {
-        Some(alpha) => Execution::parse("ensemble", alpha)?,
-        None => Execution::parse(&a.execution, a.ensemble_decay)?,
-    };
+    let execution = a.execution.execution()?;
     let spec = PolicySpec::parse(a.policy.as_deref().expect("required by clap"), a.weights, execution);
     let TaskArgs { task, tissue, dynamic } = &a.scene;
     let job = spec.job((task, tissue, *dynamic), a.image_size, a.episodes, a.seed)?;
@@ -118,7 +103,7 @@ pub fn run(command: Command) -> super::Result {
     let client = client_options(a.timeout)?;
     let servers = Servers::from_flags(&a.servers, a.local_servers)?;
     let options = JobOptions {
-        workers_per_server: a.workers_per_server,
+        sessions_per_server: a.sessions_per_server,
         client,
         progress: !a.json,
         pictures: a.pictures,

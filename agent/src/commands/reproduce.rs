@@ -2,9 +2,9 @@
 
 use burn::prelude::Device;
 use mact::eval::servers::Servers;
+use mact::learn::config::Preset;
 use mact::reproduce::layout::Layout;
 use mact::reproduce::plan::Plan;
-use mact::run::config::Preset;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

@@ -2,10 +2,10 @@
 
 use burn::prelude::Device;
 use mact::eval::validation::ValidationRollouts;
+use mact::learn::config::{Preset, TrainConfig};
 use mact::learn::data::windows::AugmentScope;
 use mact::learn::model::resnet::NormKind;
 use mact::learn::training::{RolloutJudge, TrainOptions, prepare, train_judged};
-use mact::run::config::{Preset, TrainConfig};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -71,7 +71,7 @@ pub struct Args {
     /// Run every window's frames through the backbone, even when windows share them.
     #[arg(long)]
     no_shared_frames: bool,
-    /// Data-parallel workers per step (one core each).
+    /// Data-parallel training workers per step (one core each).
     #[arg(long, default_value_t = 2)]
     workers: usize,
     /// GroupNorm instead of BatchNorm in the backbone.
@@ -80,26 +80,23 @@ pub struct Args {
     /// Xavier-uniform initialisation of the transformer's linears (DETR's and ACT's).
     #[arg(long)]
     xavier: bool,
-    /// Seed.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    /// Random seed of initialisation, the validation split, sampling and augmentation.
+    #[arg(long, alias = "seed", default_value_t = 0)]
+    train_seed: u64,
     /// Roll the network out on validation seeds every this many steps and at the end, logging
     /// the score and keeping the best weights in OUT/best (0: never). Starts local servers.
-    #[arg(long, default_value_t = 500)]
-    rollout_every: u64,
+    #[arg(long, alias = "rollout-every", default_value_t = 500)]
+    val_every: u64,
     /// Validation episodes per rollout check.
-    #[arg(long, default_value_t = 10)]
-    rollout_episodes: usize,
+    #[arg(long, alias = "rollout-episodes", default_value_t = 10)]
+    val_episodes: usize,
     /// Seed of the first validation episode (disjoint from the demonstrations' and from
     /// evaluation's, 1000 on).
-    #[arg(long, default_value_t = 700)]
-    rollout_seed: u64,
-    /// How validation rollouts execute chunks: first, chunk or ensemble.
-    #[arg(long, default_value = "ensemble")]
-    rollout_execution: String,
-    /// The temporal ensemble's decay alpha in validation rollouts (ACT's default).
-    #[arg(long, default_value_t = 0.01)]
-    ensemble_decay: f64,
+    #[arg(long, alias = "rollout-seed", default_value_t = 700)]
+    val_seed: u64,
+    /// How the validation rollouts execute chunks: as the network will be evaluated.
+    #[command(flatten)]
+    execution: super::ExecutionArgs,
     /// Validate, keep and evaluate a moving average of the weights with this decay at most
     /// (warming up as (1 + t) / (10 + t) over step t; 0: the weights themselves).
     #[arg(long, default_value_t = 0.0)]
@@ -119,6 +116,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> super::Result {
+    a.execution.execution()?;
     let mut model = a
         .preset
         .model(a.history, a.chunk, a.depth)
@@ -148,12 +146,12 @@ pub fn run(a: Args) -> super::Result {
         .with_window_group(a.window_group)
         .with_share_frames(!a.no_shared_frames)
         .with_workers(a.workers)
-        .with_seed(a.seed)
-        .with_rollout_every(a.rollout_every)
-        .with_rollout_episodes(a.rollout_episodes)
-        .with_rollout_seed(a.rollout_seed)
-        .with_rollout_execution(a.rollout_execution)
-        .with_ensemble_decay(a.ensemble_decay)
+        .with_seed(a.train_seed)
+        .with_rollout_every(a.val_every)
+        .with_rollout_episodes(a.val_episodes)
+        .with_rollout_seed(a.val_seed)
+        .with_rollout_execution(a.execution.execution)
+        .with_ensemble_decay(a.execution.ensemble_decay)
         .with_ema_decay(a.ema_decay)
         .with_trim_idle(a.idle.trim())
         .with_init_from(a.init_from);

@@ -25,8 +25,8 @@ use crate::eval::policy::{Execution, Policy};
 use crate::eval::queue::WorkQueue;
 use crate::eval::servers::client_options;
 use crate::eval::validation::{EVALUATION_SEEDS, ValidationRollouts};
+use crate::learn::config::TrainConfig;
 use crate::learn::training::{RolloutJudge, TrainOptions, l1_on_episodes, prepare, train_judged, training_frames};
-use crate::run::config::TrainConfig;
 use crate::run::{RunDir, Weights, fingerprint_of};
 use burn::prelude::*;
 use rollout::{Mixture, labelled_episode};
@@ -242,6 +242,10 @@ impl DaggerDir {
     pub fn plot(&self) -> PathBuf {
         self.0.join("rounds.png")
     }
+    /// The files worth keeping of a finished run: its plan and rounds, their table and plot.
+    pub fn summary_files(&self) -> [PathBuf; 3] {
+        [self.state(), self.csv(), self.plot()]
+    }
     /// The state, if a run started here.
     pub fn load(&self) -> Result<Option<DaggerState>, String> {
         let path = self.state();
@@ -298,7 +302,7 @@ pub fn run(
         .map_err(|e| e.to_string())?
         .recording()
         .clone();
-    let labels = Recording { seed: plan.seed, label_steps: base.model.chunk as u32, ..recording.clone() };
+    let labels = Recording { seed: plan.seed, chunk: base.model.chunk as u32, ..recording.clone() };
     let dataset = Dataset::create_or_resume(&dir.data(), labels).map_err(|e| e.to_string())?;
     dir.save(&state)?;
     let env = EnvConfig {
@@ -409,7 +413,7 @@ fn run_round(
     device: &Device,
 ) -> Result<RoundRecord, String> {
     let beta = plan.beta_of(round);
-    let mixture = Mixture { beta, label_steps: base.model.chunk, round: round as u32 };
+    let mixture = Mixture { beta, chunk: base.model.chunk, round: round as u32 };
     let indices: Vec<usize> = (round * plan.episodes..(round + 1) * plan.episodes).collect();
 
     // 1. Labelled rollouts of the round's missing episodes.
@@ -511,7 +515,7 @@ fn validate(
     let judged = TrainConfig {
         rollout_episodes: plan.val_episodes,
         rollout_seed: plan.val_seed,
-        rollout_execution: execution.name().to_string(),
+        rollout_execution: execution.mode(),
         ensemble_decay: execution.decay().unwrap_or(config.ensemble_decay),
         ..config.clone()
     };

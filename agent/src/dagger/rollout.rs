@@ -14,7 +14,7 @@ pub struct Mixture {
     /// Probability that the expert acts at a step.
     pub beta: f64,
     /// Expert targets per label (the network's K or more).
-    pub label_steps: usize,
+    pub chunk: usize,
     /// The round (recorded with every frame).
     pub round: u32,
 }
@@ -37,7 +37,7 @@ pub fn labelled_episode(
     loop {
         let images =
             obs.images.as_ref().ok_or_else(|| PolicyError::Observation("the server sends no images".into()))?;
-        let chunk = client.expert_targets(env_id, mixture.label_steps)?;
+        let chunk = client.expert_targets(env_id, mixture.chunk)?;
         let input = PolicyInput {
             position: obs.position,
             rgb: &images.rgb,

@@ -17,8 +17,8 @@ pub struct CollectOptions {
     pub recording: Recording,
     /// Episodes the dataset should hold.
     pub episodes: usize,
-    /// Parallel sessions (worker `i` uses server `i % servers`).
-    pub workers: usize,
+    /// Parallel sessions (session `i` uses server `i % servers`).
+    pub sessions: usize,
     /// Show a progress bar.
     pub progress: bool,
 }
@@ -115,7 +115,7 @@ pub fn collect(servers: &[String], out: &Path, options: &CollectOptions) -> Resu
         ..EnvConfig::default()
     };
     std::thread::scope(|s| -> Result<(), CollectError> {
-        let workers: Vec<_> = (0..options.workers.max(1).min(todo.len().max(1)))
+        let workers: Vec<_> = (0..options.sessions.max(1).min(todo.len().max(1)))
             .map(|worker| {
                 let address = &servers[worker % servers.len()];
                 let (todo, next, scores, bar, dataset, config) = (&todo, &next, &scores, &bar, &dataset, &config);

@@ -105,7 +105,7 @@ impl PolicySpec {
 #[derive(Clone, Debug)]
 pub struct JobOptions {
     /// Sessions (and worker threads) per server.
-    pub workers_per_server: usize,
+    pub sessions_per_server: usize,
     /// Client settings (its `timeout` decides when a hung server counts as failed).
     pub client: ClientOptions,
     /// Show a progress bar.
@@ -144,8 +144,8 @@ pub fn run(
     if servers.is_empty() {
         return Err(JobError::Invalid("no server to evaluate on (`--servers`)".into()));
     }
-    if options.workers_per_server == 0 {
-        return Err(JobError::Invalid("invalid `--workers-per-server` 0: at least 1".into()));
+    if options.sessions_per_server == 0 {
+        return Err(JobError::Invalid("invalid `--sessions-per-server` 0: at least 1".into()));
     }
     let start = Instant::now();
     let todo = shard.episodes(job.episodes);
@@ -217,7 +217,7 @@ pub fn run(
     };
     std::thread::scope(|s| {
         for server in servers {
-            for _ in 0..options.workers_per_server {
+            for _ in 0..options.sessions_per_server {
                 s.spawn(|| worker(server));
             }
         }

@@ -4,10 +4,11 @@
 //! open-loop chunk (a chunk every K steps, executed whole), or the temporal ensemble of every
 //! chunk that covers this step (a chunk every step). Actions are absolute tip positions (metres).
 
+use crate::learn::config::TrainConfig;
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::pixels::{push_depth, push_rgb, resize_depth_mm, resize_rgb};
 use crate::learn::model::{FrameFeatures, Mact};
-use crate::run::config::TrainConfig;
+pub use crate::run::ExecutionMode;
 use crate::run::{RunDir, RunError, Weights};
 use burn::prelude::*;
 use std::collections::VecDeque;
@@ -205,24 +206,30 @@ impl Policy {
 }
 
 impl Execution {
-    /// `first`, `chunk` or `ensemble` (with `decay` as its alpha).
-    pub fn parse(name: &str, decay: f64) -> Result<Execution, String> {
-        match name {
-            "first" => Ok(Execution::FirstAction),
-            "chunk" => Ok(Execution::Chunk),
-            "ensemble" if decay >= 0.0 && decay.is_finite() => Ok(Execution::TemporalEnsemble { alpha: decay }),
-            "ensemble" => Err(format!("invalid `--ensemble-decay` {decay}: a number >= 0")),
-            other => Err(format!("invalid `--execution` {other:?}: first, chunk or ensemble")),
+    /// The execution `mode` names, with `decay` as the ensemble's alpha.
+    pub fn new(mode: ExecutionMode, decay: f64) -> Result<Execution, String> {
+        match mode {
+            ExecutionMode::First => Ok(Execution::FirstAction),
+            ExecutionMode::Chunk => Ok(Execution::Chunk),
+            ExecutionMode::Ensemble if decay >= 0.0 && decay.is_finite() => {
+                Ok(Execution::TemporalEnsemble { alpha: decay })
+            }
+            ExecutionMode::Ensemble => Err(format!("invalid `--ensemble-decay` {decay}: a number >= 0")),
         }
     }
 
-    /// The name [`Execution::parse`] takes.
-    pub fn name(self) -> &'static str {
+    /// Its mode.
+    pub fn mode(self) -> ExecutionMode {
         match self {
-            Execution::FirstAction => "first",
-            Execution::Chunk => "chunk",
-            Execution::TemporalEnsemble { .. } => "ensemble",
+            Execution::FirstAction => ExecutionMode::First,
+            Execution::Chunk => ExecutionMode::Chunk,
+            Execution::TemporalEnsemble { .. } => ExecutionMode::Ensemble,
         }
+    }
+
+    /// The name `--execution` takes.
+    pub fn name(self) -> &'static str {
+        self.mode().name()
     }
 
     /// The ensemble's decay, if it is the ensemble.
@@ -258,11 +265,16 @@ mod execution_tests {
     /// Policies over one model (cloned: the backend's generator is shared by parallel tests).
     fn policies(executions: [Execution; 2]) -> [Policy; 2] {
         let device = Device::flex();
-        let model_config =
-            MactConfig::new(32, 2, 3, 32, 64, ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
-                .with_n_heads(4)
-                .with_encoder_layers(1)
-                .with_cvae_layers(1);
+        let model_config = MactConfig::new()
+            .with_image_size(32)
+            .with_history(2)
+            .with_chunk(3)
+            .with_d_model(32)
+            .with_d_ff(64)
+            .with_backbone(ResNetConfig::new(8).with_stages(2).with_norm(NormKind::Group))
+            .with_n_heads(4)
+            .with_encoder_layers(1)
+            .with_cvae_layers(1);
         let model = model_config.init(&device);
         let config = TrainConfig::new(model_config, 4, vec![], 32);
         let norm =
@@ -283,9 +295,10 @@ mod execution_tests {
 
     #[test]
     fn chunk_execution_replans_every_k_steps_and_first_action_every_step() {
-        assert_eq!(Execution::parse("chunk", 0.01), Ok(Execution::Chunk));
-        assert_eq!(Execution::parse("ensemble", 0.01), Ok(Execution::TemporalEnsemble { alpha: 0.01 }));
-        assert!(Execution::parse("greedy", 0.01).unwrap_err().contains("--execution"));
+        assert_eq!(Execution::new(ExecutionMode::Chunk, 0.01), Ok(Execution::Chunk));
+        assert_eq!(Execution::new(ExecutionMode::Ensemble, 0.01), Ok(Execution::TemporalEnsemble { alpha: 0.01 }));
+        assert!(Execution::new(ExecutionMode::Ensemble, -1.0).unwrap_err().contains("--ensemble-decay"));
+        assert_eq!(serde_json::from_str::<ExecutionMode>("\"ensemble\"").unwrap(), ExecutionMode::Ensemble);
         // Two episodes whose images agree at steps 0 and 3 but not in between (K = 3, T = 2).
         let same = |_| 128;
         let other = |t: usize| if t.is_multiple_of(3) { 128 } else { 20 };

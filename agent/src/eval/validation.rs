@@ -5,13 +5,13 @@
 
 use super::jobs::{JobOptions, run};
 use super::part::{Job, Shard};
-use super::policy::{Execution, Policy};
+use super::policy::{Execution, ExecutionMode, Policy};
 use super::rollout::Agent;
 use super::servers::{Servers, client_options};
 use crate::demos::dataset::{Dataset, check_seeds_unused};
+use crate::learn::config::TrainConfig;
 use crate::learn::model::Mact;
 use crate::learn::training::{RolloutJudge, RolloutScore};
-use crate::run::config::TrainConfig;
 use burn::prelude::*;
 
 /// Seeds from here on are evaluation's (`mact eval --seed` defaults to 1000).
@@ -31,18 +31,17 @@ impl ValidationRollouts {
     /// `servers` (none: local ones, one per core, started once). Refuses validation seeds that
     /// overlap a dataset's seeds or evaluation's, naming the flag.
     pub fn new(config: &TrainConfig, servers: &[String], device: &Device) -> Result<ValidationRollouts, String> {
-        let execution = Execution::parse(&config.rollout_execution, config.ensemble_decay)
-            .map_err(|e| e.replace("--execution", "--rollout-execution"))?;
+        let execution = Execution::new(config.rollout_execution, config.ensemble_decay)?;
         let first = config.data.first().ok_or("no dataset given (--data DIR[,DIR])")?;
         let recording = Dataset::open(first).map_err(|e| e.to_string())?.recording().clone();
         let seeds = config.rollout_seed..config.rollout_seed + config.rollout_episodes as u64;
         if seeds.end > EVALUATION_SEEDS {
             return Err(format!(
-                "invalid `--rollout-seed` {}: validation seeds {}..{} reach evaluation's ({EVALUATION_SEEDS} on)",
+                "invalid `--val-seed` {}: validation seeds {}..{} reach evaluation's ({EVALUATION_SEEDS} on)",
                 config.rollout_seed, seeds.start, seeds.end
             ));
         }
-        check_seeds_unused("--rollout-seed", config.rollout_seed, "validation", &seeds, &config.data)?;
+        check_seeds_unused("--val-seed", config.rollout_seed, "validation", &seeds, &config.data)?;
         let job = Job {
             policy: "validation rollouts".into(),
             checkpoint: None,
@@ -66,7 +65,7 @@ impl RolloutJudge for ValidationRollouts {
     fn judge(&mut self, model: &Mact) -> Result<RolloutScore, String> {
         let norm = self.config.normalisation.clone().ok_or("the run has no normalisation yet")?;
         let options = JobOptions {
-            workers_per_server: 1,
+            sessions_per_server: 1,
             client: client_options(60.0)?,
             progress: false,
             pictures: 0,
@@ -89,7 +88,7 @@ impl RolloutJudge for ValidationRollouts {
         })
     }
 
-    fn describe(&self) -> (u64, String) {
-        (self.job.seed, self.config.rollout_execution.clone())
+    fn describe(&self) -> (u64, ExecutionMode) {
+        (self.job.seed, self.config.rollout_execution)
     }
 }

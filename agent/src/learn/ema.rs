@@ -85,7 +85,7 @@ impl ModuleMapper for Towards {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::config::Preset;
+    use crate::learn::config::Preset;
 
     fn floats(model: &Mact) -> Vec<f32> {
         struct All(Vec<f32>);

@@ -1,8 +1,12 @@
-//! Learning: the network ([`model`], one file per part as Config + Module pairs), its training
-//! data ([`data`]: frames, normalisation, windows and batches), the objective ([`loss`]), one
-//! data-parallel optimizer step ([`step`]), the loop ([`training`]), the weights' moving average ([`ema`]) and the loss curves ([`plot`]). The policy uses `model` and `data` but
-//! never the loop.
+//! Learning: what a run is ([`config`]: `TrainConfig`, the presets), the network ([`model`], one
+//! file per part as Config + Module pairs) and its files in a run folder ([`checkpoint`]), its
+//! training data ([`data`]: frames, normalisation, windows and batches), the objective
+//! ([`loss`]), one data-parallel optimizer step ([`step`]), the loop ([`training`]), the weights'
+//! moving average ([`ema`]) and the loss curves ([`plot`]). The policy uses `config`, `model`,
+//! `checkpoint` and `data` but never the loop.
 
+pub mod checkpoint;
+pub mod config;
 pub mod data;
 pub mod ema;
 pub mod kernels;

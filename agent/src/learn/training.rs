@@ -12,9 +12,9 @@ use super::kernels::TrainingOptimizer;
 use super::loss::{inference_chunks, masked_l1, scalar};
 use super::model::Mact;
 use super::step::{StepInput, Workers, train_step_prefetching};
-use crate::run::config::TrainConfig;
+use crate::learn::config::TrainConfig;
 use crate::run::metrics::{MetricsRow, MetricsWriter};
-use crate::run::{LoopState, RunDir, RunError, run_error};
+use crate::run::{ExecutionMode, LoopState, RunDir, RunError, run_error};
 use burn::optim::AdamWConfig;
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
@@ -58,8 +58,8 @@ pub fn split(episodes: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<
     (train, val)
 }
 
-/// What `train` reports.
-#[derive(Clone, Debug, serde::Serialize)]
+/// What `train` reports (`mact train --json` prints it).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TrainSummary {
     /// Optimizer steps in total.
     pub steps: u64,
@@ -95,7 +95,7 @@ pub trait RolloutJudge {
     /// Rolls `model` out and scores it.
     fn judge(&mut self, model: &Mact) -> Result<RolloutScore, String>;
     /// The validation seeds and execution, for `best/best.json`: `(first seed, execution)`.
-    fn describe(&self) -> (u64, String);
+    fn describe(&self) -> (u64, ExecutionMode);
 }
 
 /// Options of one `train` call that are not part of the run's config.

@@ -8,6 +8,7 @@
 use super::layout::{Layout, archived_run, row_job, row_spec};
 use super::plan::Plan;
 use super::table::{Actor, Column, Row};
+use crate::dagger::DaggerDir;
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::{Job, Part};
 use crate::eval::report::read_part;
@@ -28,18 +29,15 @@ pub fn keep_cell(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> std:
         }
     }
     if let Some(key) = r.dagger_key() {
-        let (from, to) = (layout.dagger(&key, c), archive.dagger(&key, c));
-        for file in DAGGER_FILES {
-            if from.join(file).exists() {
-                copy(&from.join(file), &to.join(file))?;
+        let (from, to) = (DaggerDir(layout.dagger(&key, c)), DaggerDir(archive.dagger(&key, c)));
+        for (file, kept) in from.summary_files().iter().zip(to.summary_files()) {
+            if file.exists() {
+                copy(file, &kept)?;
             }
         }
     }
     Ok(())
 }
-
-/// A DAgger run's files worth keeping: its plan and rounds, and their table and plot.
-const DAGGER_FILES: [&str; 3] = ["dagger.json", "rounds.csv", "rounds.png"];
 
 fn copy(from: &Path, to: &Path) -> std::io::Result<()> {
     std::fs::create_dir_all(to.parent().expect("a file in a folder"))?;

@@ -5,8 +5,8 @@ use super::plan::{Plan, Recipe};
 use super::table::{Actor, Column, Row};
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::Job;
-use crate::eval::policy::Execution;
-use crate::run::config::TrainConfig;
+use crate::eval::policy::{Execution, ExecutionMode};
+use crate::learn::config::TrainConfig;
 use crate::run::{RunDir, Weights};
 use std::path::{Path, PathBuf};
 
@@ -211,7 +211,7 @@ pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64)
         .with_max_steps(steps)
         .with_rollout_every(rollout_every(steps, plan.rollout_checks))
         .with_rollout_episodes(plan.rollout_episodes)
-        .with_rollout_execution("ensemble".into())
+        .with_rollout_execution(ExecutionMode::Ensemble)
         .with_ensemble_decay(plan.te_alpha);
     plan.recipe.apply(config)
 }

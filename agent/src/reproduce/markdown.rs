@@ -3,7 +3,7 @@
 
 use super::archive::cell_part;
 use super::layout::rollout_every;
-use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state};
+use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state, row_config};
 use super::plan::{Plan, equal_steps_folder, measured_rate};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::Report;
@@ -65,18 +65,18 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
     if !plan.equal_steps {
         out += &aims(&columns, &scores); // the equal-steps table's own checks are in its section
     }
-    // The reading of the table is written by hand, beside the archive it reads.
-    if let Some(path) = archive.as_ref().map(|a| a.0.join(NOTES))
-        && let Ok(text) = std::fs::read_to_string(&path)
-    {
-        out += &format!("\n## What the table says (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
-    }
     out += &dagger_section(plan, layout, &columns, folder);
     if !plan.quick && !plan.equal_steps {
         out += &equal_steps_section(plan, layout, &columns, &scores);
     }
     out += "\n## Training budgets\n\n";
     out += &budgets_table(plan, layout, &columns);
+    // The reading of the tables, after them all, is written by hand beside the archive it reads.
+    if let Some(path) = archive.as_ref().map(|a| a.0.join(NOTES))
+        && let Ok(text) = std::fs::read_to_string(&path)
+    {
+        out += &format!("\n## What the tables say (by hand, in `{}`)\n\n{}\n", path.display(), text.trim_end());
+    }
     out += &format!(
         "\n## How this was made\n\n```bash\n{}   # resumes; the stages it runs are, per setting:\n",
         plan.command()
@@ -93,11 +93,12 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
             let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
             let steps = plan.steps(t, k, depth);
             out += &format!(
-                "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --rollout-every {} --rollout-episodes {} --ensemble-decay {} --data {} --out {}\n",
+                "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --val-every {} --val-episodes {} --execution {} --ensemble-decay {} --data {} --out {}\n",
                 plan.preset.name(),
                 if depth { " --depth" } else { "" },
                 rollout_every(steps, plan.rollout_checks),
                 plan.rollout_episodes,
+                row_config(plan, layout, r, c, steps).rollout_execution,
                 plan.te_alpha,
                 layout.data(c).display(),
                 layout.run(&r.run_key().expect("network row"), c).display()

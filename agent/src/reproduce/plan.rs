@@ -3,7 +3,7 @@
 //! ([`measured_rate`]), so that a rerun anywhere trains the same rows the same way.
 
 use super::table::{Actor, COLUMNS, Column, ROWS, Row};
-use crate::run::config::{Preset, TrainConfig};
+use crate::learn::config::{Preset, TrainConfig};
 use std::path::PathBuf;
 
 /// What to reproduce and how hard.
@@ -57,10 +57,10 @@ pub struct Plan {
 /// run of another recipe cannot miss one.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Recipe {
-    /// The moving average's decay (`--ema-decay`; 0: off, the table's recipe so far).
+    /// The moving average's decay (`--ema-decay`; 0: off, the tables' recipe).
     pub ema_decay: f64,
-    /// No frame of an episode's idle tail is trained on (the default since session fourteen;
-    /// `--keep-idle`: every frame, the recipe of the tables before it).
+    /// No frame of an episode's idle tail is trained on (the default; `--keep-idle`: every
+    /// frame, the recipe of the superseded tables in `docs/results/untrimmed/`).
     pub trim_idle: bool,
 }
 

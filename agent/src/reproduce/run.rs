@@ -199,14 +199,14 @@ fn collect_column(
         image_size: plan.image_size,
         episode_steps: task.default_max_episode_steps(),
         seed: 0,
-        label_steps: 0,
+        chunk: 0,
     };
     let dir = layout.data(c);
     if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {
         println!("  kept {} (complete)", dir.display());
         return Ok(false);
     }
-    let options = CollectOptions { recording, episodes: plan.demonstrations, workers: 2, progress: true };
+    let options = CollectOptions { recording, episodes: plan.demonstrations, sessions: 2, progress: true };
     collect(servers, &dir, &options)?;
     Ok(true)
 }
@@ -281,13 +281,14 @@ fn dagger_row(
             && s.plan.rounds >= p.rounds
             && (s.plan == p || !s.plan.differs_only_in_validation(&p))
     };
-    if let Some(done) = crate::dagger::DaggerDir(out.clone()).load()?.filter(finished) {
+    let dir = crate::dagger::DaggerDir(out.clone());
+    if let Some(done) = dir.load()?.filter(finished) {
         if done.plan != p {
             println!("  kept {} (finished with another plan: {:?})", out.display(), done.plan);
         }
         return Ok(false);
     }
-    let resume = out.join("dagger.json").exists();
+    let resume = dir.state().exists();
     crate::dagger::run(&source, &out, &p, servers, resume, true, device)?;
     Ok(true)
 }
@@ -304,7 +305,7 @@ fn eval_row(
     let dir = layout.eval(r, c);
     let spec = row_spec(plan, layout, r, c);
     let options = JobOptions {
-        workers_per_server: 1,
+        sessions_per_server: 1,
         client: ClientOptions { streaming: true, ..ClientOptions::default() },
         progress: true,
         pictures: 2,

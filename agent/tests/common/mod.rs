@@ -5,9 +5,9 @@
 
 use mact::demos::collect::{CollectOptions, collect};
 use mact::demos::dataset::Recording;
+use mact::learn::config::TrainConfig;
 use mact::learn::model::MactConfig;
 use mact::learn::model::resnet::{NormKind, ResNetConfig};
-use mact::run::config::TrainConfig;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use tissue_scan_server::server::{ServerConfig, serve};
@@ -52,17 +52,27 @@ pub fn dataset() -> &'static Path {
             image_size: SIZE,
             episode_steps: STEPS,
             seed: 0,
-            label_steps: 0,
+            chunk: 0,
         };
-        collect(&[server().to_string()], &dir, &CollectOptions { recording, episodes: 4, workers: 2, progress: false })
-            .unwrap();
+        collect(
+            &[server().to_string()],
+            &dir,
+            &CollectOptions { recording, episodes: 4, sessions: 2, progress: false },
+        )
+        .unwrap();
         dir
     })
 }
 
 /// A network small enough to train in seconds (T = 2, K = 3, 32 px).
 pub fn tiny() -> MactConfig {
-    MactConfig::new(32, 2, 3, 32, 64, ResNetConfig::new(8).with_stages(3).with_norm(NormKind::Batch))
+    MactConfig::new()
+        .with_image_size(32)
+        .with_history(2)
+        .with_chunk(3)
+        .with_d_model(32)
+        .with_d_ff(64)
+        .with_backbone(ResNetConfig::new(8).with_stages(3).with_norm(NormKind::Batch))
         .with_n_heads(4)
         .with_encoder_layers(2)
         .with_cvae_layers(1)

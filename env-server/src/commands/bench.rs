@@ -31,10 +31,10 @@ pub struct Args {
     /// $TISSUE_SCAN_PYTHON, else .venv/bin/python if it exists, else python3.
     #[arg(long)]
     python: Option<std::path::PathBuf>,
-    /// `--wire all`: rounds over every path (each figure is the median of its rounds; rounds
-    /// interleave the paths, so a slow spell of the machine spreads over all of them).
-    #[arg(long, default_value_t = 3)]
-    rounds: usize,
+    /// `--wire all`: repeated measurements of every path (each figure is the median of its
+    /// repeats; they interleave the paths, so a slow spell of the machine spreads over all).
+    #[arg(long, alias = "rounds", default_value_t = 3)]
+    repeats: usize,
     /// One JSON object per line instead of a table.
     #[arg(long)]
     json: bool,
@@ -102,10 +102,10 @@ struct BenchResult {
     sessions: usize,
 }
 
-pub fn run(Args { image_size, steps, wire, sessions, rounds, json, backend, python }: Args) -> super::Result {
+pub fn run(Args { image_size, steps, wire, sessions, repeats, json, backend, python }: Args) -> super::Result {
     let python = python.unwrap_or_else(default_python);
     if wire == Wire::All {
-        return table(steps, rounds.max(1), backend, &python, json);
+        return table(steps, repeats.max(1), backend, &python, json);
     }
     for size in image_size.map_or(vec![96, 240], |s| vec![s]) {
         let r = measure(wire, sessions, size, steps, backend.clone(), &python)?;
@@ -218,7 +218,7 @@ fn python_bench(
 ) -> Result<(usize, f64), BoxError> {
     let mut command = std::process::Command::new(python);
     command.args(["-m", "tissue_scan_gym.bench", mode, "--image-size", &size.to_string()]);
-    command.args(["--steps", &steps.to_string(), "--envs", &envs.to_string()]);
+    command.args(["--steps", &steps.to_string(), "--sessions", &envs.to_string()]);
     command.env("TISSUE_SCAN_BIN", std::env::current_exe()?);
     if let Some(backend) = backend {
         command.env("TISSUE_SCAN_BACKEND", backend);

@@ -20,9 +20,9 @@ pub struct Args {
     /// Close sessions unused for this many seconds.
     #[arg(long, env = "TISSUE_SCAN_IDLE_TIMEOUT", default_value_t = 600.0)]
     idle_timeout: f64,
-    /// Async worker threads (stepping runs on the blocking pool); default: one per core.
-    #[arg(long, env = "TISSUE_SCAN_WORKERS")]
-    workers: Option<usize>,
+    /// Async runtime threads (stepping runs on the blocking pool); default: one per core.
+    #[arg(long, env = "TISSUE_SCAN_THREADS")]
+    threads: Option<usize>,
     /// wgpu backend list (vulkan, gl, ...); default: $WGPU_BACKEND, else any.
     #[arg(long, env = "TISSUE_SCAN_BACKEND")]
     backend: Option<String>,
@@ -61,7 +61,7 @@ pub fn run(args: Args) -> super::Result {
         addr,
         max_sessions,
         idle_timeout,
-        workers,
+        threads,
         backend,
         tls_cert,
         tls_key,
@@ -91,7 +91,7 @@ pub fn run(args: Args) -> super::Result {
         insecure,
     };
     let mut runtime = tokio::runtime::Builder::new_multi_thread();
-    if let Some(n) = workers {
+    if let Some(n) = threads {
         runtime.worker_threads(n.max(1));
     }
     let runtime = runtime.max_blocking_threads(max_sessions.max(1) + 4).enable_all().build()?;

@@ -20,14 +20,14 @@ pub struct Frame {
     /// The step ended the episode by truncation.
     pub truncated: bool,
     /// Interactive imitation: the expert's chunk label at this state and who acted (datasets
-    /// recorded with `label_steps > 0`; `None` in demonstrations).
+    /// recorded with `chunk > 0`; `None` in demonstrations).
     pub label: Option<ChunkLabel>,
 }
 
 /// The expert's answer at a state someone else may have driven to (DAgger's labels).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ChunkLabel {
-    /// The expert's next targets from this state if it took over (m), `label_steps` of them.
+    /// The expert's next targets from this state if it took over (m), `chunk` of them.
     pub chunk: Vec<[f32; 3]>,
     /// What was commanded (the policy's or the expert's action).
     pub executed: [f32; 3],
@@ -73,8 +73,8 @@ pub struct Recording {
     pub seed: u64,
     /// Expert targets labelled per frame (interactive imitation; 0: demonstrations, whose
     /// chunks are the actions that follow).
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub label_steps: u32,
+    #[serde(default, alias = "chunk", skip_serializing_if = "is_zero")]
+    pub chunk: u32,
 }
 
 fn is_zero(n: &u32) -> bool {

@@ -24,9 +24,9 @@ fn vec3_type() -> DataType {
     DataType::FixedSizeList(Arc::new(Field::new("item", DataType::Float32, false)), 3)
 }
 
-/// The schema of an episode's data file; interactive-imitation datasets (`label_steps > 0`)
+/// The schema of an episode's data file; interactive-imitation datasets (`chunk > 0`)
 /// add the expert's chunk label and who acted ([`LABEL_COLUMNS`]).
-pub fn frame_schema(label_steps: u32) -> Arc<Schema> {
+pub fn frame_schema(chunk: u32) -> Arc<Schema> {
     let mut fields = vec![
         Field::new("observation.images.wrist_rgb", DataType::Binary, false),
         Field::new("observation.images.wrist_depth", DataType::Binary, false),
@@ -42,10 +42,10 @@ pub fn frame_schema(label_steps: u32) -> Arc<Schema> {
         Field::new("index", DataType::Int64, false),
         Field::new("task_index", DataType::Int64, false),
     ];
-    if label_steps > 0 {
-        let chunk = DataType::FixedSizeList(Arc::new(Field::new("item", vec3_type(), false)), label_steps as i32);
+    if chunk > 0 {
+        let label = DataType::FixedSizeList(Arc::new(Field::new("item", vec3_type(), false)), chunk as i32);
         fields.extend([
-            Field::new(LABEL_COLUMNS[0], chunk, false),
+            Field::new(LABEL_COLUMNS[0], label, false),
             Field::new(LABEL_COLUMNS[1], vec3_type(), false),
             Field::new(LABEL_COLUMNS[2], DataType::Boolean, false),
             Field::new(LABEL_COLUMNS[3], DataType::Int64, false),
@@ -55,7 +55,7 @@ pub fn frame_schema(label_steps: u32) -> Arc<Schema> {
 }
 
 /// The columns interactive-imitation datasets add: the expert's next targets from the frame's
-/// state (`[label_steps, 3]`), what was commanded, whether the expert acted, the DAgger round.
+/// state (`[chunk, 3]`), what was commanded, whether the expert acted, the DAgger round.
 pub const LABEL_COLUMNS: [&str; 4] = ["action.expert_chunk", "action.executed", "dagger.expert_acted", "dagger.round"];
 
 /// A column of `[steps, 3]` chunks (each chunk `steps` 3-vectors).

@@ -1,6 +1,6 @@
 //! The dataset's metadata, LeRobot v3's `meta/` folder: the episode table, `tasks.parquet`,
 //! `info.json` (the feature table and the recording settings) and `stats.json`. This module is
-//! the one writer of these files and the one reader of the feature table.
+//! the one writer and the one reader of these files.
 
 use super::episode::{EpisodeSummary, Frame, Recording};
 use super::error::{DatasetError, invalid, io};
@@ -9,7 +9,6 @@ use super::layout::{
 };
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -86,8 +85,8 @@ fn write_tasks(root: &Path, task: &str) -> Result<(), DatasetError> {
 }
 
 /// The feature table of `info.json` for wrist images of side `n` (and, for interactive
-/// imitation, chunk labels of `label_steps` targets).
-fn features(n: u32, label_steps: u32) -> serde_json::Value {
+/// imitation, chunk labels of `chunk` targets).
+fn features(n: u32, chunk: u32) -> serde_json::Value {
     let vec3 = |what: &str| serde_json::json!({"dtype": "float32", "shape": [3], "names": ["x", "y", "z"], "unit": "m", "description": what});
     let mut table = serde_json::json!({
         "observation.images.wrist_rgb": {"dtype": "image", "shape": [n, n, 3], "names": ["height", "width", "channels"], "info": {"encoding": "png", "bit_depth": 8}},
@@ -104,9 +103,9 @@ fn features(n: u32, label_steps: u32) -> serde_json::Value {
         "index": {"dtype": "int64", "shape": [1]},
         "task_index": {"dtype": "int64", "shape": [1]}
     });
-    if label_steps > 0 {
-        let [chunk, executed, expert_acted, round] = LABEL_COLUMNS;
-        table[chunk] = serde_json::json!({"dtype": "float32", "shape": [label_steps, 3], "names": ["step", "xyz"], "unit": "m",
+    if chunk > 0 {
+        let [label, executed, expert_acted, round] = LABEL_COLUMNS;
+        table[label] = serde_json::json!({"dtype": "float32", "shape": [chunk, 3], "names": ["step", "xyz"], "unit": "m",
             "description": "the scripted expert's next tip targets from this state if it took over (the chunk label)"});
         table[executed] = vec3("commanded next tip position (the policy's or the expert's)");
         table[expert_acted] = serde_json::json!({"dtype": "bool", "shape": [1], "description": "the expert acted at this step (beta-mixture)"});
@@ -130,7 +129,7 @@ fn write_info(root: &Path, recording: &Recording, rows: &[&EpisodeSummary]) -> R
         "chunks_size": CHUNK_SIZE,
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "tasks": [{"task_index": 0, "task": recording.task}],
-        "features": features(recording.image_size, recording.label_steps),
+        "features": features(recording.image_size, recording.chunk),
         "tissuescan": recording,
     });
     write_json(&root.join(INFO_FILE), &info)
@@ -190,40 +189,93 @@ pub fn read_features(root: &Path) -> Result<Vec<Feature>, DatasetError> {
     Ok(out)
 }
 
-/// `meta/stats.json`: min, max, mean, std and count of state, action and reward over the frames
-/// of every episode given.
+/// One feature's statistics in `stats.json`, per dimension.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FeatureStats {
+    /// Smallest value.
+    pub min: Vec<f64>,
+    /// Largest value.
+    pub max: Vec<f64>,
+    /// Mean.
+    pub mean: Vec<f64>,
+    /// Standard deviation (population).
+    pub std: Vec<f64>,
+    /// Frames counted.
+    pub count: usize,
+}
+
+impl FeatureStats {
+    /// The statistics of `dims` (one list of values per dimension).
+    fn of(dims: &[Vec<f64>]) -> FeatureStats {
+        let per = |f: &dyn Fn(&[f64]) -> f64| dims.iter().map(|d| f(d)).collect::<Vec<_>>();
+        let mean = |d: &[f64]| d.iter().sum::<f64>() / d.len().max(1) as f64;
+        let std = |d: &[f64]| {
+            let m = mean(d);
+            (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len().max(1) as f64).sqrt()
+        };
+        FeatureStats {
+            min: per(&|d| d.iter().copied().fold(f64::INFINITY, f64::min)),
+            max: per(&|d| d.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
+            mean: per(&mean),
+            std: per(&std),
+            count: dims.first().map_or(0, |d| d.len()),
+        }
+    }
+}
+
+/// `meta/stats.json`, in LeRobot's layout: statistics of state, action and reward over the
+/// frames of every episode.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Stats {
+    /// The tip position (m).
+    #[serde(rename = "observation.state")]
+    pub state: FeatureStats,
+    /// The commanded tip position (m).
+    pub action: FeatureStats,
+    /// The reward.
+    #[serde(rename = "next.reward")]
+    pub reward: FeatureStats,
+}
+
+/// Writes `meta/stats.json` over the frames of every episode given.
 pub fn write_stats<'a>(root: &Path, episodes: impl Iterator<Item = &'a [FrameNumbers]>) -> Result<(), DatasetError> {
-    let mut values: BTreeMap<&str, Vec<Vec<f64>>> = BTreeMap::new();
+    let mut dims = vec![Vec::new(); 7];
     for numbers in episodes {
-        for (name, range) in [("observation.state", 0..3), ("action", 3..6), ("next.reward", 6..7)] {
-            let entry = values.entry(name).or_insert_with(|| vec![Vec::new(); range.len()]);
-            for row in numbers {
-                for (k, i) in range.clone().enumerate() {
-                    entry[k].push(row[i]);
-                }
+        for row in numbers {
+            for (values, &v) in dims.iter_mut().zip(row) {
+                values.push(v);
             }
         }
     }
-    let stats: serde_json::Map<String, serde_json::Value> = values
-        .into_iter()
-        .map(|(name, dims)| {
-            let per = |f: &dyn Fn(&[f64]) -> f64| dims.iter().map(|d| f(d)).collect::<Vec<_>>();
-            let mean = |d: &[f64]| d.iter().sum::<f64>() / d.len().max(1) as f64;
-            let std = |d: &[f64]| {
-                let m = mean(d);
-                (d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len().max(1) as f64).sqrt()
-            };
-            let v = serde_json::json!({
-                "min": per(&|d| d.iter().copied().fold(f64::INFINITY, f64::min)),
-                "max": per(&|d| d.iter().copied().fold(f64::NEG_INFINITY, f64::max)),
-                "mean": per(&mean),
-                "std": per(&std),
-                "count": dims.first().map_or(0, |d| d.len()),
-            });
-            (name.to_string(), v)
-        })
-        .collect();
-    write_json(&root.join(STATS_FILE), &serde_json::Value::Object(stats))
+    let stats = Stats {
+        state: FeatureStats::of(&dims[0..3]),
+        action: FeatureStats::of(&dims[3..6]),
+        reward: FeatureStats::of(&dims[6..7]),
+    };
+    write_json(&root.join(STATS_FILE), &serde_json::to_value(&stats).expect("stats serialise"))
+}
+
+/// Reads `meta/stats.json`; the error names the file.
+pub fn read_stats(root: &Path) -> Result<Stats, DatasetError> {
+    let path = root.join(STATS_FILE);
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let stats: Stats = serde_json::from_str(&text).map_err(|e| invalid(&path, e))?;
+    if stats.state.mean.len() != 3 || stats.state.std.len() != 3 {
+        return Err(invalid(&path, "`observation.state` does not have 3 dimensions"));
+    }
+    Ok(stats)
+}
+
+/// A fingerprint of what the dataset holds: its episode table and `info.json` (both rewritten
+/// with every added episode), for caches of its decoded frames.
+pub fn content_fingerprint(root: &Path) -> Result<String, DatasetError> {
+    let mut parts = Vec::new();
+    for rel in [INFO_FILE, EPISODES_FILE] {
+        let path = root.join(rel);
+        let bytes = std::fs::read(&path).map_err(io(&path))?;
+        parts.push(format!("{rel}={}:{:016x}", bytes.len(), crate::files::fnv1a(&bytes)));
+    }
+    Ok(parts.join(";"))
 }
 
 #[cfg(test)]
@@ -241,7 +293,7 @@ mod tests {
             image_size: 96,
             episode_steps: 150,
             seed: 0,
-            label_steps: 0,
+            chunk: 0,
         };
         write_info(&root, &recording, &[]).unwrap();
         assert_eq!(read_recording(&root).unwrap(), recording);

@@ -176,15 +176,15 @@ impl Dataset {
         let base = (episode.index * length) as i64;
         let f = &episode.frames;
         let path = self.root.join(data_path(episode.index));
-        let label_steps = self.recording.label_steps;
+        let chunk = self.recording.chunk;
         let labels: Vec<&ChunkLabel> = f.iter().filter_map(|x| x.label.as_ref()).collect();
-        let labelled = label_steps > 0;
-        if (labelled && (labels.len() != n || labels.iter().any(|l| l.chunk.len() != label_steps as usize)))
+        let labelled = chunk > 0;
+        if (labelled && (labels.len() != n || labels.iter().any(|l| l.chunk.len() != chunk as usize)))
             || (!labelled && !labels.is_empty())
         {
             return Err(invalid(
                 &path,
-                format!("episode {}: every frame needs a chunk label of {label_steps} targets, or none", episode.index),
+                format!("episode {}: every frame needs a chunk label of {chunk} targets, or none", episode.index),
             ));
         }
         let mut columns: Vec<ArrayRef> = vec![
@@ -205,13 +205,13 @@ impl Dataset {
         if labelled {
             let chunks: Vec<&[[f32; 3]]> = labels.iter().map(|l| l.chunk.as_slice()).collect();
             columns.extend([
-                chunk_array(&chunks, label_steps as usize),
+                chunk_array(&chunks, chunk as usize),
                 vec3_array(labels.iter().map(|l| l.executed)),
                 Arc::new(BooleanArray::from(labels.iter().map(|l| l.expert_acted).collect::<Vec<_>>())) as ArrayRef,
                 Arc::new(Int64Array::from_iter_values(labels.iter().map(|l| l.round as i64))),
             ]);
         }
-        let schema = frame_schema(label_steps);
+        let schema = frame_schema(chunk);
         write_parquet(&path, RecordBatch::try_new(schema, columns).map_err(|e| invalid(&path, e))?)?;
         self.numbers.lock().unwrap().insert(episode.index, Arc::new(frame_numbers(&episode.frames)));
         let mut episodes = self.episodes.lock().unwrap();
@@ -281,7 +281,7 @@ impl Dataset {
             let terminated = column::<BooleanArray>(&batch, "next.terminated", &path)?;
             let truncated = column::<BooleanArray>(&batch, "next.truncated", &path)?;
             let label = |r: usize| -> Result<Option<ChunkLabel>, DatasetError> {
-                if self.recording.label_steps == 0 {
+                if self.recording.chunk == 0 {
                     return Ok(None);
                 }
                 let [chunk, executed, expert_acted, round] = LABEL_COLUMNS;

@@ -3,6 +3,7 @@
 //! the decoded frames across runs and is rebuilt when the dataset changes).
 
 use super::pixels::{resize_depth_mm, resize_rgb};
+use crate::demos::dataset::meta::content_fingerprint;
 use crate::demos::dataset::{Dataset, DatasetError};
 use std::collections::HashMap;
 use std::io::{Read, Write};
@@ -16,7 +17,7 @@ pub enum DataError {
     /// The dataset itself.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
-    /// A cache or stats file.
+    /// A cache file.
     #[error("{path}: {reason}")]
     File {
         /// The file.
@@ -40,11 +41,11 @@ pub struct EpisodeFrames {
     pub state: Vec<[f32; 3]>,
     /// Commanded next tip position per frame (m).
     pub action: Vec<[f32; 3]>,
-    /// Interactive imitation: per frame, the expert's next `label_steps` targets from that
-    /// state (`len * label_steps`, frame-major); empty in demonstrations.
+    /// Interactive imitation: per frame, the expert's next `chunk` targets from that
+    /// state (`len * chunk`, frame-major); empty in demonstrations.
     pub labels: Vec<[f32; 3]>,
     /// Targets per frame in `labels` (0: none).
-    pub label_steps: usize,
+    pub chunk: usize,
     /// The steps training windows end at, ascending: every frame unless idle ones were dropped
     /// ([`FrameStore::drop_idle_frames`]); a dropped frame stays in the episode as history.
     pub steps: Vec<usize>,
@@ -65,8 +66,8 @@ impl EpisodeFrames {
     /// where the frame has one, else the recorded action `t + i` (past the end: the last one,
     /// not real).
     pub fn target(&self, t: usize, i: usize) -> ([f32; 3], bool) {
-        if i < self.label_steps {
-            return (self.labels[t * self.label_steps + i], true);
+        if i < self.chunk {
+            return (self.labels[t * self.chunk + i], true);
         }
         (self.action[(t + i).min(self.len() - 1)], t + i < self.len())
     }
@@ -82,19 +83,11 @@ pub struct FrameStore {
     pub episodes: Vec<EpisodeFrames>,
 }
 
-const CACHE_MAGIC: &[u8] = b"MACT-FRAMES-2\n";
+const CACHE_MAGIC: &[u8] = b"MACT-FRAMES-3\n";
 
-/// A fingerprint of a dataset's content: its metadata files (the episode table changes with
-/// every added episode) and the requested size.
+/// A fingerprint of a dataset's content at the requested size.
 fn fingerprint(root: &Path, size: usize) -> Result<String, DataError> {
-    let mut parts = vec![format!("size={size}")];
-    for rel in ["meta/info.json", "meta/episodes/chunk-000/file-000.parquet"] {
-        let path = root.join(rel);
-        let bytes = std::fs::read(&path).map_err(|e| file_error(&path, e))?;
-        let hash = crate::files::fnv1a(&bytes);
-        parts.push(format!("{rel}={}:{hash:016x}", bytes.len()));
-    }
-    Ok(parts.join(";"))
+    Ok(format!("size={size};{}", content_fingerprint(root)?))
 }
 
 /// Where the decoded frames of dataset `root` at side `size` are cached: a file beside it.
@@ -113,7 +106,7 @@ fn decode_episode(dataset: &Dataset, index: usize, size: usize, root: &Path) -> 
         state: Vec::with_capacity(n),
         action: Vec::with_capacity(n),
         labels: Vec::new(),
-        label_steps: dataset.recording().label_steps as usize,
+        chunk: dataset.recording().chunk as usize,
         steps: (0..n).collect(),
     };
     for f in &episode.frames {
@@ -139,8 +132,8 @@ fn write_cache(path: &Path, key: &str, episodes: &[EpisodeFrames]) -> std::io::R
         let mut w = std::io::BufWriter::new(file);
         w.write_all(CACHE_MAGIC)?;
         let lengths: Vec<usize> = episodes.iter().map(|e| e.len()).collect();
-        let label_steps: Vec<usize> = episodes.iter().map(|e| e.label_steps).collect();
-        let header = serde_json::json!({"key": key, "lengths": lengths, "label_steps": label_steps}).to_string();
+        let chunks: Vec<usize> = episodes.iter().map(|e| e.chunk).collect();
+        let header = serde_json::json!({"key": key, "lengths": lengths, "chunks": chunks}).to_string();
         w.write_all(header.as_bytes())?;
         w.write_all(b"\n")?;
         for e in episodes {
@@ -167,7 +160,7 @@ fn read_cache(path: &Path, key: &str, size: usize) -> Option<Vec<EpisodeFrames>>
         return None;
     }
     let lengths: Vec<usize> = serde_json::from_value(header["lengths"].clone()).ok()?;
-    let label_steps: Vec<usize> = serde_json::from_value(header["label_steps"].clone()).ok()?;
+    let chunks: Vec<usize> = serde_json::from_value(header["chunks"].clone()).ok()?;
     let mut at = newline + 1;
     let mut take = |n: usize| -> Option<&[u8]> {
         let s = rest.get(at..at + n)?;
@@ -179,13 +172,13 @@ fn read_cache(path: &Path, key: &str, size: usize) -> Option<Vec<EpisodeFrames>>
         let v: Vec<f32> = b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
     };
-    for (n, label_steps) in lengths.into_iter().zip(label_steps) {
+    for (n, chunk) in lengths.into_iter().zip(chunks) {
         let rgb = take(n * size * size * 3)?.to_vec();
         let depth = take(n * size * size * 2)?.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
         let state = floats(take(n * 12)?);
         let action = floats(take(n * 12)?);
-        let labels = floats(take(n * label_steps * 12)?);
-        episodes.push(EpisodeFrames { rgb, depth, state, action, labels, label_steps, steps: (0..n).collect() });
+        let labels = floats(take(n * chunk * 12)?);
+        episodes.push(EpisodeFrames { rgb, depth, state, action, labels, chunk, steps: (0..n).collect() });
     }
     Some(episodes)
 }
@@ -256,7 +249,7 @@ impl FrameStore {
                 state: (0..len).map(|t| [t as f32 * 0.005, 0.01, 0.05]).collect(),
                 action: (0..len).map(|t| [(t + 1) as f32 * 0.005, 0.012, 0.049]).collect(),
                 labels: Vec::new(),
-                label_steps: 0,
+                chunk: 0,
                 steps: (0..len).collect(),
             })
             .collect();
@@ -301,7 +294,7 @@ impl FrameStore {
             }
             e.state.truncate(len);
             e.action.truncate(len);
-            e.labels.truncate(len * e.label_steps);
+            e.labels.truncate(len * e.chunk);
             e.steps = steps;
         }
         before - self.trained_frames()
@@ -331,7 +324,7 @@ mod tests {
         // The second episode's labels are its actions, but frame 8's moves (the policy pushed
         // the probe off where the expert had finished, and the expert brings it back).
         let labelled = &mut store.episodes[1];
-        labelled.label_steps = 2;
+        labelled.chunk = 2;
         labelled.labels = (0..10).flat_map(|t| [labelled.action[t], labelled.action[t]]).collect();
         labelled.labels[8 * 2] = [0.0, 0.01, 0.05];
         let dropped = store.drop_idle_frames(3);

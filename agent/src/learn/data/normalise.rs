@@ -1,7 +1,8 @@
 //! Position normalisation: the tip by the datasets' statistics, predicted targets as offsets
 //! from the current tip. Computed once per run and saved in its config.
 
-use super::frames::{DataError, FrameStore, file_error};
+use super::frames::{DataError, FrameStore};
+use crate::demos::dataset::meta::read_stats;
 use std::path::PathBuf;
 
 /// How positions are normalised: the tip by the datasets' `stats.json`, predicted actions as
@@ -24,16 +25,8 @@ impl Normalisation {
     pub fn compute(roots: &[PathBuf], store: &FrameStore, train: &[usize], chunk: usize) -> Result<Self, DataError> {
         let (mut n, mut sum, mut sq) = (0.0f64, [0.0f64; 3], [0.0f64; 3]);
         for root in roots {
-            let path = root.join("meta/stats.json");
-            let text = std::fs::read_to_string(&path).map_err(|e| file_error(&path, e))?;
-            let stats: serde_json::Value = serde_json::from_str(&text).map_err(|e| file_error(&path, e))?;
-            let s = &stats["observation.state"];
-            let vec3 = |k: &str| -> Result<[f64; 3], DataError> {
-                serde_json::from_value::<[f64; 3]>(s[k].clone())
-                    .map_err(|_| file_error(&path, format!("no `observation.state.{k}` of 3 numbers")))
-            };
-            let (mean, std) = (vec3("mean")?, vec3("std")?);
-            let count = s["count"].as_f64().ok_or_else(|| file_error(&path, "no `observation.state.count`"))?;
+            let stats = read_stats(root)?.state;
+            let (mean, std, count) = (&stats.mean, &stats.std, stats.count as f64);
             n += count;
             for i in 0..3 {
                 sum[i] += mean[i] * count;

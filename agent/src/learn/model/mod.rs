@@ -25,21 +25,28 @@ use cvae::{CvaeEncoder, CvaeEncoderConfig};
 use resnet::{ResNet, ResNetConfig};
 use transformer::{DecoderLayer, EncoderLayer, LayerConfig};
 
-/// Every hyperparameter of the network (saved beside each checkpoint).
+/// Every hyperparameter of the network (saved beside each checkpoint). Every field has a
+/// default (the `cpu` preset's, at T = 1 and K = 5), so a config is built by name:
+/// `MactConfig::new().with_history(5).with_d_model(256)`.
 #[derive(Config, Debug)]
 pub struct MactConfig {
     /// Side of the square input images (pixels).
+    #[config(default = 64)]
     pub image_size: usize,
     /// T: frames of image history (ACT: 1).
+    #[config(default = 1)]
     pub history: usize,
-    /// K: predicted future tip positions.
+    /// K: predicted future tip positions (the chunk size).
+    #[config(default = 5)]
     pub chunk: usize,
     /// Token width d.
+    #[config(default = 128)]
     pub d_model: usize,
     /// Attention heads.
     #[config(default = 8)]
     pub n_heads: usize,
     /// Feed-forward width.
+    #[config(default = 512)]
     pub d_ff: usize,
     /// Encoder layers.
     #[config(default = 4)]
@@ -57,6 +64,7 @@ pub struct MactConfig {
     #[config(default = 0.1)]
     pub dropout: f64,
     /// Image backbone (the depth backbone, when used, is a second one of the same shape).
+    #[config(default = "ResNetConfig::new(16)")]
     pub backbone: ResNetConfig,
     /// A second backbone for depth (mm scaled, duplicated to 3 channels).
     #[config(default = false)]

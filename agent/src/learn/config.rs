@@ -1,11 +1,12 @@
-//! A run's `config.json`: every hyperparameter of the network and of its training, the data it
-//! trained on and the normalisation, saved before the first step and read by everything that
-//! uses the run (resuming, the policy, reproduce); and the named starting points ([`Preset`]).
+//! Everything a training run is: every hyperparameter of the network and of its training, the
+//! data it trained on and the normalisation ([`TrainConfig`], a run's `config.json`, read and
+//! written by [`crate::learn::checkpoint`]); and the named starting points ([`Preset`]).
 
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::windows::AugmentScope;
 use crate::learn::model::MactConfig;
 use crate::learn::model::resnet::{NormKind, ResNetConfig};
+use crate::run::ExecutionMode;
 use burn::prelude::*;
 use std::path::PathBuf;
 
@@ -83,9 +84,10 @@ pub struct TrainConfig {
     /// seeds and from evaluation's (1000 on).
     #[config(default = 700)]
     pub rollout_seed: u64,
-    /// How the rollouts execute chunks: first, chunk or ensemble.
-    #[config(default = "String::from(\"ensemble\")")]
-    pub rollout_execution: String,
+    /// How the rollouts execute chunks: as the network is evaluated (a run saved before the
+    /// setting existed always has it).
+    #[config(default = "ExecutionMode::Chunk")]
+    pub rollout_execution: ExecutionMode,
     /// The temporal ensemble's decay alpha (ensemble rollouts).
     #[config(default = 0.01)]
     pub ensemble_decay: f64,
@@ -120,14 +122,12 @@ impl Preset {
 
     /// The preset's network for `history` T and `chunk` K.
     pub fn model(self, history: usize, chunk: usize, depth: bool) -> MactConfig {
+        let cpu = MactConfig::new().with_history(history).with_chunk(chunk).with_depth(depth);
         match self {
-            Preset::Paper => MactConfig::new(240, history, chunk, 512, 3200, ResNetConfig::new(64))
-                .with_decoder_layers(1)
-                .with_depth(depth),
-            Preset::Cpu => {
-                MactConfig::new(64, history, chunk, 128, 512, ResNetConfig::new(16).with_norm(NormKind::Batch))
-                    .with_depth(depth)
+            Preset::Paper => {
+                cpu.with_image_size(240).with_d_model(512).with_d_ff(3200).with_backbone(ResNetConfig::new(64))
             }
+            Preset::Cpu => cpu.with_backbone(ResNetConfig::new(16).with_norm(NormKind::Batch)),
         }
     }
 
