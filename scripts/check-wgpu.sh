@@ -13,11 +13,13 @@ cd "$repo"
 # rebuilds it).
 restore() {
   touch agent/src/main.rs
-  cargo build -p mact --locked --bins
+  cargo build --workspace --locked --bins
 }
 trap restore EXIT
-if cargo tree -p mact --features wgpu -d -e normal --locked 2>/dev/null | grep -E '^wgpu v'; then
+# `--workspace`: the features of every other crate resolve as in the default build, so only the
+# crates the feature adds or changes are compiled.
+if cargo tree --workspace --features mact/wgpu -d -e normal --locked 2>/dev/null | grep -E '^wgpu v'; then
   echo "two versions of wgpu in the tree" >&2
   exit 1
 fi
-cargo test -p mact --locked --features wgpu --test wgpu -- --nocapture
+cargo test --workspace --locked --features mact/wgpu --test wgpu -- --nocapture
