@@ -27,8 +27,8 @@ PHRASE = re.compile(
     re.I,
 )
 SUFFIXES = {".md", ".rs", ".py", ".sh", ".toml", ".yaml", ".yml", ".proto", ".txt", ".pyi", ".wgsl"}
-# This file names the phrases it looks for.
-EXEMPT = {pathlib.Path("scripts/check-present-tense.py")}
+# These name the phrases looked for: this file, and the test that plants them.
+EXEMPT = {pathlib.Path("scripts/check-present-tense.py"), pathlib.Path("python/tests/test_docs.py")}
 
 
 def tracked() -> list[pathlib.Path]:
