@@ -37,7 +37,10 @@ def help_text(argv: list[str]) -> str:
     done = subprocess.run(argv + ["--help"], capture_output=True, text=True, env=env, cwd=REPO)
     if done.returncode != 0:
         sys.exit(f"{' '.join(argv)} --help failed: {done.stderr}")
-    return done.stdout.rstrip() + "\n"
+    # A default that is a path inside the checkout the binary was built from (the tissue assets)
+    # names it <checkout>, so the reference is the same from any clone.
+    text = re.sub(r"/[^\s\]]*/env-server/core/\.\./\.\./assets/tissues", "<checkout>/assets/tissues", done.stdout)
+    return text.rstrip() + "\n"
 
 
 def subcommands(text: str) -> list[str]:
