@@ -116,6 +116,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> super::Result {
+    // A bad --ensemble-decay is refused before anything starts (the config keeps mode and decay).
     a.execution.execution()?;
     let mut model = a
         .preset

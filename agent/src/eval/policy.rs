@@ -227,11 +227,6 @@ impl Execution {
         }
     }
 
-    /// The name `--execution` takes.
-    pub fn name(self) -> &'static str {
-        self.mode().name()
-    }
-
     /// The ensemble's decay, if it is the ensemble.
     pub fn decay(self) -> Option<f64> {
         match self {
