@@ -22,4 +22,15 @@ if cargo tree --workspace --features mact/wgpu -d -e normal --locked 2>/dev/null
   echo "two versions of wgpu in the tree" >&2
   exit 1
 fi
+# Every crate both builds share must have the same features in both (workspace-hack/Cargo.toml
+# turns them on in the default build), or cargo compiles it, and all above it, a second time.
+features() {
+  cargo tree --workspace --locked -e normal,build -f '{p} [{f}]' --prefix none "$@" |
+    sed 's/ (\*)//; s/ (proc-macro)//' | sort -u
+}
+changed=$(comm -23 <(features) <(features --features mact/wgpu) | grep -vE '^(burn|burn-[a-z-]+|mact) v' || true)
+if [ -n "$changed" ]; then
+  printf 'the wgpu feature changes the features of shared crates (add them to workspace-hack/Cargo.toml):\n%s\n' "$changed" >&2
+  exit 1
+fi
 cargo test --workspace --locked --features mact/wgpu --test wgpu -- --nocapture

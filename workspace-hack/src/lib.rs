@@ -1,0 +1,1 @@
+//! No code: a dependency of `mact` whose only job is the features in its `Cargo.toml`.
