@@ -8,12 +8,17 @@
 #
 #   bash scripts/ablate.sh [TASK] [STEPS] [VARIANT ...]     (defaults: raster 1000, all variants)
 #
-# A variant is NAME=FLAGS (flags of `mact train`); the built-in ones are below.
+# A variant is NAME=FLAGS (flags of `mact train`); the built-in ones are below. A variant whose
+# flags hold their own `--max-steps N` trains N steps (equal compute: each variant's share of one
+# budget) instead of STEPS. EPISODES (default 20) held-out episodes per evaluation; TISSUE
+# (default liver; `all` for five tissues); NAME (default TASK) names the ablation's folders and
+# its table, docs/ablation-NAME.md.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$repo"
 task="${1:-raster}"; steps="${2:-1000}"; shift 2 || true
-root="out/ablation/$task"
+name="${NAME:-$task}"; tissue="${TISSUE:-liver}"
+root="out/ablation/$name"
 variants=("$@")
 if [ ${#variants[@]} -eq 0 ]; then
   variants=(
@@ -25,27 +30,31 @@ if [ ${#variants[@]} -eq 0 ]; then
   )
 fi
 mkdir -p "$root/runs"
-mact collect --task "$task" --tissue liver --episodes 50 --image-size 240 --out "$root/data"
+mact collect --task "$task" --tissue "$tissue" --episodes 50 --image-size 240 --out "$root/data"
+episodes="${EPISODES:-20}"
 for v in "${variants[@]}"; do
-  name="${v%%=*}"; flags="${v#*=}"
-  run="$root/runs/$name"
-  if [ -f "$run/checkpoint/state.json" ] && python3 -c "import json,sys; sys.exit(json.load(open('$run/checkpoint/state.json'))['step'] < $steps)"; then
+  variant="${v%%=*}"; flags="${v#*=}"
+  run="$root/runs/$variant"
+  own=$(sed -nE 's/.*--max-steps[ =]([0-9]+).*/\1/p' <<<"$flags")
+  [ -n "$own" ] || flags="$flags --max-steps $steps"
+  wanted="${own:-$steps}"
+  if [ -f "$run/checkpoint/state.json" ] && python3 -c "import json,sys; sys.exit(json.load(open('$run/checkpoint/state.json'))['step'] < $wanted)"; then
     echo "kept $run"
   else
     resume=""; [ -f "$run/config.json" ] && resume="--resume"
     # shellcheck disable=SC2086
-    mact train --data "$root/data" --out "$run" --preset cpu $flags --max-steps "$steps" $resume --json | tee "$run.train.json"
+    mact train --data "$root/data" --out "$run" --preset cpu $flags $resume --json | tee "$run.train.json"
   fi
   for e in first chunk ensemble; do
-    out="$root/eval/$name-$e"
+    out="$root/eval/$variant-$e"
     [ -f "$out/report.json" ] && { echo "kept $out"; continue; }
-    mact eval --policy "$run" --task "$task" --tissue liver --episodes 20 --seed 1000 --weights last \
+    mact eval --policy "$run" --task "$task" --tissue "$tissue" --episodes "$episodes" --seed 1000 --weights last \
       --execution "$e" --pictures 0 --out "$out"
   done
 done
 # Keep the small files in the repository and make the table from them.
-keep="docs/results/ablation/$task"
+keep="docs/results/ablation/$name"
 (cd "$root" && find runs eval -name report.json -o -name config.json -o -name metrics.csv -o -name state.json -o -name best.json -o -name '*.train.json') |
   while read -r f; do mkdir -p "$keep/$(dirname "$f")"; cp "$root/$f" "$keep/$f"; done
-mact ablation-table "$keep" > "docs/ablation-$task.md"
-cat "docs/ablation-$task.md"
+mact ablation-table "$keep" > "docs/ablation-$name.md"
+cat "docs/ablation-$name.md"

@@ -1,6 +1,7 @@
 //! `mact bench`: training samples/s of the `cpu` preset at T = 1, 5, 15 with naive and
-//! shared-frame batches, and the policy's per-step latency at T = 1, 5, 15. Synthetic frames,
-//! so it needs no dataset; the model and the batch shapes are the real ones.
+//! shared-frame batches, and the policy's per-step latency at T = 1, 5, 15, for a memory of
+//! consecutive or strided frames, trained through or not. Synthetic frames, so it needs no
+//! dataset; the model and the batch shapes are the real ones.
 
 use crate::eval::policy::{Execution, Policy, PolicyInput};
 use crate::learn::config::{Preset, TrainConfig};
@@ -19,6 +20,12 @@ pub struct BenchResult {
     pub what: String,
     /// T.
     pub history: usize,
+    /// Steps the memory spans ((T - 1) x stride + 1).
+    #[serde(default)]
+    pub span: usize,
+    /// Whether the backbone trains through the memory frames (training; true for the policy).
+    #[serde(default)]
+    pub memory_grad: bool,
     /// Batching ("naive", "shared" or "adjacent-pairs"), empty for the policy.
     pub batching: String,
     /// Data-parallel workers (training; 0 for the policy).
@@ -52,11 +59,30 @@ fn unit_norm() -> Normalisation {
     Normalisation { state_mean: [0.0; 3], state_std: [0.05; 3], offset_mean: [0.0; 3], offset_std: [0.01; 3] }
 }
 
+/// The memory a measurement runs: T frames, `frame_stride` steps apart, the backbone trained
+/// through them or (`grad` false) through each window's current frame only.
+#[derive(Clone, Copy, Debug)]
+pub struct Memory {
+    /// T.
+    pub history: usize,
+    /// Steps between memory frames.
+    pub frame_stride: usize,
+    /// Gradients through the memory frames.
+    pub grad: bool,
+}
+
+impl Memory {
+    /// The `cpu` preset's network with this memory (K = 5, no depth).
+    fn model(self) -> crate::learn::model::MactConfig {
+        Preset::Cpu.model(self.history, 5, false).with_frame_stride(self.frame_stride)
+    }
+}
+
 /// Training throughput: `steps` optimizer steps after one warm-up step, on `workers`
 /// data-parallel workers, windows augmented as training's default does them when `augmented`
 /// (the PyTorch twin augments nothing, so the comparison with it passes false).
 pub fn train_rate(
-    history: usize,
+    memory: Memory,
     batching: &str,
     steps: usize,
     workers: usize,
@@ -64,7 +90,8 @@ pub fn train_rate(
     device: &Device,
 ) -> BenchResult {
     let preset = Preset::Cpu;
-    let model_config = preset.model(history, 5, false);
+    let model_config = memory.model();
+    let history = memory.history;
     let store = FrameStore::synthetic(model_config.image_size, 20, 150, 1);
     let norm = unit_norm();
     let augment = match augmented {
@@ -79,9 +106,8 @@ pub fn train_rate(
     let sampler = WindowSampler {
         store: &store,
         norm: &norm,
-        history,
-        chunk: 5,
-        depth: false,
+        model: &model_config,
+        memory_grad: memory.grad,
         share_frames: share,
         augment,
         augment_scope: AugmentScope::Window,
@@ -117,6 +143,8 @@ pub fn train_rate(
     BenchResult {
         what: "train".into(),
         history,
+        span: model_config.span(),
+        memory_grad: memory.grad,
         batching: batching.into(),
         workers,
         samples_per_s: Some(windows as f64 / secs),
@@ -128,8 +156,9 @@ pub fn train_rate(
 
 /// Policy latency: mean over `steps` steps of one episode (after its first, which compiles
 /// nothing here but fills caches).
-pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchResult {
-    let model_config = Preset::Cpu.model(history, 5, false);
+pub fn policy_latency(memory: Memory, steps: usize, device: &Device) -> BenchResult {
+    let model_config = memory.model();
+    let history = memory.history;
     let size = 240;
     let config = TrainConfig::new(model_config.clone(), 16, vec![], size);
     let model = model_config.init(device);
@@ -145,6 +174,8 @@ pub fn policy_latency(history: usize, steps: usize, device: &Device) -> BenchRes
     BenchResult {
         what: "policy".into(),
         history,
+        span: model_config.span(),
+        memory_grad: true,
         batching: String::new(),
         workers: 0,
         samples_per_s: None,
@@ -183,6 +214,8 @@ pub fn pytorch(
     Ok(BenchResult {
         what: format!("pytorch-{what}"),
         history,
+        span: history,
+        memory_grad: true,
         batching: if what == "train" { "naive".into() } else { String::new() },
         workers: 0,
         samples_per_s: v["samples_per_s"].as_f64(),

@@ -1,5 +1,6 @@
 //! The network and its batches on the real burn backend: shared-frame batching is exact,
-//! history is padded with the earliest frame, a saved model loads to the same outputs.
+//! history is padded with the earliest frame, memory frames left untracked keep the loss and
+//! train the backbone through the current frames only, a saved model loads to the same outputs.
 
 mod common;
 
@@ -53,9 +54,8 @@ fn shared_frame_batches_give_the_naive_loss_and_gradients() {
     let sampler = |share| WindowSampler {
         store: &store,
         norm: &norm,
-        history: 4,
-        chunk: 3,
-        depth: true,
+        model: &config,
+        memory_grad: true,
         share_frames: share,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
@@ -91,16 +91,74 @@ fn shared_frame_batches_give_the_naive_loss_and_gradients() {
 }
 
 #[test]
+fn untracked_memory_frames_keep_the_loss_and_train_the_backbones_through_current_frames_only() {
+    let device = Device::flex().autodiff();
+    // GroupNorm: a frame's features do not depend on the frames beside it, so the forward pass
+    // is the same whichever frames are tracked.
+    let config = small(4, true).with_frame_stride(2);
+    let model = config.init(&device);
+    let store = store(32);
+    let norm = norm();
+    let windows = [(0, 5), (0, 6), (1, 0), (1, 11)];
+    let sampler = |memory_grad| WindowSampler {
+        store: &store,
+        norm: &norm,
+        model: &config,
+        memory_grad,
+        share_frames: true,
+        augment: 0.0,
+        augment_scope: AugmentScope::Window,
+    };
+    let (tracked, untracked) =
+        (sampler(true).batch(&windows, None, &device), sampler(false).batch(&windows, None, &device));
+    assert_eq!(tracked.tracked_frames, tracked.frames);
+    assert_eq!(untracked.frames, tracked.frames, "the same distinct frames");
+    // Frames 0 1 3 5 and 0 2 4 6 of episode 0, 0 0 0 0 and 5 7 9 11 of episode 1: twelve
+    // distinct, four of them current.
+    assert_eq!(tracked.frames, 12);
+    assert_eq!(untracked.tracked_frames, 4, "one current frame per window, listed first");
+    let noise = Tensor::<2>::random([windows.len(), 32], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+    let (loss_tracked, ..) = loss_with_noise(&model, &tracked, 10.0, noise.clone());
+    let (loss_untracked, ..) = loss_with_noise(&model, &untracked, 10.0, noise);
+    let (a, b) = (scalar(loss_tracked.clone()), scalar(loss_untracked.clone()));
+    assert!((a - b).abs() < 1e-5, "loss tracked {a} untracked {b}");
+    let before = flatten(&model);
+    let step = |loss: Tensor<1>| {
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        flatten(&SgdConfig::new().init().step(1.0, model.clone(), grads))
+    };
+    let (after_tracked, after_untracked) = (step(loss_tracked), step(loss_untracked));
+    // The backbones and their projections come first in the module (RGB, then depth).
+    let backbone = flatten(&config.backbone.init(&device)).len();
+    let projection = config.backbone.out_channels() * config.d_model + config.d_model;
+    let image_encoders = 2 * (backbone + projection);
+    let differs: Vec<usize> = (0..before.len())
+        .filter(|&i| {
+            let (gt, gu) = (before[i] - after_tracked[i], before[i] - after_untracked[i]);
+            (gt - gu).abs() > 1e-5 * gt.abs().max(1.0)
+        })
+        .collect();
+    assert!(!differs.is_empty(), "the memory frames' gradient into the backbones is gone");
+    assert!(
+        differs.iter().all(|&i| i < image_encoders),
+        "only the image encoders' gradients change, not the transformer's: index {:?} of {image_encoders}",
+        differs.iter().find(|&&i| i >= image_encoders)
+    );
+    let backbone_moves = (0..image_encoders).filter(|&i| before[i] != after_untracked[i]).count();
+    assert!(backbone_moves > image_encoders / 2, "the current frames still train the backbones ({backbone_moves})");
+}
+
+#[test]
 fn history_before_the_episode_start_repeats_its_first_frame() {
     let device = Device::flex();
     let store = store(32);
     let norm = norm();
+    let model = small(4, false);
     let sampler = WindowSampler {
         store: &store,
         norm: &norm,
-        history: 4,
-        chunk: 3,
-        depth: false,
+        model: &model,
+        memory_grad: true,
         share_frames: false,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
@@ -133,9 +191,8 @@ fn a_saved_model_loads_to_identical_outputs() {
     let sampler = WindowSampler {
         store: &store,
         norm: &norm,
-        history: 3,
-        chunk: 3,
-        depth: false,
+        model: &config,
+        memory_grad: true,
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,

@@ -1,7 +1,9 @@
 //! Train and inference cannot drift apart silently: a recorded episode fed through
 //! `Policy::act` step by step (PNG frames at the recording's size, the history buffer, padding,
 //! resizing, normalisation) predicts the same chunks as the training path's batched inference
-//! on the same windows.
+//! on the same windows. The policy encodes each frame once and keeps its features for the
+//! steps its memory spans, the batch recomputes every frame of every window: agreeing, they show
+//! the cache exact, with consecutive memory frames, with a stride and with past tip positions.
 
 mod common;
 
@@ -12,6 +14,7 @@ use mact::learn::data::frames::FrameStore;
 use mact::learn::data::normalise::Normalisation;
 use mact::learn::data::windows::{AugmentScope, WindowSampler};
 use mact::learn::loss::inference_chunks;
+use mact::learn::model::MactConfig;
 use mact::learn::training::split;
 use tissue_scan_core::image_io::decode_png;
 
@@ -19,11 +22,27 @@ use common::{SIZE, tiny_config};
 
 #[test]
 fn a_recorded_episode_through_the_policy_predicts_the_training_paths_chunks() {
+    // T = 3 over K = 3: the first two steps exercise the padding with the first frame.
+    replay(|m| m.with_history(3));
+}
+
+#[test]
+fn a_strided_memory_through_the_policy_predicts_the_training_paths_chunks() {
+    // Frames t, t - 2, t - 4: the first four steps pad with the first frame.
+    replay(|m| m.with_history(3).with_frame_stride(2));
+}
+
+#[test]
+fn past_positions_through_the_policy_predict_the_training_paths_chunks() {
+    // Tips t - 3, t - 6, t - 9, t - 12 as tokens beside two frames.
+    replay(|m| m.with_history(2).with_position_history(4).with_position_stride(3));
+}
+
+fn replay(memory: impl FnOnce(MactConfig) -> MactConfig) {
     let device = Device::flex();
     device.seed(11);
-    // T = 3 over K = 3: the first two steps exercise the padding with the first frame.
     let mut config = tiny_config(1);
-    config.model.history = 3;
+    config.model = memory(config.model);
     config.source_image_size = SIZE as usize;
     let data = config.data.clone();
     let store = FrameStore::load(&data, config.model.image_size, false).unwrap();
@@ -35,9 +54,8 @@ fn a_recorded_episode_through_the_policy_predicts_the_training_paths_chunks() {
     let sampler = WindowSampler {
         store: &store,
         norm: &norm,
-        history: config.model.history,
-        chunk: config.model.chunk,
-        depth: config.model.depth,
+        model: &config.model,
+        memory_grad: config.memory_grad,
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,

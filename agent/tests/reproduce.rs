@@ -225,8 +225,14 @@ fn the_committed_results_are_generated_from_the_committed_archive() {
 #[test]
 fn the_committed_ablation_tables_are_generated_from_their_reports() {
     let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
-    for task in ["raster", "contour"] {
-        let generated = mact::reproduce::ablation::table(&docs.join("results/ablation").join(task)).unwrap();
+    let mut tables: Vec<String> = std::fs::read_dir(&docs)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("ablation-")?.strip_suffix(".md").map(String::from))
+        .collect();
+    tables.sort();
+    assert!(tables.len() >= 2, "the raster and contour ablations at least: {tables:?}");
+    for task in tables {
+        let generated = mact::reproduce::ablation::table(&docs.join("results/ablation").join(&task)).unwrap();
         let committed = std::fs::read_to_string(docs.join(format!("ablation-{task}.md"))).unwrap();
         assert_eq!(
             generated, committed,

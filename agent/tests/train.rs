@@ -127,7 +127,11 @@ fn validation_rollouts_log_a_score_and_keep_the_best_weights() {
     assert!(err.contains("--val-seed") && err.contains("1000"), "{err}");
 
     // Two epochs of 12 steps, a check every 10 steps and at the end: steps 10, 20 and 24.
-    let config = config(2).with_rollout_every(10).with_rollout_episodes(2).with_rollout_execution(ExecutionMode::Chunk);
+    let config = config(2)
+        .with_rollout_every(10)
+        .with_rollout_episodes(2)
+        .with_rollout_execution(ExecutionMode::Chunk)
+        .with_rollout_also(vec![ExecutionMode::Ensemble]);
     let prepared = prepare(&run, config, &options).unwrap();
     let mut judge = ValidationRollouts::new(&prepared.config, &servers, &options.device).unwrap();
     let summary = train_judged(prepared, &options, Some(&mut judge)).unwrap();
@@ -139,6 +143,19 @@ fn validation_rollouts_log_a_score_and_keep_the_best_weights() {
     let top = scored.iter().map(|s| s.1).fold(f64::NEG_INFINITY, f64::max);
     assert!((best.score - top).abs() < 1e-3 && summary.best_rollout_score == Some(best.score), "{best:?} {scored:?}");
     assert_eq!((best.episodes, best.seed, best.execution), (2, 700, ExecutionMode::Chunk));
+    // The ensemble validated too, its best kept apart and taken by a policy executed so.
+    let (ensemble_dir, ensemble) = dir.best_for(ExecutionMode::Ensemble).expect("the ensemble's best");
+    assert_eq!((ensemble_dir, ensemble.execution), (dir.best_also(ExecutionMode::Ensemble), ExecutionMode::Ensemble));
+    assert_eq!(dir.state().unwrap().best_also.get(&ExecutionMode::Ensemble), Some(&ensemble.score));
+    assert_eq!(dir.best_for(ExecutionMode::Chunk).unwrap().0, dir.best(), "chunk: the run's own best");
+    assert_eq!(dir.best_for(ExecutionMode::First).unwrap().0, dir.best(), "no best of its own: best/");
+    let te = PolicySpec::Run {
+        dir: run.clone(),
+        weights: Weights::Best,
+        execution: Execution::TemporalEnsemble { alpha: 0.01 },
+    };
+    let te_job = te.job(("raster", "liver", false), None, 1, 1000).unwrap();
+    assert!(te_job.weights.as_deref().unwrap().ends_with("ensemble)"), "{:?}", te_job.weights);
     // The rollouts' time is training time.
     assert!(rows.last().unwrap().seconds > 0.0);
 

@@ -98,9 +98,8 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
     let sampler = WindowSampler {
         store: &store,
         norm: &norm,
-        history: 3,
-        chunk: 3,
-        depth: false,
+        model: &config,
+        memory_grad: true,
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
@@ -152,7 +151,7 @@ fn the_moving_average_is_resumed_exactly_and_is_what_the_run_evaluates() {
     let average = values(&whole_dir, whole_dir.ema_model());
     assert_eq!(average, values(&split_dir, split_dir.ema_model()), "the resumed average is the uninterrupted one");
     assert_ne!(average, values(&whole_dir, whole_dir.model()), "the average is not the weights");
-    let (file, about) = whole_dir.weights_file(mact::run::Weights::Last).unwrap();
+    let (file, about) = whole_dir.weights_file(mact::run::Weights::Last, mact::run::ExecutionMode::Chunk).unwrap();
     assert_eq!(file, whole_dir.ema_model());
     assert!(about.contains("moving average"), "{about}");
 

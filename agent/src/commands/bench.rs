@@ -1,7 +1,7 @@
 //! `mact bench`.
 
 use burn::prelude::Device;
-use mact::bench::{BenchResult, policy_latency, pytorch, train_rate};
+use mact::bench::{BenchResult, Memory, policy_latency, pytorch, train_rate};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -15,6 +15,13 @@ pub struct Args {
     /// The T values to measure.
     #[arg(long = "T", value_delimiter = ',', default_values_t = [1, 5, 15])]
     history: Vec<usize>,
+    /// Steps between memory frames (T > 1): T frames span (T - 1) x stride + 1 steps.
+    #[arg(long, default_value_t = 1)]
+    frame_stride: usize,
+    /// Train the backbone through each window's current frame only (T > 1): memory frames run
+    /// forward without gradients.
+    #[arg(long)]
+    no_memory_grad: bool,
     /// Data-parallel training workers to measure (comma-separated).
     #[arg(long, value_delimiter = ',', default_values_t = [2])]
     workers: Vec<usize>,
@@ -45,12 +52,19 @@ pub fn run(a: Args) -> super::Result {
     // The twin builds its batches without augmentation; alone, ours is measured as training runs.
     let augmented = !a.vs_pytorch;
     let rounds = if a.vs_pytorch { a.repeats.max(1) } else { 1 };
+    if a.frame_stride == 0 {
+        return Err("invalid `--frame-stride` 0: at least 1".into());
+    }
+    let memory = |history: usize| match history {
+        1 => Memory { history, frame_stride: 1, grad: true },
+        _ => Memory { history, frame_stride: a.frame_stride, grad: !a.no_memory_grad },
+    };
     for &history in &a.history {
         for &workers in &a.workers {
             for batching in batchings {
                 let mut ratios = Vec::with_capacity(rounds);
                 for _ in 0..rounds {
-                    let ours = train_rate(history, batching, a.train_steps, workers, augmented, &device);
+                    let ours = train_rate(memory(history), batching, a.train_steps, workers, augmented, &device);
                     print(&ours, a.json);
                     if a.vs_pytorch {
                         ratios.push(compare(
@@ -67,7 +81,7 @@ pub fn run(a: Args) -> super::Result {
     for &history in &a.history {
         let mut ratios = Vec::with_capacity(rounds);
         for _ in 0..rounds {
-            let ours = policy_latency(history, a.policy_steps, &device);
+            let ours = policy_latency(memory(history), a.policy_steps, &device);
             print(&ours, a.json);
             if a.vs_pytorch {
                 ratios.push(compare(&ours, &pytorch(&a.python, &a.twin, "policy", history, a.policy_steps)?, a.json));
@@ -124,13 +138,21 @@ fn print(r: &BenchResult, json: bool) {
     } else if let Some(rate) = r.samples_per_s {
         let cores = r.cores.map(|c| format!(", {c:.2} cores busy")).unwrap_or_default();
         println!(
-            "train  {who:<7} T={:<2} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone{cores})",
+            "train  {who:<7} T={:<2} {:<11} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone{cores})",
             r.history,
+            memory_label(r),
             r.batching,
             r.workers,
             r.frames_per_batch.unwrap_or(0.0)
         );
     } else {
-        println!("policy {who:<7} T={:<2} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
+        let span = format!("span {}", r.span);
+        println!("policy {who:<7} T={:<2} {span:<11} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
     }
+}
+
+/// "span 13", with "untracked" when the backbone trains through the current frame only.
+fn memory_label(r: &BenchResult) -> String {
+    let untracked = if r.memory_grad || r.history == 1 { "" } else { " untracked" };
+    format!("span {}{untracked}", r.span)
 }

@@ -25,6 +25,19 @@ pub struct Args {
     /// K: predicted future positions.
     #[arg(long = "K", alias = "chunk", default_value_t = 5)]
     chunk: usize,
+    /// Steps between consecutive memory frames: T frames span (T - 1) x stride + 1 steps.
+    #[arg(long, default_value_t = 1)]
+    frame_stride: usize,
+    /// P: past tip positions as tokens of their own (0: none); cheap, no backbone.
+    #[arg(long, default_value_t = 0)]
+    position_history: usize,
+    /// Steps between the past positions: they reach P x stride steps back.
+    #[arg(long, default_value_t = 1)]
+    position_stride: usize,
+    /// Train the backbone through each window's current frame only: memory frames run forward
+    /// without gradients.
+    #[arg(long)]
+    no_memory_grad: bool,
     /// Add a depth backbone.
     #[arg(long)]
     depth: bool,
@@ -97,6 +110,10 @@ pub struct Args {
     /// How the validation rollouts execute chunks: as the network will be evaluated.
     #[command(flatten)]
     execution: super::ExecutionArgs,
+    /// Also validate in these executions (comma-separated), each keeping its own best weights
+    /// in OUT/best-MODE, which `mact eval --execution MODE` then takes.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    val_also: Vec<mact::eval::policy::ExecutionMode>,
     /// Validate, keep and evaluate a moving average of the weights with this decay at most
     /// (warming up as (1 + t) / (10 + t) over step t; 0: the weights themselves).
     #[arg(long, default_value_t = 0.0)]
@@ -121,6 +138,9 @@ pub fn run(a: Args) -> super::Result {
     let mut model = a
         .preset
         .model(a.history, a.chunk, a.depth)
+        .with_frame_stride(a.frame_stride)
+        .with_position_history(a.position_history)
+        .with_position_stride(a.position_stride)
         .with_temporal_embedding(!a.no_temporal_embedding)
         .with_xavier(a.xavier);
     if let Some(s) = a.input_size {
@@ -146,12 +166,14 @@ pub fn run(a: Args) -> super::Result {
         .with_augment_scope(a.augment_scope)
         .with_window_group(a.window_group)
         .with_share_frames(!a.no_shared_frames)
+        .with_memory_grad(!a.no_memory_grad)
         .with_workers(a.workers)
         .with_seed(a.train_seed)
         .with_rollout_every(a.val_every)
         .with_rollout_episodes(a.val_episodes)
         .with_rollout_seed(a.val_seed)
         .with_rollout_execution(a.execution.execution)
+        .with_rollout_also(a.val_also)
         .with_ensemble_decay(a.execution.ensemble_decay)
         .with_ema_decay(a.ema_decay)
         .with_trim_idle(a.idle.trim())

@@ -275,7 +275,7 @@ pub fn run(
     let dir = DaggerDir(out.to_path_buf());
     let source_run = RunDir(source.to_path_buf());
     let base = source_run.load_config().map_err(|e| e.to_string())?;
-    let (source_file, _) = source_run.weights_file(plan.weights).map_err(|e| e.to_string())?;
+    let (source_file, _) = source_run.weights_file(plan.weights, plan.execution.mode()).map_err(|e| e.to_string())?;
     let source_weights = fingerprint_of(&source_file).map_err(|e| e.to_string())?;
     let mut state = match dir.load()? {
         Some(_) if !resume => {
@@ -428,7 +428,7 @@ fn run_round(
     // 2. Retraining, warm-started from the round's starting network.
     let clock = Instant::now();
     let run = dir.round(round);
-    let (init, _) = RunDir(start.0.clone()).weights_file(start.1).map_err(|e| e.to_string())?;
+    let (init, _) = RunDir(start.0.clone()).weights_file(start.1, plan.execution.mode()).map_err(|e| e.to_string())?;
     let config = TrainConfig {
         data: base.data.iter().cloned().chain([dir.data()]).collect(),
         init_from: Some(init.clone()),
@@ -510,7 +510,7 @@ fn validate(
     device: &Device,
 ) -> Result<Judged, String> {
     let clock = Instant::now();
-    let (last, _) = run.weights_file(Weights::Last).map_err(|e| e.to_string())?;
+    let (last, _) = run.weights_file(Weights::Last, execution.mode()).map_err(|e| e.to_string())?;
     let model = run.load_model_file(&config.model, &last, device).map_err(|e| e.to_string())?;
     let judged = TrainConfig {
         rollout_episodes: plan.val_episodes,
@@ -519,7 +519,7 @@ fn validate(
         ensemble_decay: execution.decay().unwrap_or(config.ensemble_decay),
         ..config.clone()
     };
-    let score = ValidationRollouts::new(&judged, servers, device)?.judge(&model)?;
+    let score = ValidationRollouts::new(&judged, servers, device)?.judge(&model, execution.mode())?;
     Ok(Judged { model, score: score.score, success: score.success, seconds: clock.elapsed().as_secs_f64() })
 }
 

@@ -78,7 +78,7 @@ impl PolicySpec {
                     )));
                 }
                 job.policy = dir.display().to_string();
-                let (file, about) = run.weights_file(*weights)?;
+                let (file, about) = run.weights_file(*weights, execution.mode())?;
                 job.checkpoint = Some(fingerprint_of(&file)?);
                 job.weights = Some(about);
                 job.execution = Some(*execution);

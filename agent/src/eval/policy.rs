@@ -67,8 +67,11 @@ pub struct Policy {
     norm: Normalisation,
     execution: Execution,
     device: Device,
-    /// Features of the last T frames, oldest first (one frame each).
+    /// Features of the frames the memory spans (the last (T - 1) x stride + 1), oldest first.
     history: VecDeque<FrameFeatures>,
+    /// Tip positions of the steps the past-position tokens reach back to (current included),
+    /// oldest first.
+    positions: VecDeque<[f32; 3]>,
     /// Chunks still covering future steps: (step they were predicted at, K targets).
     chunks: VecDeque<(usize, Vec<[f32; 3]>)>,
     step: usize,
@@ -79,7 +82,7 @@ impl Policy {
     pub fn load(dir: &Path, weights: Weights, execution: Execution, device: &Device) -> Result<Self, PolicyError> {
         let run = RunDir(dir.to_path_buf());
         let config = run.load_config()?;
-        let (file, _) = run.weights_file(weights)?;
+        let (file, _) = run.weights_file(weights, execution.mode())?;
         let model = run.load_model_file(&config.model, &file, device)?;
         let norm = config
             .normalisation
@@ -97,6 +100,7 @@ impl Policy {
             execution,
             device: device.clone(),
             history: VecDeque::new(),
+            positions: VecDeque::new(),
             chunks: VecDeque::new(),
             step: 0,
         }
@@ -115,6 +119,7 @@ impl Policy {
     /// Forgets the episode (call at every reset).
     pub fn reset(&mut self) {
         self.history.clear();
+        self.positions.clear();
         self.chunks.clear();
         self.step = 0;
     }
@@ -156,8 +161,12 @@ impl Policy {
         let m = &self.config.model;
         let features = self.encode(input)?;
         self.history.push_back(features);
-        while self.history.len() > m.history {
+        while self.history.len() > m.span() {
             self.history.pop_front();
+        }
+        self.positions.push_back(input.position);
+        while self.positions.len() > m.position_history * m.position_stride + 1 {
+            self.positions.pop_front();
         }
         let k = m.chunk;
         if self.execution == Execution::Chunk && !self.step.is_multiple_of(k) {
@@ -167,10 +176,12 @@ impl Policy {
             self.step += 1;
             return Ok(action);
         }
-        // Pad missing history with the earliest frame of the episode.
-        let missing = m.history - self.history.len();
-        let frames: Vec<&FrameFeatures> =
-            std::iter::repeat_n(&self.history[0], missing).chain(self.history.iter()).collect();
+        // Every stride-th frame back from the newest; before the episode's start, its first
+        // frame (as training's windows pad).
+        let newest = self.history.len() - 1;
+        let frames: Vec<&FrameFeatures> = (0..m.history)
+            .map(|j| &self.history[newest.saturating_sub((m.history - 1 - j) * m.frame_stride)])
+            .collect();
         let rgb = Tensor::cat(frames.iter().map(|f| f.rgb.clone()).collect(), 1);
         let tokens = match frames[0].depth {
             Some(_) => Tensor::cat(
@@ -180,8 +191,17 @@ impl Policy {
             None => rgb,
         };
         let state = Tensor::from_data(TensorData::new(self.norm.state(input.position).to_vec(), [1, 3]), &self.device);
+        let past = (m.position_history > 0).then(|| {
+            // Newest first, position_stride steps apart; before the episode's start, its first.
+            let newest = self.positions.len() - 1;
+            let past: Vec<f32> = (1..=m.position_history)
+                .flat_map(|p| self.norm.state(self.positions[newest.saturating_sub(p * m.position_stride)]))
+                .collect();
+            Tensor::from_data(TensorData::new(past, [1, m.position_history, 3]), &self.device)
+        });
         let z = Tensor::zeros([1, self.model.latent_dim()], &self.device);
-        let pred = self.model.decode(tokens, state, z).into_data().convert::<f32>().try_to_vec::<f32>().expect("f32");
+        let pred =
+            self.model.decode(tokens, state, past, z).into_data().convert::<f32>().try_to_vec::<f32>().expect("f32");
         let chunk: Vec<[f32; 3]> =
             pred.chunks_exact(3).map(|o| self.norm.target([o[0], o[1], o[2]], input.position)).collect();
         self.chunks.push_back((self.step, chunk));

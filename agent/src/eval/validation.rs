@@ -21,7 +21,6 @@ pub const EVALUATION_SEEDS: u64 = 1000;
 pub struct ValidationRollouts {
     job: Job,
     config: TrainConfig,
-    execution: Execution,
     servers: Servers,
     device: Device,
 }
@@ -31,6 +30,10 @@ impl ValidationRollouts {
     /// `servers` (none: local ones, one per core, started once). Refuses validation seeds that
     /// overlap a dataset's seeds or evaluation's, naming the flag.
     pub fn new(config: &TrainConfig, servers: &[String], device: &Device) -> Result<ValidationRollouts, String> {
+        // A bad decay is refused here, before training starts, in whichever mode uses it.
+        for &mode in &config.rollout_also {
+            Execution::new(mode, config.ensemble_decay)?;
+        }
         let execution = Execution::new(config.rollout_execution, config.ensemble_decay)?;
         let first = config.data.first().ok_or("no dataset given (--data DIR[,DIR])")?;
         let recording = Dataset::open(first).map_err(|e| e.to_string())?.recording().clone();
@@ -57,12 +60,14 @@ impl ValidationRollouts {
         };
         job.env_config()?;
         let servers = Servers::from_flags(servers, None)?;
-        Ok(ValidationRollouts { job, config: config.clone(), execution, servers, device: device.clone() })
+        Ok(ValidationRollouts { job, config: config.clone(), servers, device: device.clone() })
     }
 }
 
 impl RolloutJudge for ValidationRollouts {
-    fn judge(&mut self, model: &Mact) -> Result<RolloutScore, String> {
+    fn judge(&mut self, model: &Mact, mode: ExecutionMode) -> Result<RolloutScore, String> {
+        let execution = Execution::new(mode, self.config.ensemble_decay)?;
+        self.job.execution = Some(execution);
         let norm = self.config.normalisation.clone().ok_or("the run has no normalisation yet")?;
         let options = JobOptions {
             sessions_per_server: 1,
@@ -72,7 +77,7 @@ impl RolloutJudge for ValidationRollouts {
             pictures_dir: None,
         };
         let make_agent = || {
-            let policy = Policy::new(model.clone(), self.config.clone(), norm.clone(), self.execution, &self.device);
+            let policy = Policy::new(model.clone(), self.config.clone(), norm.clone(), execution, &self.device);
             Ok(Agent::Policy(Box::new(policy)))
         };
         let part = run(&self.job, Shard::WHOLE, &self.servers.addresses, &make_agent, &options, &|_| ())
@@ -88,7 +93,7 @@ impl RolloutJudge for ValidationRollouts {
         })
     }
 
-    fn describe(&self) -> (u64, ExecutionMode) {
-        (self.job.seed, self.config.rollout_execution)
+    fn first_seed(&self) -> u64 {
+        self.job.seed
     }
 }

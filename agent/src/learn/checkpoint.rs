@@ -11,17 +11,18 @@ use burn::prelude::*;
 use std::path::Path;
 
 impl RunDir {
-    /// Saves `model` as the best weights (atomically: a fresh folder renamed over the old).
-    pub fn save_best(&self, model: &Mact, record: &BestRecord) -> Result<(), RunError> {
-        let (tmp, best) = (self.0.join("best.tmp"), self.best());
+    /// Saves `model` as the best weights in `best` ([`RunDir::best`] or [`RunDir::best_also`];
+    /// atomically: a fresh folder renamed over the old).
+    pub fn save_best(&self, model: &Mact, record: &BestRecord, best: &Path) -> Result<(), RunError> {
+        let tmp = self.0.join("best.tmp");
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(|e| run_error(&tmp, e))?;
         model.clone().save_file(tmp.join("model.bpk")).map_err(|e| run_error(&tmp, e))?;
         let json = serde_json::to_string_pretty(record).expect("best record serialises");
         std::fs::write(tmp.join("best.json"), json).map_err(|e| run_error(&tmp, e))?;
         crate::files::sync_tree(&tmp).map_err(|e| run_error(&tmp, e))?;
-        let _ = std::fs::remove_dir_all(&best);
-        std::fs::rename(&tmp, &best).map_err(|e| run_error(&best, e))?;
+        let _ = std::fs::remove_dir_all(best);
+        std::fs::rename(&tmp, best).map_err(|e| run_error(best, e))?;
         crate::files::sync_dir(&self.0).map_err(|e| run_error(&self.0, e))
     }
     /// Reads `config.json`.

@@ -59,6 +59,11 @@ pub struct TrainConfig {
     /// as false.
     #[config(default = false)]
     pub trim_idle: bool,
+    /// Train the backbone through every memory frame (false: through each window's current
+    /// frame only, the memory frames run forward without gradients; a run saved before the
+    /// setting reads as true).
+    #[config(default = true)]
+    pub memory_grad: bool,
     /// Run frames that overlapping windows share through the backbone once.
     #[config(default = true)]
     pub share_frames: bool,
@@ -88,6 +93,11 @@ pub struct TrainConfig {
     /// setting existed always has it).
     #[config(default = "ExecutionMode::Chunk")]
     pub rollout_execution: ExecutionMode,
+    /// Further execution modes each rollout check also validates in, each keeping its own best
+    /// weights (`best-MODE/`): a network scored in several executions is chosen in each by the
+    /// execution it is scored in.
+    #[config(default = "Vec::new()")]
+    pub rollout_also: Vec<ExecutionMode>,
     /// The temporal ensemble's decay alpha (ensemble rollouts).
     #[config(default = 0.01)]
     pub ensemble_decay: f64,

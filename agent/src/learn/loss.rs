@@ -52,11 +52,11 @@ pub fn loss_of_part(
     noise: Tensor<2>,
     whole: Whole,
 ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
-    let features = model.encode_frames(batch.rgb.clone(), batch.depth.clone());
+    let features = model.encode_frames_tracking(batch.rgb.clone(), batch.depth.clone(), batch.tracked_frames);
     let windows = features.windows(batch.index.clone(), batch.windows);
     let (mu, logvar) = model.posterior(batch.state.clone(), batch.actions.clone(), batch.pad.clone());
     let z = mu.clone() + (logvar.clone() * 0.5).exp() * noise;
-    let pred = model.decode(windows, batch.state.clone(), z);
+    let pred = model.decode(windows, batch.state.clone(), batch.past_positions.clone(), z);
     let err = (pred - batch.actions.clone()).abs() * batch.mask.clone();
     let l1 = err.sum() / (whole.real_actions.max(1) as f64 * 3.0);
     let kl = kl_divergence(mu, logvar) * (batch.windows as f64 / whole.windows as f64);
@@ -75,7 +75,7 @@ pub fn inference_chunks(model: &Mact, batch: &Batch) -> Tensor<3> {
     let features = model.encode_frames(batch.rgb.clone(), batch.depth.clone());
     let windows = features.windows(batch.index.clone(), batch.windows);
     let z = Tensor::zeros([batch.windows, model.latent_dim()], &batch.state.device());
-    model.decode(windows, batch.state.clone(), z)
+    model.decode(windows, batch.state.clone(), batch.past_positions.clone(), z)
 }
 
 /// The L1 with z = 0 (what the policy sees), no gradients: validation.

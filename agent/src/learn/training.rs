@@ -92,10 +92,10 @@ pub struct RolloutScore {
 /// since the rollouts (servers, the policy) live above training. `Err` is reported and the
 /// training goes on.
 pub trait RolloutJudge {
-    /// Rolls `model` out and scores it.
-    fn judge(&mut self, model: &Mact) -> Result<RolloutScore, String>;
-    /// The validation seeds and execution, for `best/best.json`: `(first seed, execution)`.
-    fn describe(&self) -> (u64, ExecutionMode);
+    /// Rolls `model` out executing its chunks in `mode` and scores it.
+    fn judge(&mut self, model: &Mact, mode: ExecutionMode) -> Result<RolloutScore, String>;
+    /// The first validation seed, for `best.json`.
+    fn first_seed(&self) -> u64;
 }
 
 /// Options of one `train` call that are not part of the run's config.
@@ -155,6 +155,11 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
         return Err(TrainError::Invalid("no dataset given (--data DIR[,DIR])".into()));
     }
     let m = &config.model;
+    for (flag, stride) in [("--frame-stride", m.frame_stride), ("--position-stride", m.position_stride)] {
+        if stride == 0 {
+            return Err(TrainError::Invalid(format!("invalid `{flag}` 0: at least 1")));
+        }
+    }
     if m.history == 0 || m.chunk == 0 || m.d_model % m.n_heads != 0 || m.d_model % 4 != 0 {
         return Err(TrainError::Invalid(format!(
             "invalid model: T = {}, K = {}, d = {}, heads = {} (T, K >= 1; d divisible by 4 and by the heads)",
@@ -409,8 +414,9 @@ impl Trainer<'_, '_> {
     }
 
     /// Rolls the network out at the rows of multiples of `rollout_every` (a row is written at
-    /// each) and at the run's `last` row, keeps it in `best/` when it beats the best so far;
-    /// its score.
+    /// each) and at the run's `last` row, in the run's execution and each of `rollout_also`,
+    /// keeping it in that execution's best folder when it beats the best so far there; its score
+    /// in the run's own execution.
     fn judge_if_due(&mut self, step: u64, last: bool) -> Result<Option<f64>, TrainError> {
         let every = self.config.rollout_every;
         let due = every > 0 && (last || step.is_multiple_of(every));
@@ -418,36 +424,47 @@ impl Trainer<'_, '_> {
             return Ok(None);
         }
         let model = self.judged_model();
-        let judge = self.judge.as_deref_mut().expect("checked above");
-        self.bar.set_message(format!("step {step}: validation rollouts"));
-        let result = match judge.judge(&model) {
-            Ok(r) => r,
-            Err(e) => {
-                self.bar.println(format!("mact: validation rollouts at step {step} failed: {e}"));
-                return Ok(None);
-            }
-        };
-        if self.state.best_rollout_score.is_none_or(|b| result.score > b) {
-            let (seed, execution) = judge.describe();
-            let record = crate::run::BestRecord {
-                step,
-                score: result.score,
-                success: result.success,
-                episodes: result.episodes,
-                seed,
-                execution,
+        let primary = self.config.rollout_execution;
+        let mut modes = vec![primary];
+        modes.extend(self.config.rollout_also.iter().filter(|m| **m != primary));
+        modes.dedup();
+        let mut primary_score = None;
+        for mode in modes {
+            let judge = self.judge.as_deref_mut().expect("checked above");
+            self.bar.set_message(format!("step {step}: validation rollouts ({mode})"));
+            let result = match judge.judge(&model, mode) {
+                Ok(r) => r,
+                Err(e) => {
+                    self.bar.println(format!("mact: validation rollouts ({mode}) at step {step} failed: {e}"));
+                    continue;
+                }
             };
-            self.run.save_best(&model, &record)?;
-            self.state.best_rollout_score = Some(result.score);
+            if self.state.best_score(mode, primary).is_none_or(|b| result.score > b) {
+                let record = crate::run::BestRecord {
+                    step,
+                    score: result.score,
+                    success: result.success,
+                    episodes: result.episodes,
+                    seed: judge.first_seed(),
+                    execution: mode,
+                };
+                let dir = if mode == primary { self.run.best() } else { self.run.best_also(mode) };
+                self.run.save_best(&model, &record, &dir)?;
+                self.state.set_best_score(mode, primary, result.score);
+            }
+            let best = self.state.best_score(mode, primary);
+            self.bar.println(format!(
+                "step {step}: validation rollouts ({mode}) score {:.1} (success {:.0}%, {} episodes; best {:.1})",
+                result.score,
+                result.success * 100.0,
+                result.episodes,
+                best.unwrap_or(f64::NAN)
+            ));
+            if mode == primary {
+                primary_score = Some(result.score);
+            }
         }
-        self.bar.println(format!(
-            "step {step}: validation rollouts score {:.1} (success {:.0}%, {} episodes; best {:.1})",
-            result.score,
-            result.success * 100.0,
-            result.episodes,
-            self.state.best_rollout_score.unwrap_or(f64::NAN)
-        ));
-        Ok(Some(result.score))
+        Ok(primary_score)
     }
 
     /// The network that validation judges and `best/` keeps: the moving average when the run
@@ -486,9 +503,8 @@ pub fn train_judged(
     let sampler = WindowSampler {
         store: &prepared.store,
         norm: &norm,
-        history: config.model.history,
-        chunk: config.model.chunk,
-        depth: config.model.depth,
+        model: &config.model,
+        memory_grad: config.memory_grad,
         share_frames: config.share_frames,
         augment: config.augment,
         augment_scope: config.augment_scope,
@@ -557,9 +573,8 @@ pub fn l1_on_episodes(
     let sampler = WindowSampler {
         store,
         norm: &norm,
-        history: config.model.history,
-        chunk: config.model.chunk,
-        depth: config.model.depth,
+        model: &config.model,
+        memory_grad: config.memory_grad,
         share_frames: config.share_frames,
         augment: 0.0,
         augment_scope: config.augment_scope,
@@ -580,7 +595,7 @@ fn validate(model: &Mact, sampler: &WindowSampler, windows: &[Window], device: &
         return None;
     }
     let device = device.clone().without_autodiff();
-    let k = sampler.chunk;
+    let k = sampler.model.chunk;
     let scale = sampler.norm.offset_std.map(|s| s as f64 * 1000.0);
     let (mut sum, mut n) = (0.0, 0usize);
     let (mut mm, mut real) = (vec![0.0; k], vec![0usize; k]);

@@ -1,6 +1,6 @@
 //! The table's small files kept in the repository (`docs/results/PRESET/` by default for the
 //! whole table and its parts): each cell's `report.json` and its network's `config.json`,
-//! `metrics.csv`, `checkpoint/state.json` and `best/best.json`, laid out as the working folder
+//! `metrics.csv`, `checkpoint/state.json` and `best*/best.json`, laid out as the working folder
 //! is (a [`Layout`] without datasets, weights or pictures). A machine lost between sessions
 //! loses no finished cell, and parts of the table run on other machines are merged by
 //! committing their archives: `docs/RESULTS.md` is made from the working folder and the archive.
@@ -15,7 +15,14 @@ use crate::eval::report::read_part;
 use std::path::Path;
 
 /// A run's files worth keeping (relative to the run folder).
-const RUN_FILES: [&str; 4] = ["config.json", "metrics.csv", "checkpoint/state.json", "best/best.json"];
+const RUN_FILES: [&str; 6] = [
+    "config.json",
+    "metrics.csv",
+    "checkpoint/state.json",
+    "best/best.json",
+    "best-chunk/best.json",
+    "best-ensemble/best.json",
+];
 
 /// Copies the cell's report (and its network's small files) from `layout` into `archive`.
 pub fn keep_cell(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> std::io::Result<()> {

@@ -202,18 +202,36 @@ pub fn row_job(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Result<Job,
 }
 
 /// The training config of a network row (what `mact train` with the row's flags builds):
-/// independent windows, validation rollouts (with the temporal ensemble) `rollout_checks` times
-/// over the budget.
+/// independent windows, validation rollouts `rollout_checks` times over the budget in each
+/// execution the plan scores the network in ([`scored_executions`]), each keeping its own best
+/// weights, so every row is scored with the checkpoint its own execution chose.
 pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
     let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
     let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
+    let modes = scored_executions(plan, r);
     let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
         .with_max_steps(steps)
         .with_rollout_every(rollout_every(steps, plan.rollout_checks))
         .with_rollout_episodes(plan.rollout_episodes)
-        .with_rollout_execution(ExecutionMode::Ensemble)
+        .with_rollout_execution(modes[0])
+        .with_rollout_also(modes[1..].to_vec())
         .with_ensemble_decay(plan.te_alpha);
     plan.recipe.apply(config)
+}
+
+/// The executions network row `r` and the plan's other rows of its network score it in, chunk
+/// before ensemble.
+pub fn scored_executions(plan: &Plan, r: &Row) -> Vec<ExecutionMode> {
+    let mut modes: Vec<ExecutionMode> = std::iter::once(r.actor)
+        .chain(plan.rows().filter(|x| x.run_key().is_some() && x.run_key() == r.run_key()).map(|x| x.actor))
+        .map(|actor| match actor {
+            Actor::Net { te: true, .. } => ExecutionMode::Ensemble,
+            _ => ExecutionMode::Chunk,
+        })
+        .collect();
+    modes.sort();
+    modes.dedup();
+    modes
 }
 
 /// Steps between validation rollouts for `checks` of them over `steps` (0: none).
@@ -224,6 +242,25 @@ pub fn rollout_every(steps: u64, checks: u64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::Times;
+
+    #[test]
+    fn each_network_validates_in_every_execution_its_rows_are_scored_in() {
+        use super::*;
+        use crate::learn::config::Preset;
+        use crate::reproduce::table::{COLUMNS, ROWS};
+        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap();
+        let (plan, layout) = (Plan::new(Preset::Cpu, false), Layout("out".into()));
+        let config = |key: &str| row_config(&plan, &layout, row(key), &COLUMNS[0], 100);
+        // T = 5 has a chunk row and a TE row: chunk first, the ensemble beside it.
+        let both = config("mact_t5_k5_te");
+        assert_eq!((both.rollout_execution, both.rollout_also), (ExecutionMode::Chunk, vec![ExecutionMode::Ensemble]));
+        assert_eq!(config("mact_t5_k5").rollout_also, [ExecutionMode::Ensemble], "the same network, the same plan");
+        // T = 15, K = 30 with depth has only its TE row; ACT K = 5 only its chunk row.
+        let te_only = config("mact_t15_k30_depth_te");
+        assert_eq!((te_only.rollout_execution, te_only.rollout_also), (ExecutionMode::Ensemble, vec![]));
+        assert_eq!(config("act_t1_k5").rollout_execution, ExecutionMode::Chunk);
+        assert!(config("act_t1_k5").rollout_also.is_empty());
+    }
 
     #[test]
     fn wall_times_add_up_or_take_a_runs_clock_and_keep_their_machines() {

@@ -92,13 +92,16 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
             let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
             let steps = plan.steps(t, k, depth);
+            let config = row_config(plan, layout, r, c, steps);
+            let also: String = config.rollout_also.iter().map(|m| format!(" --val-also {m}")).collect();
             out += &format!(
-                "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --val-every {} --val-episodes {} --execution {} --ensemble-decay {} --data {} --out {}\n",
+                "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --val-every {} --val-episodes {} --execution {}{} --ensemble-decay {} --data {} --out {}\n",
                 plan.preset.name(),
                 if depth { " --depth" } else { "" },
                 rollout_every(steps, plan.rollout_checks),
                 plan.rollout_episodes,
-                row_config(plan, layout, r, c, steps).rollout_execution,
+                config.rollout_execution,
+                also,
                 plan.te_alpha,
                 layout.data(c).display(),
                 layout.run(&r.run_key().expect("network row"), c).display()
@@ -221,9 +224,14 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
                 continue;
             };
             let (l1, val) = last_losses(&run);
-            let weights = run.best_record().map_or("last".into(), |b| {
-                format!("best: step {}, score {:.1} on {} seeds", b.step, b.score, b.episodes)
-            });
+            // Each execution's best, as the rows scored in it take them.
+            let weights = run
+                .best_records()
+                .iter()
+                .map(|b| format!("best {}: step {}, score {:.1} on {} seeds", b.execution, b.step, b.score, b.episodes))
+                .collect::<Vec<_>>()
+                .join("; ");
+            let weights = if weights.is_empty() { "last".to_string() } else { weights };
             // The run's own clock: it counts every resumed session, also interrupted ones.
             out += &format!(
                 "| {key} | {} | {} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",

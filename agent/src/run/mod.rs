@@ -4,6 +4,7 @@
 //! config.json     every hyperparameter, the data, the normalisation (learn::config::TrainConfig)
 //! checkpoint/     model.bpk, optimizer.bpk, state.json of the newest checkpoint
 //! best/           model.bpk, best.json: the best weights by validation rollout score
+//! best-MODE/      the same for each further execution mode the run validates in (`--val-also`)
 //! metrics.csv     the training log (metrics)
 //! loss.png        its curves (learn::plot)
 //! ```
@@ -53,6 +54,25 @@ pub struct LoopState {
     /// Best validation rollout score so far (the weights in `best/`).
     #[serde(default)]
     pub best_rollout_score: Option<f64>,
+    /// Best score so far in each further execution mode validated (the weights in `best-MODE/`).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub best_also: std::collections::BTreeMap<ExecutionMode, f64>,
+}
+
+impl LoopState {
+    /// The best validation score so far in `mode`, for a run whose own execution is `own`.
+    pub fn best_score(&self, mode: ExecutionMode, own: ExecutionMode) -> Option<f64> {
+        if mode == own { self.best_rollout_score } else { self.best_also.get(&mode).copied() }
+    }
+
+    /// Records `score` as the best in `mode`.
+    pub fn set_best_score(&mut self, mode: ExecutionMode, own: ExecutionMode, score: f64) {
+        if mode == own {
+            self.best_rollout_score = Some(score);
+        } else {
+            self.best_also.insert(mode, score);
+        }
+    }
 }
 
 /// Which weights of a run a policy uses.
@@ -67,7 +87,7 @@ pub enum Weights {
 
 /// How a policy executes its chunks, by name, as `--execution` takes it and `config.json` and
 /// `best.json` store it (the policy's `Execution` adds the ensemble's decay).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ExecutionMode {
     /// The newest chunk's first action: a chunk every step.
@@ -112,6 +132,11 @@ pub struct BestRecord {
     pub execution: ExecutionMode,
 }
 
+/// The record of the best weights in `dir`, if it holds one that reads.
+fn read_best(dir: &Path) -> Option<BestRecord> {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("best.json")).ok()?).ok()
+}
+
 /// Files of a run folder.
 pub struct RunDir(pub PathBuf);
 
@@ -137,27 +162,45 @@ impl RunDir {
     pub fn state(&self) -> Option<LoopState> {
         self.load_state().ok()
     }
-    /// The folder of the best weights by validation rollout score.
+    /// The folder of the best weights by validation rollout score in the run's own execution.
     pub fn best(&self) -> PathBuf {
         self.0.join("best")
+    }
+    /// The folder of the best weights by validation rollouts executed in `mode`, when the run
+    /// validates in more than its own execution (`best-MODE/`).
+    pub fn best_also(&self, mode: ExecutionMode) -> PathBuf {
+        self.0.join(format!("best-{mode}"))
     }
     /// What `best/best.json` says, if the run has best weights (or, in an archive of the table's
     /// small files, had them).
     pub fn best_record(&self) -> Option<BestRecord> {
-        let text = std::fs::read_to_string(self.best().join("best.json")).ok()?;
-        serde_json::from_str(&text).ok()
+        read_best(&self.best())
     }
-    /// The model file `weights` resolves to, and its description for reports ("best (step S,
-    /// score X on N validation seeds)" or "last (step S)").
-    pub fn weights_file(&self, weights: Weights) -> Result<(PathBuf, String), RunError> {
+    /// The records of every best the run keeps: `best/`'s, then each further execution's.
+    pub fn best_records(&self) -> Vec<BestRecord> {
+        let modes = [ExecutionMode::First, ExecutionMode::Chunk, ExecutionMode::Ensemble];
+        std::iter::once(self.best()).chain(modes.map(|m| self.best_also(m))).filter_map(|d| read_best(&d)).collect()
+    }
+    /// The best weights' folder and record for a policy executed in `mode`: those validated in
+    /// `mode` (`best-MODE/`, else `best/` when the run validated in `mode`), else `best/`, the
+    /// run's only best (its record says which execution chose it).
+    pub fn best_for(&self, mode: ExecutionMode) -> Option<(PathBuf, BestRecord)> {
+        [self.best_also(mode), self.best()]
+            .into_iter()
+            .find_map(|dir| read_best(&dir).filter(|_| dir.join("model.bpk").exists()).map(|b| (dir, b)))
+    }
+    /// The model file `weights` resolves to for a policy executed in `mode`, and its
+    /// description for reports ("best (step S, score X on N validation seeds from F, MODE)" or
+    /// "last (step S)").
+    pub fn weights_file(&self, weights: Weights, mode: ExecutionMode) -> Result<(PathBuf, String), RunError> {
         if weights == Weights::Best
-            && let Some(b) = self.best_record().filter(|_| self.best().join("model.bpk").exists())
+            && let Some((dir, b)) = self.best_for(mode)
         {
             let about = format!(
                 "best (step {}, score {:.1} on {} validation seeds from {}, {})",
                 b.step, b.score, b.episodes, b.seed, b.execution
             );
-            return Ok((self.best().join("model.bpk"), about));
+            return Ok((dir.join("model.bpk"), about));
         }
         self.recover_interrupted_save()?;
         let step = self.state().map_or("?".to_string(), |s| s.step.to_string());

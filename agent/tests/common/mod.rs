@@ -97,8 +97,7 @@ impl burn::module::ModuleVisitor for Flatten {
 }
 
 /// Every float parameter of `model`, in visiting order.
-pub fn flatten(model: &mact::learn::model::Mact) -> Vec<f32> {
-    use burn::module::Module;
+pub fn flatten<M: burn::module::Module>(model: &M) -> Vec<f32> {
     let mut f = Flatten(Vec::new());
     model.visit(&mut f);
     f.0

@@ -5,6 +5,7 @@
 use super::frames::FrameStore;
 use super::normalise::Normalisation;
 use super::pixels::{push_depth, push_rgb};
+use crate::learn::model::MactConfig;
 use burn::prelude::*;
 use std::collections::HashMap;
 use tissue_scan_core::augment::augment;
@@ -22,6 +23,8 @@ pub struct Batch {
     pub state: Tensor<2>,
     /// Normalised target offsets, `[B, K, 3]`.
     pub actions: Tensor<3>,
+    /// Normalised past tip positions, newest first (`[B, P, 3]`, with past-position tokens).
+    pub past_positions: Option<Tensor<3>>,
     /// True where the chunk runs past the episode's end, `[B, K]`.
     pub pad: Tensor<2, Bool>,
     /// 1 where the chunk is real, 0 where padded, `[B, K, 1]`.
@@ -30,6 +33,9 @@ pub struct Batch {
     pub windows: usize,
     /// Distinct frames run through the backbone.
     pub frames: usize,
+    /// The first rows of `rgb` that the backbone is trained through (all of them unless the
+    /// sampler leaves memory frames untracked).
+    pub tracked_frames: usize,
     /// Real (unpadded) chunk steps over all windows.
     pub real_actions: usize,
 }
@@ -44,12 +50,12 @@ pub struct WindowSampler<'a> {
     pub store: &'a FrameStore,
     /// Normalisation.
     pub norm: &'a Normalisation,
-    /// T.
-    pub history: usize,
-    /// K.
-    pub chunk: usize,
-    /// Build depth tensors.
-    pub depth: bool,
+    /// The network the batches are for: its memory (T, frame stride, past positions), K and
+    /// whether it reads depth.
+    pub model: &'a MactConfig,
+    /// Train the backbone through the memory frames too; false: only the frames that are some
+    /// window's current frame are tracked, listed first in the batch ([`Batch::tracked_frames`]).
+    pub memory_grad: bool,
     /// Run frames shared by overlapping windows through the backbone once.
     pub share_frames: bool,
     /// Augmentation strength (0 = none).
@@ -114,7 +120,10 @@ impl WindowSampler<'_> {
     /// The chunk targets of `windows` inside their episodes (the rest are padding): what the
     /// L1 averages over.
     pub fn real_actions(&self, windows: &[Window]) -> usize {
-        windows.iter().map(|&(e, t)| (0..self.chunk).filter(|&i| self.store.episodes[e].target(t, i).1).count()).sum()
+        windows
+            .iter()
+            .map(|&(e, t)| (0..self.model.chunk).filter(|&i| self.store.episodes[e].target(t, i).1).count())
+            .sum()
     }
 
     /// The tensors of `windows`; augmentations drawn from `rng` (None: no augmentation).
@@ -125,25 +134,43 @@ impl WindowSampler<'_> {
         // With `share_frames`, a frame's row is shared by every window that shows it with the
         // same pixels: within a window (the padding repeats the first frame), and across windows
         // unless each window has its own augmentation.
+        // Each window's frames, oldest first; before the episode's start, its first frame.
+        let (history, stride) = (self.model.history, self.model.frame_stride.max(1));
+        let frame_of = |w: usize, (e, t): Window, j: usize| {
+            let owner = if per_window { w } else { 0 };
+            (owner, e, t.saturating_sub((history - 1 - j) * stride))
+        };
         let mut slot: HashMap<(usize, usize, usize), i64> = HashMap::new();
         let mut order: Vec<(usize, usize, usize)> = Vec::new();
-        let mut index = Vec::with_capacity(windows.len() * self.history);
-        for (w, &(e, t)) in windows.iter().enumerate() {
-            let owner = if per_window { w } else { 0 };
-            for j in 0..self.history {
-                // History oldest first; before the episode's start, its first frame.
-                let frame = (owner, e, (t + j + 1).saturating_sub(self.history));
-                let row = if self.share_frames {
-                    *slot.entry(frame).or_insert_with(|| {
-                        order.push(frame);
-                        order.len() as i64 - 1
-                    })
-                } else {
-                    order.push(frame);
-                    order.len() as i64 - 1
-                };
-                index.push(row);
+        let mut row_of = |frame: (usize, usize, usize), order: &mut Vec<(usize, usize, usize)>| {
+            if !self.share_frames {
+                order.push(frame);
+                return order.len() as i64 - 1;
             }
+            *slot.entry(frame).or_insert_with(|| {
+                order.push(frame);
+                order.len() as i64 - 1
+            })
+        };
+        let mut index = vec![0i64; windows.len() * history];
+        // Untracked memory: the current frames take the first rows.
+        let current = history - 1;
+        let mut tracked_frames = 0;
+        if !self.memory_grad {
+            for (w, &window) in windows.iter().enumerate() {
+                index[w * history + current] = row_of(frame_of(w, window, current), &mut order);
+            }
+            tracked_frames = order.len();
+        }
+        for (w, &window) in windows.iter().enumerate() {
+            for j in 0..history {
+                if self.memory_grad || j != current {
+                    index[w * history + j] = row_of(frame_of(w, window, j), &mut order);
+                }
+            }
+        }
+        if self.memory_grad {
+            tracked_frames = order.len();
         }
         // Per window: one seed per window, replayed for each of its frames (same draws, same
         // transform). Per frame: one stream of draws over the distinct frames.
@@ -163,17 +190,23 @@ impl WindowSampler<'_> {
                 augment(&mut scratch, s, self.augment, rng);
             }
             push_rgb(&mut rgb, &scratch, s);
-            if self.depth {
+            if self.model.depth {
                 push_depth(&mut depth, &ep.depth[t * s * s..(t + 1) * s * s], s);
             }
         }
-        let (b, k) = (windows.len(), self.chunk);
+        let (b, k) = (windows.len(), self.model.chunk);
         let (mut state, mut actions, mut pad) =
             (Vec::with_capacity(b * 3), Vec::with_capacity(b * k * 3), Vec::with_capacity(b * k));
+        let (positions, position_stride) = (self.model.position_history, self.model.position_stride.max(1));
+        let mut past = Vec::with_capacity(b * positions * 3);
         for &(e, t) in windows {
             let ep = &self.store.episodes[e];
             let tip = ep.state[t];
             state.extend(self.norm.state(tip));
+            // Newest first; before the episode's start, its first position.
+            for p in 1..=positions {
+                past.extend(self.norm.state(ep.state[t.saturating_sub(p * position_stride)]));
+            }
             for i in 0..k {
                 let (target, real) = ep.target(t, i);
                 actions.extend(self.norm.offset(target, tip));
@@ -185,14 +218,17 @@ impl WindowSampler<'_> {
         let real_actions = pad.iter().filter(|&&p| !p).count();
         Batch {
             rgb: Tensor::from_data(TensorData::new(rgb, [n, 3, s, s]), device),
-            depth: self.depth.then(|| Tensor::from_data(TensorData::new(depth, [n, 3, s, s]), device)),
-            index: Tensor::from_data(TensorData::new(index, [b * self.history]), device),
+            depth: self.model.depth.then(|| Tensor::from_data(TensorData::new(depth, [n, 3, s, s]), device)),
+            index: Tensor::from_data(TensorData::new(index, [b * history]), device),
             state: Tensor::from_data(TensorData::new(state, [b, 3]), device),
+            past_positions: (positions > 0)
+                .then(|| Tensor::from_data(TensorData::new(past, [b, positions, 3]), device)),
             actions: Tensor::from_data(TensorData::new(actions, [b, k, 3]), device),
             pad: Tensor::from_data(TensorData::new(pad, [b, k]), device),
             mask: Tensor::from_data(TensorData::new(mask, [b, k, 1]), device),
             windows: b,
             frames: n,
+            tracked_frames,
             real_actions,
         }
     }
@@ -210,12 +246,12 @@ mod tests {
         store.episodes[1].steps = vec![0, 1, 2, 5, 8, 9];
         let norm =
             Normalisation { state_mean: [0.0; 3], state_std: [1.0; 3], offset_mean: [0.0; 3], offset_std: [1.0; 3] };
+        let model = MactConfig::new().with_history(4).with_chunk(2);
         let sampler = WindowSampler {
             store: &store,
             norm: &norm,
-            history: 4,
-            chunk: 2,
-            depth: false,
+            model: &model,
+            memory_grad: true,
             share_frames: true,
             augment: 0.0,
             augment_scope: AugmentScope::Window,
@@ -232,5 +268,37 @@ mod tests {
         assert_eq!(all, vec![(1, 0), (1, 2), (1, 8)], "every second trained step of episode 1");
         let batch = sampler.batch(&[(1, 8)], None, &Device::default());
         assert_eq!(batch.frames, 4, "frames 5-8 are its history, 6 and 7 included");
+    }
+
+    /// Past tip positions go newest first, `position_stride` steps apart, padded with the
+    /// episode's first position.
+    #[test]
+    fn past_positions_step_back_by_their_stride_and_pad_with_the_first() {
+        let store = FrameStore::synthetic(4, 1, 10, 3);
+        let norm =
+            Normalisation { state_mean: [0.0; 3], state_std: [1.0; 3], offset_mean: [0.0; 3], offset_std: [1.0; 3] };
+        let model = MactConfig::new().with_history(1).with_position_history(3).with_position_stride(2);
+        let sampler = WindowSampler {
+            store: &store,
+            norm: &norm,
+            model: &model,
+            memory_grad: true,
+            share_frames: true,
+            augment: 0.0,
+            augment_scope: AugmentScope::Window,
+        };
+        let batch = sampler.batch(&[(0, 5), (0, 1)], None, &Device::default());
+        let past = batch.past_positions.expect("past positions").into_data().try_to_vec::<f32>().unwrap();
+        let tip = |t: usize| store.episodes[0].state[t];
+        let expected: Vec<f32> = [3, 1, 0, 0, 0, 0].iter().flat_map(|&t| tip(t)).collect();
+        assert_eq!(past, expected, "steps 3 1 0 before step 5, the first position thrice before step 1");
+        assert_ne!(tip(3), tip(1), "the synthetic tip moves");
+        let none = MactConfig::new();
+        assert!(
+            WindowSampler { model: &none, ..sampler }
+                .batch(&[(0, 5)], None, &Device::default())
+                .past_positions
+                .is_none()
+        );
     }
 }

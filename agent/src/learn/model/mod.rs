@@ -6,7 +6,7 @@
 //!
 //! ```text
 //! frames (T x RGB [, T x depth]) -> backbone -> 1x1 proj -> tokens + spatial[cell] + temporal[t]
-//! [latent z, tip position, T*h*w image tokens (x2 with depth)] -> encoder -> memory
+//! [latent z, tip position, P past tips, T*h*w image tokens (x2 with depth)] -> encoder -> memory
 //! K learned queries -> decoder (cross-attends to memory) -> linear -> K x 3 tip offsets
 //! ```
 
@@ -36,6 +36,18 @@ pub struct MactConfig {
     /// T: frames of image history (ACT: 1).
     #[config(default = 1)]
     pub history: usize,
+    /// Steps between consecutive memory frames: the T frames are those of steps t, t - s, ...,
+    /// t - (T - 1) s, so they span (T - 1) s + 1 steps at the cost of T (1: the paper's
+    /// consecutive frames).
+    #[config(default = 1)]
+    pub frame_stride: usize,
+    /// P: past tip positions given as tokens of their own beside the current one (0: none), a
+    /// proprioceptive memory far cheaper than frames: a linear layer per token, no backbone.
+    #[config(default = 0)]
+    pub position_history: usize,
+    /// Steps between the past positions: they reach P x stride steps back.
+    #[config(default = 1)]
+    pub position_stride: usize,
     /// K: predicted future tip positions (the chunk size).
     #[config(default = 5)]
     pub chunk: usize,
@@ -87,6 +99,8 @@ pub struct Mact {
     depth_proj: Option<Conv2d>,
     state_proj: Linear,
     latent_proj: Linear,
+    /// Past tip positions to tokens (with past positions).
+    position_proj: Option<Linear>,
     extra_pos: Embedding,
     encoder: Vec<EncoderLayer>,
     queries: Embedding,
@@ -96,6 +110,8 @@ pub struct Mact {
     cvae: CvaeEncoder,
     /// `[1, T * h * w (x2 with depth), d]`: the hybrid positional table of the image tokens.
     image_pos: Param<Tensor<3>>,
+    /// `[1, P, d]`: the sinusoidal table of the past positions' tokens (eq. 2 over their age).
+    position_pos: Option<Param<Tensor<3>>>,
 }
 
 /// Per-frame image features: what the backbone gives one frame, `[N, h * w, d]` per modality.
@@ -129,6 +145,11 @@ impl MactConfig {
         self.backbone.out_side(self.image_size)
     }
 
+    /// Steps the memory spans, the current one included: (T - 1) x stride + 1.
+    pub fn span(&self) -> usize {
+        (self.history.max(1) - 1) * self.frame_stride.max(1) + 1
+    }
+
     /// Image tokens per frame and modality.
     pub fn cells(&self) -> usize {
         self.feature_side().pow(2)
@@ -152,6 +173,13 @@ impl MactConfig {
         let image_pos = Tensor::<3>::from_data(TensorData::new(table, [1, tokens, self.d_model]), device);
         let layer = self.layer();
         let transformer_layer = layer.clone().with_xavier(self.xavier);
+        let p = self.position_history;
+        let position_pos = (p > 0).then(|| {
+            // Ages 1..=P (0 would be the current position's).
+            let table = posemb::sinusoid_table(p + 1, self.d_model)[self.d_model..].to_vec();
+            Param::from_tensor(Tensor::<3>::from_data(TensorData::new(table, [1, p, self.d_model]), device))
+                .set_require_grad(false)
+        });
         Mact {
             rgb_backbone: self.backbone.init(device),
             rgb_proj: proj(),
@@ -159,6 +187,7 @@ impl MactConfig {
             depth_proj: self.depth.then(proj),
             state_proj: LinearConfig::new(3, self.d_model).init(device),
             latent_proj: LinearConfig::new(self.latent_dim, self.d_model).init(device),
+            position_proj: (p > 0).then(|| LinearConfig::new(3, self.d_model).init(device)),
             extra_pos: EmbeddingConfig::new(2, self.d_model).init(device),
             encoder: (0..self.encoder_layers).map(|_| transformer_layer.init_encoder(device)).collect(),
             queries: EmbeddingConfig::new(self.chunk, self.d_model).init(device),
@@ -168,6 +197,7 @@ impl MactConfig {
             cvae: CvaeEncoderConfig::new(layer, self.cvae_layers, self.chunk, self.latent_dim).init(device),
             // A constant: never trained.
             image_pos: Param::from_tensor(image_pos).set_require_grad(false),
+            position_pos,
         }
     }
 }
@@ -195,6 +225,35 @@ impl Mact {
         FrameFeatures { rgb, depth }
     }
 
+    /// [`Mact::encode_frames`] with gradients through the first `tracked` frames only: the rest
+    /// (memory frames) run forward on a copy of the backbones that records no graph, about a
+    /// third of a trained frame's cost. Each group is normalised by its own batch statistics;
+    /// both update the shared running statistics.
+    pub fn encode_frames_tracking(&self, rgb: Tensor<4>, depth: Option<Tensor<4>>, tracked: usize) -> FrameFeatures {
+        let n = rgb.dims()[0];
+        if tracked >= n {
+            return self.encode_frames(rgb, depth);
+        }
+        let split = |t: Tensor<4>| (t.clone().narrow(0, 0, tracked), t.narrow(0, tracked, n - tracked));
+        let untracked = |backbone: &ResNet, proj: &Conv2d, images: Tensor<4>| {
+            tokens(&backbone.clone().no_grad(), &proj.clone().no_grad(), images).detach()
+        };
+        let (rgb_current, rgb_memory) = split(rgb);
+        let mut rgb = untracked(&self.rgb_backbone, &self.rgb_proj, rgb_memory);
+        if tracked > 0 {
+            rgb = Tensor::cat(vec![tokens(&self.rgb_backbone, &self.rgb_proj, rgb_current), rgb], 0);
+        }
+        let depth = match (&self.depth_backbone, &self.depth_proj, depth) {
+            (Some(b), Some(p), Some(d)) => {
+                let (current, memory) = split(d);
+                let memory = untracked(b, p, memory);
+                Some(if tracked > 0 { Tensor::cat(vec![tokens(b, p, current), memory], 0) } else { memory })
+            }
+            _ => None,
+        };
+        FrameFeatures { rgb, depth }
+    }
+
     /// The style latent's posterior from the ground-truth chunk: `(mu, logvar)`, `[B, latent]`.
     /// `state`: `[B, 3]`, `actions`: `[B, K, 3]` (normalised), `pad`: `[B, K]` true past the
     /// episode's end.
@@ -203,14 +262,29 @@ impl Mact {
     }
 
     /// Predicts the normalised chunk `[B, K, 3]` from windows of image tokens
-    /// (`[B, T * h * w (x2), d]`, see [`FrameFeatures::windows`]), the tip `[B, 3]` and the
-    /// latent `[B, latent]`.
-    pub fn decode(&self, image_tokens: Tensor<3>, state: Tensor<2>, z: Tensor<2>) -> Tensor<3> {
+    /// (`[B, T * h * w (x2), d]`, see [`FrameFeatures::windows`]), the tip `[B, 3]`, the past
+    /// tips (`[B, P, 3]`, newest first, with past-position tokens) and the latent `[B, latent]`.
+    pub fn decode(
+        &self,
+        image_tokens: Tensor<3>,
+        state: Tensor<2>,
+        past: Option<Tensor<3>>,
+        z: Tensor<2>,
+    ) -> Tensor<3> {
         let [b, _, d] = image_tokens.dims();
         let latent = self.latent_proj.forward(z).unsqueeze_dim::<3>(1);
         let proprio = self.state_proj.forward(state).unsqueeze_dim::<3>(1);
-        let memory = Tensor::cat(vec![latent, proprio, image_tokens], 1);
-        let pos = Tensor::cat(vec![self.extra_pos.weight.val().unsqueeze_dim::<3>(0), self.image_pos.val()], 1);
+        let mut tokens = vec![latent, proprio];
+        let mut pos = vec![self.extra_pos.weight.val().unsqueeze_dim::<3>(0)];
+        if let (Some(proj), Some(table)) = (&self.position_proj, &self.position_pos) {
+            let past = past.expect("past positions for a network with past-position tokens");
+            tokens.push(proj.forward(past));
+            pos.push(table.val());
+        }
+        tokens.push(image_tokens);
+        pos.push(self.image_pos.val());
+        let memory = Tensor::cat(tokens, 1);
+        let pos = Tensor::cat(pos, 1);
         let mut memory = memory;
         for layer in &self.encoder {
             memory = layer.forward(memory, pos.clone(), None);
