@@ -9,8 +9,10 @@
 #   bash scripts/ablate.sh [TASK] [STEPS] [VARIANT ...]     (defaults: raster 1000, all variants)
 #
 # A variant is NAME=FLAGS (flags of `mact train`); the built-in ones are below. A variant whose
-# flags hold their own `--max-steps N` trains N steps (equal compute: each variant's share of one
-# budget) instead of STEPS. EPISODES (default 20) held-out episodes per evaluation; TISSUE
+# flags hold their own `--max-steps N` trains N steps instead of STEPS, and one with
+# `--max-minutes M` trains M minutes of this machine (equal compute: every variant the same
+# minutes). EPISODES (default 20) held-out episodes per evaluation, MODES (default "first chunk
+# ensemble") the executions evaluated; TISSUE
 # (default liver; `all` for five tissues); NAME (default TASK) names the ablation's folders and
 # its table, docs/ablation-NAME.md.
 set -euo pipefail
@@ -36,16 +38,19 @@ for v in "${variants[@]}"; do
   variant="${v%%=*}"; flags="${v#*=}"
   run="$root/runs/$variant"
   own=$(sed -nE 's/.*--max-steps[ =]([0-9]+).*/\1/p' <<<"$flags")
-  [ -n "$own" ] || flags="$flags --max-steps $steps"
-  wanted="${own:-$steps}"
-  if [ -f "$run/checkpoint/state.json" ] && python3 -c "import json,sys; sys.exit(json.load(open('$run/checkpoint/state.json'))['step'] < $wanted)"; then
+  minutes=$(sed -nE 's/.*--max-minutes[ =]([0-9.]+).*/\1/p' <<<"$flags")
+  [ -n "$own$minutes" ] || flags="$flags --max-steps $steps"
+  # Done: the steps asked for, or (a time budget) the minutes.
+  done_test="s['step'] >= ${own:-$steps}"
+  [ -n "$minutes" ] && done_test="s['seconds'] >= $minutes * 60"
+  if [ -f "$run/checkpoint/state.json" ] && python3 -c "import json,sys; s = json.load(open('$run/checkpoint/state.json')); sys.exit(not ($done_test))"; then
     echo "kept $run"
   else
     resume=""; [ -f "$run/config.json" ] && resume="--resume"
     # shellcheck disable=SC2086
     mact train --data "$root/data" --out "$run" --preset cpu $flags $resume --json | tee "$run.train.json"
   fi
-  for e in first chunk ensemble; do
+  for e in ${MODES:-first chunk ensemble}; do
     out="$root/eval/$variant-$e"
     [ -f "$out/report.json" ] && { echo "kept $out"; continue; }
     mact eval --policy "$run" --task "$task" --tissue "$tissue" --episodes "$episodes" --seed 1000 --weights last \

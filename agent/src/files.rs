@@ -64,6 +64,19 @@ pub fn sync_tree(dir: &Path) -> std::io::Result<()> {
 /// atomically, all under an exclusive lock on `PATH.lock`: two processes updating one file
 /// (parts of a table run at once over one folder) never lose each other's changes.
 pub fn update_locked(path: &Path, change: impl FnOnce(Option<String>) -> String) -> std::io::Result<()> {
+    with_lock(path, || {
+        let current = match std::fs::read_to_string(path) {
+            Ok(text) => Some(text),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => return Err(e),
+        };
+        atomic_write(path, change(current).as_bytes())
+    })?
+}
+
+/// Runs `f` holding the exclusive lock of `path` (the file `PATH.lock` beside it, created with its
+/// folder): processes sharing a folder take turns.
+pub fn with_lock<T>(path: &Path, f: impl FnOnce() -> T) -> std::io::Result<T> {
     let lock_path = path.with_file_name(format!(
         "{}.lock",
         path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
@@ -73,14 +86,9 @@ pub fn update_locked(path: &Path, change: impl FnOnce(Option<String>) -> String)
     }
     let lock = File::options().create(true).truncate(false).write(true).open(&lock_path)?;
     lock.lock()?;
-    let current = match std::fs::read_to_string(path) {
-        Ok(text) => Some(text),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-        Err(e) => return Err(e),
-    };
-    let result = atomic_write(path, change(current).as_bytes());
+    let result = f();
     lock.unlock()?;
-    result
+    Ok(result)
 }
 
 /// FNV-1a of `bytes`: a content fingerprint stable across runs and platforms.

@@ -1,5 +1,5 @@
 //! Datasets recorded through a real server on loopback: exact round trip, resume after a real
-//! SIGINT, and clear errors for foreign or corrupt files.
+//! SIGINT, noise-injected demonstrations, and clear errors for foreign or corrupt files.
 
 use mact::demos::collect::{CollectOptions, collect};
 use mact::demos::dataset::{Dataset, Recording, check_seeds_unused, data_path};
@@ -21,6 +21,7 @@ fn recording(steps: u32) -> Recording {
         episode_steps: steps,
         seed: 100,
         chunk: 0,
+        action_noise: 0.0,
     }
 }
 
@@ -91,6 +92,33 @@ fn recorded_episodes_round_trip_exactly() {
     assert_eq!(err, expected);
     assert!(check_seeds_unused("--val-seed", 103, "validation", &(103..110), &dirs).is_ok());
     std::fs::remove_dir_all(out).unwrap();
+}
+
+#[test]
+fn noisy_demonstrations_execute_perturbed_actions_and_record_the_experts() {
+    let record = |noise: f32, name: &str| {
+        let out = temp_dir(name);
+        let recording = Recording { action_noise: noise, ..recording(20) };
+        let options = CollectOptions { recording, episodes: 1, sessions: 1, progress: false };
+        collect(&[server().to_string()], &out, &options).unwrap();
+        let dataset = Dataset::open(&out).unwrap();
+        assert_eq!(dataset.recording().action_noise, noise, "info.json says how it was recorded");
+        let episode = dataset.read_episode(0).unwrap();
+        std::fs::remove_dir_all(out).unwrap();
+        episode
+    };
+    let (clean, noisy) = (record(0.0, "noise-0"), record(0.004, "noise-4mm"));
+    // Where the tip went after each step against the action recorded for it: the expert's own
+    // moves land on target; the perturbed ones land millimetres off the expert's target.
+    let miss = |e: &mact::demos::dataset::Episode| {
+        let steps = e.frames.windows(2);
+        let n = steps.len() as f32;
+        steps.map(|w| (0..3).map(|i| (w[1].state[i] - w[0].action[i]).powi(2)).sum::<f32>().sqrt()).sum::<f32>() / n
+    };
+    assert_eq!(clean.frames[0].state, noisy.frames[0].state, "one seed, one start");
+    assert_ne!(clean.frames[5].state, noisy.frames[5].state, "the noise moved the probe");
+    let (m_clean, m_noisy) = (miss(&clean), miss(&noisy));
+    assert!(m_noisy > m_clean + 0.002, "mean miss {m_clean} m clean against {m_noisy} m with 4 mm noise");
 }
 
 #[test]

@@ -1,5 +1,6 @@
 //! `mact reproduce` end to end on a miniature plan: collect, train, evaluate, write the table;
-//! a second call resumes and keeps every finished stage.
+//! a second call resumes and keeps every finished stage; two shards in two processes over one
+//! working folder make the table one process makes.
 
 use burn::prelude::Device;
 use mact::learn::config::Preset;
@@ -55,7 +56,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     }
     let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
     let steps = run.state().unwrap().step;
-    assert_eq!(steps, mact::reproduce::plan::budget_steps(Preset::Cpu, 0.02, 1, 5, false));
+    assert_eq!(steps, plan.steps(1, 5, false));
     // The rollout scores are in the log, the best weights kept and evaluated, and the table says so.
     let best = run.best_record().expect("best weights by validation rollouts");
     assert!(best.step >= 1 && best.step <= steps && best.episodes == 2, "{best:?}");
@@ -177,7 +178,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     reproduce(&twin, &Layout(beside.clone()), &servers, &beside.join("RESULTS.md"), &Device::flex()).unwrap();
     let k20 = RunDir(beside.join("runs/act_t1_k20-raster_1")).state().unwrap().step;
     assert_eq!(k20, steps, "ACT's step count");
-    assert_ne!(k20, mact::reproduce::plan::budget_steps(Preset::Cpu, 0.02, 1, 20, false), "not its compute's");
+    assert_ne!(k20, full.steps(1, 20, false), "not its compute's");
     let table = mact::reproduce::run::write_results(&full, &Layout(root.clone()), &results).unwrap();
     let section = &table[table.find("## At equal optimizer steps").expect("the equal-steps section")..];
     assert!(section.contains("--equal-steps"), "{section}");
@@ -194,6 +195,94 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
 /// (and their hand-written notes) as they stand, so a reader never sees a stale or hand-edited
 /// table. Left out of the comparison: lines naming the working folder (its path is the
 /// writer's) and the progress of a network the archive does not have yet.
+/// The miniature plan the sharding test runs: the expert, ACT and the still policy on raster.
+fn shard_plan(root: &std::path::Path) -> Plan {
+    let mut plan = Plan::new(Preset::Cpu, true);
+    plan.rows = vec!["script", "act_t1_k5", "still"];
+    (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
+    (plan.rollout_checks, plan.rollout_episodes) = (1, 2);
+    plan.archive = Some(root.join("archive"));
+    plan
+}
+
+#[test]
+fn two_shards_in_two_processes_make_the_table_one_process_makes() {
+    // A child process: run the shard it was given over the shared folder, then stop.
+    if let (Ok(shard), Ok(root), Ok(server)) =
+        (std::env::var("MACT_TEST_SHARD"), std::env::var("MACT_TEST_ROOT"), std::env::var("MACT_TEST_SERVER"))
+    {
+        let root = std::path::PathBuf::from(root);
+        let mut plan = shard_plan(&root);
+        plan.shard = mact::eval::part::Shard::parse(&shard).unwrap();
+        reproduce(&plan, &Layout(root.join("work")), &[server], &root.join("RESULTS.md"), &Device::flex()).unwrap();
+        return;
+    }
+    let base = temp_dir("reproduce-shards");
+    let (whole_root, sharded_root) = (base.join("whole"), base.join("sharded"));
+    let servers = [server().to_string()];
+    let plan = shard_plan(&whole_root);
+    let results = whole_root.join("RESULTS.md");
+    let whole = reproduce(&plan, &Layout(whole_root.join("work")), &servers, &results, &Device::flex()).unwrap();
+    // The units alternate between the shards: the expert and the still policy in one, ACT in
+    // the other, both needing the same demonstrations.
+    let units: Vec<String> = plan.units().into_iter().map(|(c, n)| format!("{c}/{n}")).collect();
+    assert_eq!(units, ["raster_1/script", "raster_1/act_t1_k5", "raster_1/still"]);
+    let children: Vec<_> = ["0/2", "1/2"]
+        .iter()
+        .map(|shard| {
+            std::process::Command::new(std::env::current_exe().unwrap())
+                .args(["two_shards_in_two_processes_make_the_table_one_process_makes", "--exact", "--nocapture"])
+                .env("MACT_TEST_SHARD", shard)
+                .env("MACT_TEST_ROOT", &sharded_root)
+                .env("MACT_TEST_SERVER", server())
+                .output()
+                .unwrap()
+        })
+        .collect();
+    for child in &children {
+        assert!(child.status.success(), "a shard failed: {}", String::from_utf8_lossy(&child.stderr));
+    }
+    // Each shard ran only its own units.
+    let shard_log = |i: usize| String::from_utf8_lossy(&children[i].stdout).into_owned();
+    assert!(!shard_log(0).contains("train act_t1_k5"), "{}", shard_log(0));
+    assert!(shard_log(1).contains("train act_t1_k5") && !shard_log(1).contains("evaluate script"), "{}", shard_log(1));
+    let merged = mact::reproduce::run::write_results(
+        &shard_plan(&sharded_root),
+        &Layout(sharded_root.join("work")),
+        &sharded_root.join("RESULTS.md"),
+    )
+    .unwrap();
+    // The same table, but for the folders it names and the wall times it reports.
+    let strip = |t: &str, root: &std::path::Path| {
+        t.replace(&root.display().to_string(), "ROOT")
+            .lines()
+            .filter(|l| !l.starts_with("Machine:") && !l.contains(" min |"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert!(!merged.contains("pending"), "{merged}");
+    assert_eq!(strip(&merged, &sharded_root), strip(&whole, &whole_root));
+    std::fs::remove_dir_all(base).unwrap();
+}
+
+#[test]
+fn measured_rates_put_longer_memories_and_depth_at_a_higher_cost() {
+    let root = temp_dir("reproduce-rates");
+    let plan = shard_plan(&root);
+    let servers = [server().to_string()];
+    let rates =
+        mact::reproduce::run::measure_rates(&plan, &Layout(root.join("work")), &servers, &Device::flex(), 4).unwrap();
+    assert_eq!(rates.by_history.iter().map(|x| x.0).collect::<Vec<_>>(), [1, 5, 15, 30]);
+    let r: Vec<f64> = rates.by_history.iter().map(|x| x.1).collect();
+    assert!(r[0] > r[2] && r[2] > r[3], "longer memories train fewer windows per second: {r:?}");
+    assert!(rates.depth_cost > 1.0, "a second backbone costs: {rates:?}");
+    assert!(rates.measured.starts_with("20") && rates.measured.contains(", "), "{}", rates.measured);
+    // A plan on them budgets ACT at its measured rate.
+    let measured = Plan { rates: rates.clone(), ..Plan::new(Preset::Cpu, false) };
+    assert_eq!(measured.steps(1, 5, false), mact::reproduce::plan::budget_steps(Preset::Cpu, 10.0, r[0]));
+    std::fs::remove_dir_all(root).unwrap();
+}
+
 #[test]
 fn the_committed_results_are_generated_from_the_committed_archive() {
     let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();

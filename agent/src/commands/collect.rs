@@ -29,6 +29,10 @@ pub struct Args {
     /// Side of the wrist images the environment renders and the dataset stores.
     #[arg(long = "image-size", alias = "size", default_value_t = 240)]
     image_size: u32,
+    /// Standard deviation (m) of Gaussian noise added to each axis of every executed expert
+    /// action, the recorded action staying the expert's (DART; 0: none).
+    #[arg(long, default_value_t = 0.0)]
+    action_noise: f32,
     /// Steps per episode (0: the task's default, 100 contour / 150 raster).
     #[arg(long, default_value_t = 0)]
     max_episode_steps: u32,
@@ -40,8 +44,19 @@ pub fn run(a: Args) -> super::Result {
     tissue.parse::<tissue_scan_core::TissueChoice>()?;
     let episode_steps =
         if a.max_episode_steps > 0 { a.max_episode_steps } else { task_kind.default_max_episode_steps() };
-    let recording =
-        Recording { task, tissue, dynamic, image_size: a.image_size, episode_steps, seed: a.seed, chunk: 0 };
+    if !(a.action_noise >= 0.0 && a.action_noise.is_finite()) {
+        return Err(format!("invalid `--action-noise` {}: a standard deviation in metres, >= 0", a.action_noise).into());
+    }
+    let recording = Recording {
+        task,
+        tissue,
+        dynamic,
+        image_size: a.image_size,
+        episode_steps,
+        seed: a.seed,
+        chunk: 0,
+        action_noise: a.action_noise,
+    };
     let servers = Servers::from_flags(&a.servers, Some(1))?;
     let start = std::time::Instant::now();
     let before = Dataset::create_or_resume(&a.out, recording.clone())?.episodes().len();

@@ -4,7 +4,7 @@ use burn::prelude::Device;
 use mact::eval::servers::Servers;
 use mact::learn::config::Preset;
 use mact::reproduce::layout::Layout;
-use mact::reproduce::plan::Plan;
+use mact::reproduce::plan::{Plan, Rates};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -59,6 +59,21 @@ pub struct Args {
     ema_decay: Option<f64>,
     #[command(flatten)]
     idle: super::IdleTailArgs,
+    /// Run shard I of N of the plan's units (each setting's networks, in the order they run: unit
+    /// i belongs to shard i % N), N processes sharing one working folder and archive; also read
+    /// from JOB_COMPLETION_INDEX / JOB_COMPLETION_COUNT (Kubernetes Indexed Job) or
+    /// SLURM_ARRAY_TASK_ID / _COUNT. Each shard rewrites the table from every report present, so
+    /// the last to finish (or `--table-only` after all) writes the whole of it.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Measure the training rates the equal-compute budgets come from on this machine (nothing
+    /// else may run meanwhile), keep them in the archive (`rates.json`, which later runs take
+    /// the budgets from) and stop.
+    #[arg(long, conflicts_with = "table_only")]
+    measure_rates: bool,
+    /// Optimizer steps per network measured by --measure-rates.
+    #[arg(long, default_value_t = 150)]
+    rate_steps: u64,
     /// Only write the table from the reports present (working folder, then archive); run nothing.
     #[arg(long)]
     table_only: bool,
@@ -67,6 +82,12 @@ pub struct Args {
 pub fn run(a: Args) -> super::Result {
     let mut plan = Plan::new(a.preset, a.quick);
     plan.select(&a.rows, &a.columns)?;
+    // The budgets' rates: the archive's when it keeps them (the equal-steps table reads the
+    // table's), else those the archived tables trained with.
+    let rates_archive = if a.no_archive { None } else { a.archive.clone().or(plan.archive.clone()) };
+    if let Some(rates) = rates_archive.as_deref().map(Rates::load).transpose()?.flatten() {
+        plan.rates = rates;
+    }
     if let Some(m) = a.budget_minutes {
         plan.set_budget_minutes(m)?;
     }
@@ -80,6 +101,7 @@ pub fn run(a: Args) -> super::Result {
         plan.set_ema_decay(d)?;
     }
     plan.recipe.trim_idle = a.idle.trim();
+    plan.shard = mact::eval::part::Shard::resolve(a.shard.as_deref())?;
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);
     }
@@ -88,6 +110,22 @@ pub fn run(a: Args) -> super::Result {
     }
     let out = a.out.unwrap_or_else(|| plan.default_out());
     let results = a.results.unwrap_or_else(|| plan.default_results(&out));
+    if a.measure_rates {
+        let archive = rates_archive.ok_or("invalid `--measure-rates` without an archive to keep the rates in (`--no-archive`, or `--quick`, which keeps none): give `--archive DIR`")?;
+        let servers = Servers::from_flags(&[], a.local_servers)?;
+        let rates = mact::reproduce::run::measure_rates(
+            &plan,
+            &Layout(out),
+            &servers.addresses,
+            &Device::default(),
+            a.rate_steps,
+        )?;
+        let file = Rates::file(&archive);
+        std::fs::create_dir_all(&archive)?;
+        mact::files::atomic_write(&file, serde_json::to_string_pretty(&rates)?.as_bytes())?;
+        println!("rates in {}: {rates:?}", file.display());
+        return Ok(());
+    }
     if a.table_only {
         let table = mact::reproduce::run::write_results(&plan, &Layout(out), &results)?;
         println!("{table}\ntable in {}", results.display());

@@ -302,7 +302,7 @@ pub fn run(
         .map_err(|e| e.to_string())?
         .recording()
         .clone();
-    let labels = Recording { seed: plan.seed, chunk: base.model.chunk as u32, ..recording.clone() };
+    let labels = Recording { seed: plan.seed, chunk: base.model.chunk as u32, action_noise: 0.0, ..recording.clone() };
     let dataset = Dataset::create_or_resume(&dir.data(), labels).map_err(|e| e.to_string())?;
     dir.save(&state)?;
     let env = EnvConfig {

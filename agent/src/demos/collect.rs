@@ -8,7 +8,15 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use tissue_scan_client::{ClientError, ClientOptions, EnvClient};
 use tissue_scan_core::image_io::{depth_to_mm, encode_gray16_png, encode_rgb_png};
+use tissue_scan_core::rng::Rng;
 use tissue_scan_core::{EnvConfig, Observation, StepInfo, StepResult};
+
+/// A standard normal draw (Box-Muller).
+fn standard_normal(rng: &mut Rng) -> f32 {
+    let u = rng.uniform(f64::EPSILON, 1.0);
+    let v = rng.uniform(0.0, 1.0);
+    ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+}
 
 /// What to record.
 #[derive(Clone, Debug)]
@@ -79,13 +87,26 @@ pub fn finished_episode(index: usize, seed: u64, info: &StepInfo, frames: Vec<Fr
     }
 }
 
-/// Records one episode with the expert.
-pub fn record_episode(client: &mut EnvClient, env_id: &str, index: usize, seed: u64) -> Result<Episode, CollectError> {
+/// Records one episode with the expert; with `noise` (m, > 0) each executed action is the
+/// expert's plus Gaussian noise of that deviation per axis (drawn from the episode's seed), the
+/// recorded action the expert's.
+pub fn record_episode(
+    client: &mut EnvClient,
+    env_id: &str,
+    index: usize,
+    seed: u64,
+    noise: f32,
+) -> Result<Episode, CollectError> {
     let (mut obs, _, _) = client.reset(env_id, Some(seed), None)?;
     let mut frames = Vec::new();
+    let mut rng = Rng::new(seed ^ 0xDA27_5EED);
     loop {
         let action = client.expert_action(env_id)?;
-        let result = client.step(env_id, action)?;
+        let executed = match noise > 0.0 {
+            true => action.map(|a| a + noise * standard_normal(&mut rng)),
+            false => action,
+        };
+        let result = client.step(env_id, executed)?;
         frames.push(frame(&obs, action, &result, None)?);
         if result.terminated || result.truncated {
             return Ok(finished_episode(index, seed, &result.info, frames));
@@ -124,7 +145,8 @@ pub fn collect(servers: &[String], out: &Path, options: &CollectOptions) -> Resu
                         EnvClient::connect(address, ClientOptions { streaming: true, ..ClientOptions::default() })?;
                     let env_id = client.create_env(config)?.env_id;
                     while let Some(&index) = todo.get(next.fetch_add(1, Ordering::Relaxed)) {
-                        let episode = record_episode(&mut client, &env_id, index, r.seed + index as u64)?;
+                        let seed = r.seed + index as u64;
+                        let episode = record_episode(&mut client, &env_id, index, seed, r.action_noise)?;
                         dataset.add(&episode)?;
                         let mut all = scores.lock().unwrap();
                         all.push(episode.score);

@@ -10,8 +10,19 @@ use crate::run::RunDir;
 use std::fmt::Write;
 use std::path::Path;
 
-/// The execution modes each variant is evaluated with, in the table's column order.
+/// The execution modes a variant may be evaluated with, in the table's column order.
 const MODES: [ExecutionMode; 3] = [ExecutionMode::First, ExecutionMode::Chunk, ExecutionMode::Ensemble];
+
+/// The modes some variant of the ablation in `root` was evaluated with (all three before any is).
+fn modes_in(root: &Path) -> Vec<ExecutionMode> {
+    let evaluated = |m: &ExecutionMode| {
+        std::fs::read_dir(root.join("eval")).into_iter().flatten().flatten().any(|e| {
+            e.file_name().to_string_lossy().ends_with(&format!("-{m}")) && e.path().join("report.json").exists()
+        })
+    };
+    let modes: Vec<ExecutionMode> = MODES.into_iter().filter(evaluated).collect();
+    if modes.is_empty() { MODES.to_vec() } else { modes }
+}
 
 /// The Markdown table of the ablation in `root` (`runs/NAME/`, `runs/NAME.train.json`,
 /// `eval/NAME-MODE/`); a variant still training or not yet evaluated says so in its cells.
@@ -27,18 +38,20 @@ pub fn table(root: &Path) -> Result<String, String> {
          execution: first (the newest chunk's first action, a chunk every step), chunk (ACT's open loop, \
          a chunk every K steps), ensemble (temporal ensemble, alpha 0.01). Mean score ± half the 95% \
          confidence interval over the episodes (their number in the episodes column), and in brackets the \
-         episodes that end with under half the region covered; the training seed's own spread is not in it (see the `_seed1` rows). Memory: T frames, `stride` steps apart (span \
+         episodes that end with under half the region covered; the training seed's own spread is not in it (see the `_seed1` rows and, below the table, each \
+         variant's range over its seeds). Memory: T frames, `stride` steps apart (span \
          (T - 1) x stride + 1), `untracked` where the backbone trains through the current frame only, \
          `P past tips` where past tip positions are tokens of their own.\n\n",
     );
-    let modes: Vec<&str> = MODES.iter().map(|m| m.name()).collect();
+    let evaluated = modes_in(root);
+    let modes: Vec<&str> = evaluated.iter().map(|m| m.name()).collect();
     writeln!(
         out,
         "| variant | memory | steps | window group | augment | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
         modes.join(" | ")
     )
     .expect("writing to a String");
-    writeln!(out, "|---|---|---|---|---|---|{}---|---|", "---|".repeat(MODES.len())).expect("writing to a String");
+    writeln!(out, "|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len())).expect("writing to a String");
     let runs = root.join("runs");
     let mut names: Vec<String> = std::fs::read_dir(&runs)
         .map_err(|e| format!("{}: {e}", runs.display()))?
@@ -48,11 +61,12 @@ pub fn table(root: &Path) -> Result<String, String> {
         .collect();
     names.sort();
     let mut tissues = Vec::new();
-    for name in names {
-        let (line, tissue) = row(root, &name)?;
+    for name in &names {
+        let (line, tissue) = row(root, name, &evaluated)?;
         out.push_str(&line);
         tissues.extend(tissue.filter(|t| !tissues.contains(t)));
     }
+    out.push_str(&seed_summary(root, &names, &evaluated)?);
     let tissues = match tissues.as_slice() {
         [] => "no evaluation yet".to_string(),
         [one] if one == "all" => "the five tissues".to_string(),
@@ -62,14 +76,14 @@ pub fn table(root: &Path) -> Result<String, String> {
 }
 
 /// One variant's row, and the tissue its evaluations ran on.
-fn row(root: &Path, name: &str) -> Result<(String, Option<String>), String> {
+fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Option<String>), String> {
     let run = RunDir(root.join("runs").join(name));
     let config = run.load_config().map_err(|e| e.to_string())?;
     let steps = run.state().map_or("training".to_string(), |s| s.step.to_string());
     let scope = format!("{:?}", config.augment_scope).to_lowercase();
     let augment = if config.augment == 0.0 { "none".to_string() } else { format!("{:?} per {scope}", config.augment) };
     let (mut cells, mut episodes, mut tissue) = (Vec::new(), Vec::new(), None);
-    for mode in MODES {
+    for &mode in modes {
         let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
         cells.push(if report.exists() {
             let r = Report::new(read_part(&report)?)?;
@@ -107,6 +121,59 @@ fn row(root: &Path, name: &str) -> Result<(String, Option<String>), String> {
     Ok((line, tissue))
 }
 
+/// The variant a run belongs to: its name without a `_seedN` suffix.
+fn variant_of(name: &str) -> &str {
+    match name.rsplit_once("_seed") {
+        Some((variant, n)) if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) => variant,
+        _ => name,
+    }
+}
+
+/// For each variant trained with more than one seed (`NAME`, `NAME_seed1`, ...), the mean over
+/// its seeds of each execution's mean score, with their range: the spread between training seeds
+/// that a difference between variants must exceed.
+fn seed_summary(root: &Path, names: &[String], modes: &[ExecutionMode]) -> Result<String, String> {
+    let mut variants: Vec<&str> = names.iter().map(|n| variant_of(n)).collect();
+    variants.sort();
+    variants.dedup();
+    let mut lines = String::new();
+    for variant in variants {
+        let seeds: Vec<&String> = names.iter().filter(|n| variant_of(n) == variant).collect();
+        if seeds.len() < 2 {
+            continue;
+        }
+        let mut cells = Vec::new();
+        for &mode in modes {
+            let mut means = Vec::new();
+            for name in &seeds {
+                let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
+                if report.exists() {
+                    means.push(Report::new(read_part(&report)?)?.ci95.score.mean);
+                }
+            }
+            cells.push(match means.len() {
+                0 => "pending".to_string(),
+                n => {
+                    let mean = means.iter().sum::<f64>() / n as f64;
+                    let (lo, hi) =
+                        means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
+                    format!("{mean:.1} ({lo:.1} to {hi:.1}, {n} seeds)")
+                }
+            });
+        }
+        writeln!(lines, "| {variant} | {} | {} |", seeds.len(), cells.join(" | ")).expect("writing to a String");
+    }
+    if lines.is_empty() {
+        return Ok(String::new());
+    }
+    let names: Vec<&str> = modes.iter().map(|m| m.name()).collect();
+    Ok(format!(
+        "\nAcross training seeds: the mean of the seeds' mean scores, and their range.\n\n| variant | seeds | {} |\n|---|---|{}\n{lines}",
+        names.join(" | "),
+        "---|".repeat(modes.len())
+    ))
+}
+
 /// A run's memory in a few words: "T 5", "T 5 stride 3 (span 13) untracked", "+ 30 past tips x2".
 pub fn memory(config: &crate::learn::config::TrainConfig) -> String {
     let m = &config.model;
@@ -124,4 +191,16 @@ pub fn memory(config: &crate::learn::config::TrainConfig) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_seed_suffix_names_the_same_variant() {
+        assert_eq!(super::variant_of("mact5_seed1"), "mact5");
+        assert_eq!(super::variant_of("mact5_seed12"), "mact5");
+        assert_eq!(super::variant_of("mact5"), "mact5");
+        assert_eq!(super::variant_of("mact5_seed"), "mact5_seed", "no number: part of the name");
+        assert_eq!(super::variant_of("mact5_seedless"), "mact5_seedless");
+    }
 }

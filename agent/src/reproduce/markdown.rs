@@ -4,7 +4,7 @@
 use super::archive::cell_part;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state, row_config};
-use super::plan::{Plan, equal_steps_folder, measured_rate};
+use super::plan::{Plan, equal_steps_folder};
 use super::table::{Actor, COLUMNS, Column, Row};
 use crate::eval::report::Report;
 use crate::run::{RunDir, metrics};
@@ -27,10 +27,13 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
             plan.budget_minutes
         )
     } else {
+        let rates: Vec<String> = plan.rates.by_history.iter().map(|(t, r)| format!("T = {t} {r:.1}")).collect();
         format!(
             "Every network trained for the same compute, {} minutes of 2 CPU cores, fixed as a step count \
-             from measured rates (below)",
-            plan.budget_minutes
+             from the training rates measured {} ({} windows/s; steps per network below)",
+            plan.budget_minutes,
+            plan.rates.measured,
+            rates.join(", ")
         )
     };
     let mut out = format!(
@@ -258,7 +261,7 @@ fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores
          whatever that costs it (a T = 15 network {:.1} times ACT's compute per step), on the same \
          demonstrations, validation and held-out seeds. ACT (K = 5), the expert and the still policy are \
          the table's above. `{}` runs it.\n\n",
-        measured_rate(1, 5, false) / measured_rate(15, 5, false),
+        plan.rates.rate(1, 5, false) / plan.rates.rate(15, 5, false),
         twin.command()
     );
     let (table, twin_scores) = score_table(&twin, &layout, columns);

@@ -1,8 +1,9 @@
 //! What a reproduction runs: the selected rows and columns, episodes, and each network's
 //! training budget, a step count fixed from the training rates measured on this machine
-//! ([`measured_rate`]), so that a rerun anywhere trains the same rows the same way.
+//! ([`Rates`]), so that a rerun anywhere trains the same rows the same way.
 
 use super::table::{Actor, COLUMNS, Column, ROWS, Row};
+use crate::eval::part::Shard;
 use crate::learn::config::{Preset, TrainConfig};
 use std::path::PathBuf;
 
@@ -24,7 +25,7 @@ pub struct Plan {
     /// Seed of the first held-out episode.
     pub eval_seed: u64,
     /// Training budget per network, minutes of this machine's compute (turned into steps with
-    /// [`measured_rate`]).
+    /// [`Rates`]).
     pub budget_minutes: f64,
     /// Temporal-ensemble alpha of the TE rows (and of the validation rollouts).
     pub te_alpha: f64,
@@ -46,6 +47,11 @@ pub struct Plan {
     /// The equal-steps table (`--equal-steps`): every network trains ACT's step count rather
     /// than its own share of the compute, so memory's effect shows apart from its cost.
     pub equal_steps: bool,
+    /// The training rates the equal-compute budgets come from.
+    pub rates: Rates,
+    /// The part of the plan's cells this process runs (`--shard I/N`; the whole plan by
+    /// default): see [`Plan::in_shard`].
+    pub shard: Shard,
     /// The training switches every network of the plan shares (flattened: its fields serialise
     /// as the plan's own, as they were before they became one struct).
     #[serde(flatten)]
@@ -129,6 +135,8 @@ impl Plan {
                 dagger_episodes: 20,
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
+                rates: Rates::archived(),
+                shard: Shard::WHOLE,
                 recipe: Recipe::DEFAULT,
             }
         } else {
@@ -150,6 +158,8 @@ impl Plan {
                 dagger_episodes: 20,
                 dagger_val_episodes: crate::dagger::DEFAULT_VAL_EPISODES,
                 equal_steps: false,
+                rates: Rates::archived(),
+                shard: Shard::WHOLE,
                 recipe: Recipe::DEFAULT,
             }
         }
@@ -186,11 +196,15 @@ impl Plan {
     /// ACT (T = 1, K = 5) trains as many steps in both tables: their cells are the equal-compute
     /// table's.
     pub fn set_equal_steps(&mut self) -> Result<(), String> {
-        let act = budget_steps(self.preset, self.budget_minutes, 1, 5, false);
-        let retrains = |r: &Row| match r.actor {
-            Actor::Net { t, k, depth, .. } => budget_steps(self.preset, self.budget_minutes, t, k, depth) != act,
-            _ => false,
-        };
+        let act = self.compute_steps(1, 5, false);
+        let budgets: Vec<(&str, u64)> = ROWS
+            .iter()
+            .filter_map(|r| match r.actor {
+                Actor::Net { t, k, depth, .. } => Some((r.key, self.compute_steps(t, k, depth))),
+                _ => None,
+            })
+            .collect();
+        let retrains = |r: &Row| budgets.iter().any(|&(key, steps)| key == r.key && steps != act);
         self.rows.retain(|key| ROWS.iter().any(|r| r.key == *key && retrains(r)));
         if self.rows.is_empty() {
             return Err("invalid `--equal-steps` with `--rows`: no selected row trains differently at equal steps \
@@ -213,11 +227,12 @@ impl Plan {
     /// A network's training budget in optimizer steps: `budget_minutes` at its own measured
     /// rate, or ACT's (T = 1, K = 5) step count in the equal-steps table.
     pub fn steps(&self, t: usize, k: usize, depth: bool) -> u64 {
-        if self.equal_steps {
-            budget_steps(self.preset, self.budget_minutes, 1, 5, false)
-        } else {
-            budget_steps(self.preset, self.budget_minutes, t, k, depth)
-        }
+        if self.equal_steps { self.compute_steps(1, 5, false) } else { self.compute_steps(t, k, depth) }
+    }
+
+    /// The network's share of the budget's compute, in steps at its rate.
+    fn compute_steps(&self, t: usize, k: usize, depth: bool) -> u64 {
+        budget_steps(self.preset, self.budget_minutes, self.rates.rate(t, k, depth))
     }
 
     /// Sets the training budget (`--budget-minutes`), refusing what is not a positive number.
@@ -296,6 +311,33 @@ impl Plan {
         command + &self.recipe.flags()
     }
 
+    /// The plan's units of work in the order they run: each column's networks (a network's
+    /// training, its rows' evaluations and the DAgger runs that start from it; the expert and the
+    /// still policy are units of their own), as `(column key, network)`.
+    pub fn units(&self) -> Vec<(&'static str, String)> {
+        let mut units: Vec<(&'static str, String)> = Vec::new();
+        for c in self.run_order() {
+            for r in self.run_rows() {
+                let unit = (c.key, network_of(r));
+                if !units.contains(&unit) {
+                    units.push(unit);
+                }
+            }
+        }
+        units
+    }
+
+    /// Whether this process's shard runs row `r` on column `c`: unit `i` of [`Plan::units`]
+    /// belongs to shard `i % N`, so N processes over one working folder (a Kubernetes Indexed
+    /// Job on a shared volume, a SLURM array on a shared file system) run every unit once.
+    pub fn in_shard(&self, c: &Column, r: &Row) -> bool {
+        if self.shard == Shard::WHOLE {
+            return true;
+        }
+        let unit = (c.key, network_of(r));
+        self.units().iter().position(|u| *u == unit).is_some_and(|i| i % self.shard.count == self.shard.index)
+    }
+
     /// The selected rows, in the table's order.
     pub fn rows(&self) -> impl Iterator<Item = &'static Row> + '_ {
         ROWS.iter().filter(|r| self.rows.contains(&r.key))
@@ -306,9 +348,9 @@ impl Plan {
     /// in the order `--rows` first names one of their rows. So a planner can run the shortest
     /// first, and a row is never evaluated before the network it uses has trained.
     pub fn run_rows(&self) -> Vec<&'static Row> {
-        let network = |r: &Row| r.run_key().or_else(|| r.base_key()).unwrap_or_else(|| r.key.to_string());
-        let first_named =
-            |r: &Row| self.rows.iter().position(|key| ROWS.iter().any(|x| x.key == *key && network(x) == network(r)));
+        let first_named = |r: &Row| {
+            self.rows.iter().position(|key| ROWS.iter().any(|x| x.key == *key && network_of(x) == network_of(r)))
+        };
         let mut rows: Vec<&'static Row> = self.rows().collect();
         // Stable: the table's order within a network.
         rows.sort_by_key(|r| first_named(r));
@@ -340,46 +382,107 @@ impl Plan {
     }
 }
 
+/// The network a row belongs to: its own run, the run a DAgger row starts from, or (the expert,
+/// the still policy) the row itself.
+fn network_of(r: &Row) -> String {
+    r.run_key().or_else(|| r.base_key()).unwrap_or_else(|| r.key.to_string())
+}
+
 /// The equal-steps table's working folder beside the table's working folder `out`: `OUT-equal-steps`.
 pub fn equal_steps_folder(out: &std::path::Path) -> PathBuf {
     let name = out.file_name().map_or("reproduce".into(), |n| n.to_string_lossy());
     out.with_file_name(format!("{name}-equal-steps"))
 }
 
-/// Training windows per second of the `cpu` preset on this 2-core machine (`mact train --json`,
-/// 64 px, batch 16, independent windows augmented per window, 2 data-parallel workers, no
-/// rollout validation), measured 2026-12-16; in between and beyond the measured T, interpolated
-/// linearly in the cost per window. Fixing budgets with these (rather than minutes) makes every
-/// rerun train the same. Validation rollouts are on top (about 15 s per check of 10 episodes).
-pub fn measured_rate(t: usize, k: usize, depth: bool) -> f64 {
-    // (T, windows/s) without depth, K = 5.
-    const RATES: [(usize, f64); 4] = [(1, 156.0), (5, 59.0), (15, 21.7), (30, 10.9)];
-    let cost = |t: usize| -> f64 {
-        let i = RATES.iter().position(|&(rt, _)| rt >= t).unwrap_or(RATES.len() - 1).max(1);
-        let ((t0, r0), (t1, r1)) = (RATES[i - 1], RATES[i]);
-        let f = (t as f64 - t0 as f64) / (t1 - t0) as f64;
-        (1.0 / r0) + f * (1.0 / r1 - 1.0 / r0)
-    };
-    // Relative costs measured with the 2026-12-15 trainer: depth x1.97 at T = 15 (6.6 against
-    // 13 windows/s); K = 30 with depth x1.12 at T = 15 (5.9 against 6.6); ACT with K = 20 x1.27
-    // (49 against 62).
-    let mut seconds = cost(t);
-    if depth {
-        seconds *= DEPTH_COST;
-    }
-    if k > 5 {
-        seconds *= if t == 1 { ACT_K20_COST } else { LONG_CHUNK_COST };
-    }
-    1.0 / seconds
+/// Training windows per second of the `cpu` preset's networks (`mact train`, 64 px, batch 16,
+/// independent windows augmented per window, 2 data-parallel workers, no rollout validation) on
+/// the machine that measured them, from which the equal-compute step budgets follow: fixing
+/// budgets as steps (rather than minutes) makes every rerun, on any machine, train the same.
+/// `mact reproduce --measure-rates` measures them and keeps them in the archive (`rates.json`);
+/// without that file a plan takes [`Rates::archived`], those the archived tables trained with.
+/// Validation rollouts are on top (about 15 s per check of 10 episodes).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Rates {
+    /// When and on which CPU they were measured.
+    pub measured: String,
+    /// (T, windows/s) without depth, K = 5, ascending T; in between and beyond, interpolated
+    /// linearly in the cost per window.
+    pub by_history: Vec<(usize, f64)>,
+    /// A depth backbone's cost relative to RGB alone.
+    pub depth_cost: f64,
+    /// ACT with a long chunk (K > 5) relative to K = 5.
+    pub act_long_chunk_cost: f64,
+    /// A memory with a long chunk (K > 5) relative to K = 5.
+    pub long_chunk_cost: f64,
 }
 
-const DEPTH_COST: f64 = 13.0 / 6.6;
-const ACT_K20_COST: f64 = 62.0 / 49.0;
-const LONG_CHUNK_COST: f64 = 6.6 / 5.9;
+impl Rates {
+    /// The rates of the archived tables, measured 2026-12-16 (T = 1 / 5 / 15 / 30), with
+    /// relative costs measured with the 2026-12-15 trainer: depth x1.97 at T = 15 (6.6 against
+    /// 13 windows/s); K = 30 with depth x1.12 at T = 15 (5.9 against 6.6); ACT with K = 20 x1.27
+    /// (49 against 62).
+    pub fn archived() -> Rates {
+        Rates {
+            measured: "2026-12-16, AMD EPYC".into(),
+            by_history: vec![(1, 156.0), (5, 59.0), (15, 21.7), (30, 10.9)],
+            depth_cost: 13.0 / 6.6,
+            act_long_chunk_cost: 62.0 / 49.0,
+            long_chunk_cost: 6.6 / 5.9,
+        }
+    }
 
-/// Optimizer steps that take `minutes` of this machine for a `cpu`-preset network.
-pub fn budget_steps(preset: Preset, minutes: f64, t: usize, k: usize, depth: bool) -> u64 {
-    let windows = minutes * 60.0 * measured_rate(t, k, depth);
+    /// The file in an archive that holds them.
+    pub fn file(archive: &std::path::Path) -> PathBuf {
+        archive.join("rates.json")
+    }
+
+    /// The rates kept in `archive`, if it holds them; an unreadable file is an error naming it.
+    pub fn load(archive: &std::path::Path) -> Result<Option<Rates>, String> {
+        let path = Rates::file(archive);
+        match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                let rates: Rates = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+                rates.check().map_err(|e| format!("{}: {e}", path.display()))?;
+                Ok(Some(rates))
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(format!("{}: {e}", path.display())),
+        }
+    }
+
+    /// Refuses rates that no budget can come from.
+    pub fn check(&self) -> Result<(), String> {
+        let ascending = self.by_history.windows(2).all(|w| w[0].0 < w[1].0);
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        if self.by_history.len() < 2 || !ascending || !self.by_history.iter().all(|&(_, r)| positive(r)) {
+            return Err("`by_history` needs two or more (T, windows/s) pairs, T ascending, rates > 0".into());
+        }
+        if ![self.depth_cost, self.act_long_chunk_cost, self.long_chunk_cost].into_iter().all(positive) {
+            return Err("the relative costs must be > 0".into());
+        }
+        Ok(())
+    }
+
+    /// Windows per second of the network with memory `t`, chunk `k` and `depth`.
+    pub fn rate(&self, t: usize, k: usize, depth: bool) -> f64 {
+        let rates = &self.by_history;
+        let i = rates.iter().position(|&(rt, _)| rt >= t).unwrap_or(rates.len() - 1).max(1);
+        let ((t0, r0), (t1, r1)) = (rates[i - 1], rates[i]);
+        let f = (t as f64 - t0 as f64) / (t1 - t0) as f64;
+        let mut seconds = (1.0 / r0) + f * (1.0 / r1 - 1.0 / r0);
+        if depth {
+            seconds *= self.depth_cost;
+        }
+        if k > 5 {
+            seconds *= if t == 1 { self.act_long_chunk_cost } else { self.long_chunk_cost };
+        }
+        1.0 / seconds
+    }
+}
+
+/// Optimizer steps that take `minutes` at `rate` windows per second, in batches of the preset's.
+pub fn budget_steps(preset: Preset, minutes: f64, rate: f64) -> u64 {
+    let windows = minutes * 60.0 * rate;
     ((windows / preset.batch_size() as f64).round() as u64).max(1)
 }
 
@@ -389,14 +492,30 @@ mod tests {
 
     #[test]
     fn budgets_follow_the_measured_rates() {
-        assert!((measured_rate(15, 5, false) - 21.7).abs() < 1e-9);
-        assert!((measured_rate(15, 5, true) - 21.7 / DEPTH_COST).abs() < 1e-9);
-        assert!((measured_rate(15, 30, true) - 21.7 / DEPTH_COST / LONG_CHUNK_COST).abs() < 1e-9);
-        let rates: Vec<f64> = (1..=40).map(|t| measured_rate(t, 5, false)).collect();
+        let r = Rates::archived();
+        assert!((r.rate(15, 5, false) - 21.7).abs() < 1e-9);
+        assert!((r.rate(15, 5, true) - 21.7 / r.depth_cost).abs() < 1e-9);
+        assert!((r.rate(15, 30, true) - 21.7 / r.depth_cost / r.long_chunk_cost).abs() < 1e-9);
+        let rates: Vec<f64> = (1..=40).map(|t| r.rate(t, 5, false)).collect();
         assert!(rates.windows(2).all(|w| w[1] < w[0]), "longer memories cost more: {rates:?}");
         // 10 minutes: ACT 156 windows/s -> 93600 windows -> 5850 steps of 16.
-        assert_eq!(budget_steps(Preset::Cpu, 10.0, 1, 5, false), 5850);
-        assert_eq!(budget_steps(Preset::Cpu, 1e-6, 30, 30, true), 1, "at least one step");
+        let plan = Plan::new(Preset::Cpu, false);
+        assert_eq!(plan.steps(1, 5, false), 5850);
+        assert_eq!(budget_steps(Preset::Cpu, 1e-6, r.rate(30, 30, true)), 1, "at least one step");
+        // Rates measured elsewhere, kept in an archive, give that machine's budgets.
+        let dir = std::env::temp_dir().join(format!("mact-rates-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(Rates::load(&dir).unwrap(), None);
+        let faster = Rates { by_history: vec![(1, 624.0), (5, 236.0)], ..Rates::archived() };
+        std::fs::write(Rates::file(&dir), serde_json::to_string(&faster).unwrap()).unwrap();
+        assert_eq!(Rates::load(&dir).unwrap(), Some(faster.clone()));
+        let plan = Plan { rates: faster, ..Plan::new(Preset::Cpu, false) };
+        assert_eq!(plan.steps(1, 5, false), 4 * 5850);
+        let broken = Rates { by_history: vec![(5, 10.0), (1, 20.0)], ..Rates::archived() };
+        std::fs::write(Rates::file(&dir), serde_json::to_string(&broken).unwrap()).unwrap();
+        let error = Rates::load(&dir).unwrap_err();
+        assert!(error.contains("rates.json") && error.contains("ascending"), "{error}");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]

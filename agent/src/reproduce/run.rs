@@ -7,7 +7,7 @@
 use super::archive::{archived_part, cell_part, current_part, keep_cell};
 use super::layout::{Layout, Times, cpu_model, dagger_plan, row_config, row_job, row_spec};
 use super::markdown::results_markdown;
-use super::plan::{Plan, Recipe};
+use super::plan::{Plan, Rates, Recipe};
 use super::table::{Actor, Column, Row};
 use crate::demos::collect::{CollectOptions, collect};
 use crate::demos::dataset::{Dataset, Recording};
@@ -15,7 +15,8 @@ use crate::eval::jobs::{JobOptions, run as run_job};
 use crate::eval::part::Shard;
 use crate::eval::report::Report;
 use crate::eval::validation::ValidationRollouts;
-use crate::learn::training::{TrainOptions, prepare, train_judged};
+use crate::learn::config::TrainConfig;
+use crate::learn::training::{TrainOptions, prepare, train, train_judged};
 use crate::run::RunDir;
 use std::path::Path;
 use std::time::Instant;
@@ -49,15 +50,26 @@ pub fn reproduce(
     let training_rows = plan.training_rows();
     let dagger_rows = plan.dagger_rows();
     let trains = |r: &Row| training_rows.iter().chain(&dagger_rows).any(|t| t.key == r.key);
+    // This shard's rows of a column (every row without `--shard`).
+    let rows_of = |c: &Column| rows.iter().copied().filter(|r| plan.in_shard(c, r)).collect::<Vec<&Row>>();
     // Column by column, each row trained and then evaluated: an interrupted reproduction
     // leaves whole rows of the first settings.
-    let stages = columns.len() * (1 + rows.len() + rows.iter().filter(|r| trains(r)).count());
+    let stages: usize = columns
+        .iter()
+        .map(|c| rows_of(c))
+        .filter(|rows| !rows.is_empty())
+        .map(|rows| 1 + rows.len() + rows.iter().filter(|r| trains(r)).count())
+        .sum();
     let mut stage = 0;
     let mut announce = |what: String| {
         stage += 1;
         println!("[{stage}/{stages}] {what}");
     };
     for c in &columns {
+        let rows = rows_of(c);
+        if rows.is_empty() {
+            continue;
+        }
         // Whether a selected cell that `uses` a stage's output has no report yet, neither the
         // working folder's nor the archive's. A stage the working folder has is its to keep or
         // resume; one it lacks is not redone for cells the archive holds (a fresh machine).
@@ -66,7 +78,10 @@ pub fn reproduce(
         let name = format!("collect {}", c.key);
         announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
         let start = Instant::now();
-        if collect_column(plan, layout, c, servers).map_err(|e| stage_error(&name)(&e))? {
+        // Under the dataset's lock: shards sharing the working folder collect it once.
+        let collected = crate::files::with_lock(&layout.data(c), || collect_column(plan, layout, c, servers))
+            .map_err(|e| stage_error(&name)(&e))?;
+        if collected.map_err(|e| stage_error(&name)(&e))? {
             record_time(plan, layout, &name, StageTime::Spent(start))?;
         }
         for r in &rows {
@@ -200,6 +215,7 @@ fn collect_column(
         episode_steps: task.default_max_episode_steps(),
         seed: 0,
         chunk: 0,
+        action_noise: 0.0,
     };
     let dir = layout.data(c);
     if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {
@@ -209,6 +225,69 @@ fn collect_column(
     let options = CollectOptions { recording, episodes: plan.demonstrations, sessions: 2, progress: true };
     collect(servers, &dir, &options)?;
     Ok(true)
+}
+
+/// Measures the training rates the equal-compute budgets come from, on this machine with
+/// nothing else running: the `T = 1, 5, 15, 30` networks (K = 5), depth at T = 15, K = 30 with
+/// depth and ACT with K = 20, each for `steps` steps as the plan trains them (no rollout
+/// validation) on the first column's demonstrations (collected when missing), in
+/// `OUT/rates/`.
+pub fn measure_rates(
+    plan: &Plan,
+    layout: &Layout,
+    servers: &[String],
+    device: &burn::prelude::Device,
+    steps: u64,
+) -> Result<Rates, ReproduceError> {
+    let c = *plan.run_order().first().ok_or_else(|| stage_error("measure rates")(&"no column selected"))?;
+    let stage = stage_error("measure rates");
+    crate::files::with_lock(&layout.data(c), || collect_column(plan, layout, c, servers))
+        .map_err(|e| stage(&e))?
+        .map_err(|e| stage(&e))?;
+    let rate = |t: usize, k: usize, depth: bool| -> Result<f64, ReproduceError> {
+        let dir = layout.0.join("rates").join(format!("t{t}_k{k}{}", if depth { "_depth" } else { "" }));
+        let _ = std::fs::remove_dir_all(&dir);
+        let model = plan.preset.model(t, k, depth);
+        let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0).with_max_steps(steps);
+        let options = TrainOptions { resume: false, progress: false, device: device.clone() };
+        let summary = train(&dir, plan.recipe.apply(config), &options).map_err(|e| stage(&e))?;
+        println!("  T = {t}, K = {k}{}: {:.1} windows/s", if depth { ", depth" } else { "" }, summary.samples_per_s);
+        Ok(summary.samples_per_s)
+    };
+    let mut by_history = Vec::new();
+    for t in [1, 5, 15, 30] {
+        by_history.push((t, rate(t, 5, false)?));
+    }
+    let (t15, t15_depth) = (by_history[2].1, rate(15, 5, true)?);
+    let rates = Rates {
+        measured: format!("{}, {}", today(), cpu_model()),
+        depth_cost: t15 / t15_depth,
+        long_chunk_cost: t15_depth / rate(15, 30, true)?,
+        act_long_chunk_cost: by_history[0].1 / rate(1, 20, false)?,
+        by_history,
+    };
+    rates.check().map_err(|e| stage(&e))?;
+    Ok(rates)
+}
+
+/// Today's date (UTC, `YYYY-MM-DD`), from the system clock.
+fn today() -> String {
+    let days = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs() / 86_400);
+    date_of(days as i64)
+}
+
+/// The date `days` after 1970-01-01 (Howard Hinnant's `civil_from_days`).
+fn date_of(days: i64) -> String {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02}")
 }
 
 fn train_row(
@@ -318,4 +397,14 @@ fn eval_row(
     let report = Report::new(part)?;
     report.write(&dir)?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn days_since_the_epoch_are_dated_as_the_calendar_does() {
+        assert_eq!(super::date_of(0), "1970-01-01");
+        assert_eq!(super::date_of(11_016), "2000-02-29");
+        assert_eq!(super::date_of(20_811), "2026-12-24");
+    }
 }

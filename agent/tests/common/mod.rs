@@ -53,6 +53,7 @@ pub fn dataset() -> &'static Path {
             episode_steps: STEPS,
             seed: 0,
             chunk: 0,
+            action_noise: 0.0,
         };
         collect(
             &[server().to_string()],

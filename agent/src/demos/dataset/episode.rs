@@ -75,10 +75,19 @@ pub struct Recording {
     /// chunks are the actions that follow).
     #[serde(default, alias = "chunk", skip_serializing_if = "is_zero")]
     pub chunk: u32,
+    /// Standard deviation (m) of the Gaussian noise added to each axis of every executed expert
+    /// action, the recorded action staying the expert's (DART): the demonstrations then show how
+    /// the expert recovers from small errors, which a policy makes. 0: none.
+    #[serde(default, skip_serializing_if = "is_no_noise")]
+    pub action_noise: f32,
 }
 
 fn is_zero(n: &u32) -> bool {
     *n == 0
+}
+
+fn is_no_noise(sigma: &f32) -> bool {
+    *sigma == 0.0
 }
 
 /// Summary row of a finished episode.

@@ -294,6 +294,7 @@ mod tests {
             episode_steps: 150,
             seed: 0,
             chunk: 0,
+            action_noise: 0.0,
         };
         write_info(&root, &recording, &[]).unwrap();
         assert_eq!(read_recording(&root).unwrap(), recording);
