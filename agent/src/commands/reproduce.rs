@@ -13,7 +13,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "cpu")]
     preset: Preset,
     /// Raster on one tissue only, Script / ACT / MACT T=5 (first action and TE) / still,
-    /// 4.5-minute budgets, 20 held-out episodes: 8-15 minutes on 2 cores.
+    /// 4.5-minute budgets (fixed step counts), 20 held-out episodes: 3-15 minutes on 2 cores.
     #[arg(long)]
     quick: bool,
     /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
