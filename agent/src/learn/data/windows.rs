@@ -238,24 +238,31 @@ impl WindowSampler<'_> {
 mod tests {
     use super::*;
 
+    const UNIT: Normalisation =
+        Normalisation { state_mean: [0.0; 3], state_std: [1.0; 3], offset_mean: [0.0; 3], offset_std: [1.0; 3] };
+
+    /// A sampler of shared, unaugmented frames, tracked memory.
+    fn plain_sampler<'a>(store: &'a FrameStore, norm: &'a Normalisation, model: &'a MactConfig) -> WindowSampler<'a> {
+        WindowSampler {
+            store,
+            norm,
+            model,
+            memory_grad: true,
+            share_frames: true,
+            augment: 0.0,
+            augment_scope: AugmentScope::Window,
+        }
+    }
+
     /// Windows end at trained steps only, and a window ending after an untrained frame still
     /// shows it in its history.
     #[test]
     fn windows_end_at_trained_steps_and_keep_the_others_as_history() {
         let mut store = FrameStore::synthetic(4, 2, 10, 3);
         store.episodes[1].steps = vec![0, 1, 2, 5, 8, 9];
-        let norm =
-            Normalisation { state_mean: [0.0; 3], state_std: [1.0; 3], offset_mean: [0.0; 3], offset_std: [1.0; 3] };
+        let norm = UNIT;
         let model = MactConfig::new().with_history(4).with_chunk(2);
-        let sampler = WindowSampler {
-            store: &store,
-            norm: &norm,
-            model: &model,
-            memory_grad: true,
-            share_frames: true,
-            augment: 0.0,
-            augment_scope: AugmentScope::Window,
-        };
+        let sampler = plain_sampler(&store, &norm, &model);
         let trained = |&(e, t): &Window| store.episodes[e].steps.contains(&t);
         let mut rng = Rng::new(7);
         for group in [1, 2, 4] {
@@ -275,18 +282,9 @@ mod tests {
     #[test]
     fn past_positions_step_back_by_their_stride_and_pad_with_the_first() {
         let store = FrameStore::synthetic(4, 1, 10, 3);
-        let norm =
-            Normalisation { state_mean: [0.0; 3], state_std: [1.0; 3], offset_mean: [0.0; 3], offset_std: [1.0; 3] };
+        let norm = UNIT;
         let model = MactConfig::new().with_history(1).with_position_history(3).with_position_stride(2);
-        let sampler = WindowSampler {
-            store: &store,
-            norm: &norm,
-            model: &model,
-            memory_grad: true,
-            share_frames: true,
-            augment: 0.0,
-            augment_scope: AugmentScope::Window,
-        };
+        let sampler = plain_sampler(&store, &norm, &model);
         let batch = sampler.batch(&[(0, 5), (0, 1)], None, &Device::default());
         let past = batch.past_positions.expect("past positions").into_data().try_to_vec::<f32>().unwrap();
         let tip = |t: usize| store.episodes[0].state[t];
