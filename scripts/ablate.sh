@@ -8,7 +8,10 @@
 #
 #   bash scripts/ablate.sh [TASK] [STEPS] [VARIANT ...]     (defaults: raster 1000, all variants)
 #
-# A variant is NAME=FLAGS (flags of `mact train`); the built-in ones are below. A variant whose
+# A variant is NAME=FLAGS (flags of `mact train`); the built-in ones are below. `--demos N` and
+# `--action-noise SIGMA` among a variant's flags are `mact collect`'s (its `--episodes` and
+# `--action-noise`): the variant trains on a dataset of its own, collected with them (default: 50
+# demonstrations without noise, shared by all such variants). A variant whose
 # flags hold their own `--max-steps N` trains N steps instead of STEPS, and one with
 # `--max-minutes M` trains M minutes of this machine (equal compute: every variant the same
 # minutes). EPISODES (default 20) held-out episodes per evaluation, MODES (default "first chunk
@@ -32,11 +35,18 @@ if [ ${#variants[@]} -eq 0 ]; then
   )
 fi
 mkdir -p "$root/runs"
-mact collect --task "$task" --tissue "$tissue" --episodes 50 --image-size 240 --out "$root/data"
 episodes="${EPISODES:-20}"
 for v in "${variants[@]}"; do
   variant="${v%%=*}"; flags="${v#*=}"
   run="$root/runs/$variant"
+  demos=$(sed -nE 's/.*--demos[ =]([0-9]+).*/\1/p' <<<"$flags")
+  noise=$(sed -nE 's/.*--action-noise[ =]([0-9.]+).*/\1/p' <<<"$flags")
+  flags=$(sed -E 's/--(demos|action-noise)[ =][0-9.]+//g' <<<"$flags")
+  data="$root/data"
+  [ -n "$demos$noise" ] && data="$root/data-${demos:-50}-noise${noise:-0}"
+  mact collect --task "$task" --tissue "$tissue" --episodes "${demos:-50}" --action-noise "${noise:-0}" \
+    --image-size 240 --out "$data"
+  cp "$data/meta/info.json" "$run.data.json"
   own=$(sed -nE 's/.*--max-steps[ =]([0-9]+).*/\1/p' <<<"$flags")
   minutes=$(sed -nE 's/.*--max-minutes[ =]([0-9.]+).*/\1/p' <<<"$flags")
   [ -n "$own$minutes" ] || flags="$flags --max-steps $steps"
@@ -48,7 +58,7 @@ for v in "${variants[@]}"; do
   else
     resume=""; [ -f "$run/config.json" ] && resume="--resume"
     # shellcheck disable=SC2086
-    mact train --data "$root/data" --out "$run" --preset cpu $flags $resume --json | tee "$run.train.json"
+    mact train --data "$data" --out "$run" --preset cpu $flags $resume --json | tee "$run.train.json"
   fi
   for e in ${MODES:-first chunk ensemble}; do
     out="$root/eval/$variant-$e"
@@ -59,7 +69,7 @@ for v in "${variants[@]}"; do
 done
 # Keep the small files in the repository and make the table from them.
 keep="docs/results/ablation/$name"
-(cd "$root" && find runs eval -name report.json -o -name config.json -o -name metrics.csv -o -name state.json -o -name best.json -o -name '*.train.json') |
+(cd "$root" && find runs eval -name report.json -o -name config.json -o -name metrics.csv -o -name state.json -o -name best.json -o -name '*.train.json' -o -name '*.data.json') |
   while read -r f; do mkdir -p "$keep/$(dirname "$f")"; cp "$root/$f" "$keep/$f"; done
 mact ablation-table "$keep" > "docs/ablation-$name.md"
 cat "docs/ablation-$name.md"

@@ -23,8 +23,14 @@ cd "$repo"
 cargo build --workspace --locked --bins
 export PATH="$CARGO_TARGET_DIR/debug:$PATH"
 
-# Python: a venv with the gymnasium package (editable) and its test tools.
+# Python: a venv with the gymnasium package installed from its wheel (the native extension, the
+# server binary and the tissue models inside, as a user gets it) and its test tools.
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
-.venv/bin/pip install -q --disable-pip-version-check -e "./python[test]"
+pip=(.venv/bin/pip install -q --disable-pip-version-check)
+"${pip[@]}" "maturin==1.16.0"
+wheel="$(bash scripts/build-wheel.sh)"
+"${pip[@]}" "$wheel[test]"
+# The same version again: replace what an earlier build installed.
+"${pip[@]}" --force-reinstall --no-deps "$wheel"

@@ -134,8 +134,7 @@ pub fn pb_observation(o: Observation, depth_dtype: DepthDtype) -> HashMap<String
                 DepthDtype::Uint16 => pb::Tensor {
                     dtype: pb::Dtype::Uint16 as i32,
                     shape: shape.to_vec(),
-                    // Depth is 0 or 0.07-0.3 m: millimetres fit a u16 with room to spare.
-                    data: depth.iter().flat_map(|m| ((m * 1000.0).round() as u16).to_le_bytes()).collect(),
+                    data: DepthDtype::millimetres(&depth).iter().flat_map(|mm| mm.to_le_bytes()).collect(),
                 },
             };
             out.insert(DEPTH.into(), tensor);

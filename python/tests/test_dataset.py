@@ -8,11 +8,11 @@ import numpy as np
 import pyarrow.parquet as pq
 from PIL import Image
 
-from tissue_scan_gym.env import _find_server_binary
+from conftest import workspace_bin
 
 
 def test_pyarrow_and_pillow_read_a_recorded_dataset(tmp_path: pathlib.Path):
-    mact = pathlib.Path(_find_server_binary()).with_name("mact")
+    mact = workspace_bin("mact")
     out = tmp_path / "demo"
     subprocess.run(
         [str(mact), "collect", "--task", "contour", "--tissue", "kidney", "--episodes", "3", "--image-size", "32", "--max-episode-steps", "6", "--out", str(out)],
@@ -43,7 +43,7 @@ def test_tasks_table_has_the_layout_lerobots_v3_loader_reads(tmp_path: pathlib.P
     finds a frame's task as `tasks.iloc[task_index].name`; its frames carry `task_index`."""
     import pandas as pd
 
-    mact = pathlib.Path(_find_server_binary()).with_name("mact")
+    mact = workspace_bin("mact")
     out = tmp_path / "demo"
     subprocess.run(
         [str(mact), "collect", "--task", "raster", "--tissue", "liver", "--episodes", "2", "--image-size", "32", "--max-episode-steps", "4", "--out", str(out)],
@@ -63,7 +63,7 @@ def test_tasks_table_has_the_layout_lerobots_v3_loader_reads(tmp_path: pathlib.P
 def test_a_dagger_dataset_opens_like_the_demonstrations(tmp_path: pathlib.Path):
     """`mact dagger` appends labelled episodes in the same layout: every feature of info.json is
     a column, the chunk label is (K, 3) per frame, its first target is `action`."""
-    mact = pathlib.Path(_find_server_binary()).with_name("mact")
+    mact = workspace_bin("mact")
     demos, run, dagger = tmp_path / "demo", tmp_path / "run", tmp_path / "dagger"
     common = ["--task", "raster", "--tissue", "liver"]
     subprocess.run([str(mact), "collect", *common, "--episodes", "2", "--image-size", "32", "--max-episode-steps", "8", "--out", str(demos)], check=True, capture_output=True)

@@ -8,7 +8,7 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from tissue_scan_gym.env import _find_server_binary
+from conftest import workspace_bin
 
 DEPLOY = pathlib.Path(__file__).resolve().parents[2] / "deploy"
 K8S_VERSION = "1.31.0"
@@ -93,7 +93,7 @@ def help_flags(binary, *command):
 
 
 def test_the_commands_in_the_manifests_exist():
-    tissue_scan = _find_server_binary()
+    tissue_scan = workspace_bin("tissue-scan")
     mact = str(pathlib.Path(tissue_scan).with_name("mact"))
     server = by_kind("Deployment")[0]["spec"]["template"]["spec"]["containers"][0]["args"]
     assert server[:2] == ["tissue-scan", "serve"] and flags(server) <= help_flags(tissue_scan, "serve")

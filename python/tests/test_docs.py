@@ -5,7 +5,7 @@ import pathlib
 import subprocess
 import sys
 
-from tissue_scan_gym.env import _find_server_binary
+from conftest import workspace_bin
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
@@ -32,6 +32,6 @@ def test_a_planted_phrase_about_the_order_of_work_fails(tmp_path: pathlib.Path):
 
 
 def test_the_command_reference_is_the_programs_help():
-    bin_dir = str(pathlib.Path(_find_server_binary()).parent)
+    bin_dir = str(workspace_bin("tissue-scan").parent)
     done = run("command-reference.py", "--check", "--bin-dir", bin_dir)
     assert done.returncode == 0, done.stdout + done.stderr

@@ -22,7 +22,7 @@ SMALL = dict(image_size=32)
 
 def server_processes() -> int:
     """Running `tissue-scan serve` processes started by this test process."""
-    out = subprocess.run(["ps", "-o", "pid=,ppid=,args=", "-e"], capture_output=True, text=True).stdout
+    out = subprocess.run(["ps", "-ww", "-o", "pid=,ppid=,args=", "-e"], capture_output=True, text=True).stdout
     return sum(1 for line in out.splitlines() if "tissue-scan serve" in line and line.split()[1] == str(os.getpid()))
 
 
@@ -83,11 +83,12 @@ def assert_same_step(native, sync, what):
             np.testing.assert_array_equal(a, b, err_msg=f"{what}: item {k}")
 
 
-def test_native_vector_env_matches_sync_vector_env():
-    # A 4-step limit (passed like gym.make's: the TimeLimit of sync, the server's for the native
-    # one) so that 10 steps cross two automatic resets, the second one unseeded.
+@pytest.mark.parametrize("backend", ["native", "grpc"])
+def test_the_vector_env_matches_sync_vector_env(backend):
+    # A 4-step limit (passed like gym.make's: the TimeLimit of sync, the simulator's for the
+    # vector env) so that 10 steps cross two automatic resets, the second one unseeded.
     kwargs = dict(num_envs=3, task="raster", tissue="all", max_episode_steps=4, **SMALL)
-    native = gym.make_vec("TissueScan-v0", vectorization_mode="vector_entry_point", **kwargs)
+    native = gym.make_vec("TissueScan-v0", vectorization_mode="vector_entry_point", backend=backend, **kwargs)
     sync = gym.make_vec("TissueScan-v0", vectorization_mode="sync", **kwargs)
     assert isinstance(native.unwrapped, tissue_scan_gym.TissueScanVectorEnv)
     assert native.observation_space == sync.observation_space and native.action_space == sync.action_space
@@ -206,12 +207,22 @@ def test_bad_inputs_raise_documented_exceptions_and_the_env_survives():
         TissueScanEnv(address="127.0.0.1:9", timeout=2)
 
 
-def test_close_leaves_no_server_process():
+def test_grpc_envs_of_one_process_share_one_server_closed_with_the_last():
     before = server_processes()
-    env = gym.make("TissueScan-v0", **SMALL)
-    assert server_processes() == before + 1
-    env.close()
-    assert server_processes() == before
+    assert before == 0
+    native = gym.make("TissueScan-v0", **SMALL)
+    assert server_processes() == 0, "the default backend runs in this process"
+    native.close()
+    envs = gym.make_vec("TissueScan-v0", num_envs=8, vectorization_mode="sync", backend="grpc", **SMALL)
+    assert server_processes() == 1, "SyncVectorEnv(8) over gRPC: one server"
+    envs.reset(seed=0)
+    one = TissueScanEnv(backend="grpc", **SMALL)
+    assert server_processes() == 1 and one.address == envs.envs[0].unwrapped.address
+    envs.close()
+    assert server_processes() == 1, "an env still uses it"
+    one.reset(seed=1)
+    one.close()
+    assert server_processes() == 0
 
 
 def test_render_modes():
@@ -236,11 +247,11 @@ def test_committed_stubs_match_the_proto():
 
 
 def test_a_server_killed_mid_episode_is_a_clear_error_naming_it():
-    env = TissueScanEnv(**SMALL)
+    env = TissueScanEnv(backend="grpc", **SMALL)
     env.reset(seed=4)
     env.step(env.action_space.sample())
-    env._connection.server.process.kill()
-    env._connection.server.process.wait()
+    env._sim.connection.server.process.kill()
+    env._sim.connection.server.process.wait()
     with pytest.raises(TissueScanError, match=env.address.replace(".", r"\.")):
         env.step(env.action_space.sample())
     env.close()
@@ -259,9 +270,9 @@ def test_the_bench_module_measures_each_python_path(mode):
 
 
 def test_a_hung_server_times_out_with_a_clear_error():
-    env = TissueScanEnv(timeout=1.5, **SMALL)
+    env = TissueScanEnv(backend="grpc", timeout=1.5, **SMALL)
     env.reset(seed=4)
-    process = env._connection.server.process
+    process = env._sim.connection.server.process
     process.send_signal(signal.SIGSTOP)
     try:
         begin = time.monotonic()

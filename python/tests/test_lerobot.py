@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 from PIL import Image
 
-from tissue_scan_gym.env import _find_server_binary
+from conftest import workspace_bin
 
 if os.environ.get("TISSUESCAN_REQUIRE_LEROBOT") != "1":
     pytest.importorskip(
@@ -29,7 +29,7 @@ SIZE = 32
 
 
 def mact(*args: str) -> None:
-    binary = pathlib.Path(_find_server_binary()).with_name("mact")
+    binary = workspace_bin("mact")
     done = subprocess.run([str(binary), *args], capture_output=True, text=True)
     assert done.returncode == 0, f"mact {' '.join(args)}: {done.stderr}"
 

@@ -1,4 +1,5 @@
-"""Gymnasium environment ``TissueScan-v0``: the MACT tissue-scanning task over gRPC.
+"""Gymnasium environment ``TissueScan-v0``: the MACT tissue-scanning task, simulated in this
+process (the native extension, the default) or by a TissueScan gRPC server (``address=``).
 
 Importing the package registers the environment (gymnasium 1.x has no plugin entry points)::
 
@@ -7,12 +8,13 @@ Importing the package registers the environment (gymnasium 1.x has no plugin ent
     env = gym.make("TissueScan-v0", task="raster")
     envs = gym.make_vec("TissueScan-v0", num_envs=8, vectorization_mode="vector_entry_point")
 
-The vector entry point is the native vector environment (``TissueScanVectorEnv``): one RPC
-steps all environments, in parallel on the server.
+The vector entry point is ``TissueScanVectorEnv``: all environments step together on parallel
+threads (in this process, or on the server with one RPC), with EnvPool-style ``send``/``recv``.
 """
 import gymnasium
 
-from .env import TissueScanConnectionError, TissueScanEnv, TissueScanError
+from .backend import TissueScanConnectionError, TissueScanError
+from .env import TissueScanEnv
 from .vector import TissueScanVectorEnv
 
 __all__ = ["TissueScanEnv", "TissueScanVectorEnv", "TissueScanError", "TissueScanConnectionError"]

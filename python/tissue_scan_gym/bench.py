@@ -1,8 +1,12 @@
 """Step throughput as a Python user gets it: ``python -m tissue_scan_gym.bench MODE``.
 
 Modes: ``single`` (``gym.make``, one env), ``sync`` (``gym.make_vec`` with SyncVectorEnv over
-``--sessions`` single envs), ``vector`` (the native vector env, ``vectorization_mode=
-"vector_entry_point"``), and ``pybullet``: the paper's simulator as a peer, the same work per step
+``--sessions`` single envs), ``vector`` (the vector env, ``vectorization_mode=
+"vector_entry_point"``), each in this process (the native backend) or, with a ``-grpc`` suffix,
+through the process's embedded server; ``vector-learner`` and ``vector-overlap``: the native
+vector env beside a learner that computes for ``--learner-ms`` per step (holding the GIL), first
+one after the other (``step``), then overlapped (``send``, learn, ``recv``); and ``pybullet``: the
+paper's simulator as a peer, the same work per step
 in PyBullet (TinyRenderer ``getCameraImage`` at the wrist camera, 240x240-style RGB + depth, of
 the liver's 20k-triangle collider mesh, plus one closest-point query of the probe). Prints one
 JSON object. ``tissue-scan bench --wire python...`` runs it against a server it starts.
@@ -34,7 +38,7 @@ def bench_single(args) -> tuple[int, float]:
 
     import tissue_scan_gym  # noqa: F401 (registers the env)
 
-    env = gym.make("TissueScan-v0", task="raster", tissue="all", image_size=args.image_size, address=args.address)
+    env = gym.make("TissueScan-v0", task="raster", tissue="all", image_size=args.image_size, **backend(args))
     begin = time.perf_counter()
     seed = 0
     obs, _ = env.reset(seed=seed)
@@ -51,7 +55,21 @@ def bench_single(args) -> tuple[int, float]:
     return args.steps, elapsed
 
 
-def bench_vector(args, mode: str) -> tuple[int, float]:
+def backend(args) -> dict:
+    """The backend arguments of the mode: native, or gRPC (to --address, else the embedded server)."""
+    if args.mode.endswith("-grpc") or args.address:
+        return dict(backend="grpc", address=args.address)
+    return dict(backend="native")
+
+
+def learn(milliseconds: float) -> None:
+    """A learner's step as the environments see it: this thread computing (holding the GIL)."""
+    end = time.perf_counter() + milliseconds / 1000
+    while time.perf_counter() < end:
+        pass
+
+
+def bench_vector(args, mode: str, learner: str | None = None) -> tuple[int, float]:
     import gymnasium as gym
 
     import tissue_scan_gym  # noqa: F401
@@ -63,13 +81,20 @@ def bench_vector(args, mode: str) -> tuple[int, float]:
         task="raster",
         tissue="all",
         image_size=args.image_size,
-        address=args.address,
+        **backend(args),
     )
     begin = time.perf_counter()
     obs, _ = envs.reset(seed=0)
     start, t = obs["position"].copy(), np.zeros(args.sessions, dtype=np.int64)
     for _ in range(args.steps):
-        obs, _, terminated, truncated, _ = envs.step(motion(start, t))
+        if learner == "overlap":
+            envs.unwrapped.send(motion(start, t))
+            learn(args.learner_ms)
+            obs, _, terminated, truncated, _ = envs.unwrapped.recv()
+        else:
+            obs, _, terminated, truncated, _ = envs.step(motion(start, t))
+            if learner == "serial":
+                learn(args.learner_ms)
         t += 1
         # NEXT_STEP autoreset: the observation after the next step is a fresh episode's.
         ended = terminated | truncated
@@ -84,8 +109,10 @@ def bench_vector(args, mode: str) -> tuple[int, float]:
 def bench_pybullet(args) -> tuple[int, float]:
     import pybullet as p
 
-    repo = pathlib.Path(__file__).resolve().parents[2]
-    vertices, faces = read_ply(repo / "assets" / "tissues" / "liver.ply")
+    from .backend import packaged_assets
+
+    assets = packaged_assets() or pathlib.Path(__file__).resolve().parents[2] / "assets" / "tissues"
+    vertices, faces = read_ply(pathlib.Path(assets) / "liver.ply")
     client = p.connect(p.DIRECT)
     indices = faces.reshape(-1).tolist()
     collision = p.createCollisionShape(
@@ -134,22 +161,30 @@ def read_ply(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
     return vertices.astype(np.float64), faces["i"].astype(np.int64)
 
 
+MODES = {
+    "single": bench_single,
+    "single-grpc": bench_single,
+    "sync": lambda a: bench_vector(a, "sync"),
+    "sync-grpc": lambda a: bench_vector(a, "sync"),
+    "vector": lambda a: bench_vector(a, "vector_entry_point"),
+    "vector-grpc": lambda a: bench_vector(a, "vector_entry_point"),
+    "vector-learner": lambda a: bench_vector(a, "vector_entry_point", "serial"),
+    "vector-overlap": lambda a: bench_vector(a, "vector_entry_point", "overlap"),
+    "pybullet": bench_pybullet,
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["single", "sync", "vector", "pybullet"])
-    parser.add_argument("--address", help="host:port of a running server (default: start a private one)")
+    parser.add_argument("mode", choices=list(MODES))
+    parser.add_argument("--address", help="host:port of a running server (gRPC; default: in this process)")
     parser.add_argument("--image-size", "--size", dest="image_size", type=int, default=240, help="wrist image side")
     parser.add_argument("--steps", type=int, default=1000, help="steps per environment")
     parser.add_argument("--sessions", type=int, default=8, help="environments (sync, vector), as tissue-scan bench --sessions")
     parser.add_argument("--envs", dest="sessions", type=int, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    parser.add_argument("--learner-ms", type=float, default=2.0, help="the learner's compute per step (vector-learner, vector-overlap)")
     args = parser.parse_args()
-    run = {
-        "single": bench_single,
-        "sync": lambda a: bench_vector(a, "sync"),
-        "vector": lambda a: bench_vector(a, "vector_entry_point"),
-        "pybullet": bench_pybullet,
-    }[args.mode]
-    steps, elapsed = run(args)
+    steps, elapsed = MODES[args.mode](args)
     print(json.dumps({"mode": args.mode, "size": args.image_size, "steps": steps, "steps_per_s": steps / elapsed}))
 
 

@@ -2,7 +2,7 @@
 
 use burn::prelude::Device;
 use mact::eval::validation::ValidationRollouts;
-use mact::learn::config::{Preset, TrainConfig};
+use mact::learn::config::{LrSchedule, Preset, TrainConfig};
 use mact::learn::data::windows::AugmentScope;
 use mact::learn::model::resnet::NormKind;
 use mact::learn::training::{RolloutJudge, TrainOptions, prepare, train_judged};
@@ -69,6 +69,13 @@ pub struct Args {
     /// AdamW learning rate.
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
+    /// How the learning rate moves: constant, or a half cosine down to --lr-floor x --lr at the
+    /// end of the budget (--max-steps, else --max-minutes, else --epochs).
+    #[arg(long, value_enum, default_value = "constant")]
+    lr_schedule: LrSchedule,
+    /// The cosine schedule's last learning rate, as a share of --lr.
+    #[arg(long, default_value_t = 0.1)]
+    lr_floor: f64,
     /// KL weight.
     #[arg(long, default_value_t = 10.0)]
     kl_weight: f64,
@@ -161,6 +168,8 @@ pub fn run(a: Args) -> super::Result {
         .with_max_minutes(a.max_minutes)
         .with_max_steps(a.max_steps)
         .with_lr(a.lr)
+        .with_lr_schedule(a.lr_schedule)
+        .with_lr_floor(a.lr_floor)
         .with_kl_weight(a.kl_weight)
         .with_augment(a.augment)
         .with_augment_scope(a.augment_scope)

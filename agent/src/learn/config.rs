@@ -19,6 +19,17 @@ pub enum Preset {
     Cpu,
 }
 
+/// How the learning rate moves over a run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// `lr` throughout (ACT's).
+    Constant,
+    /// From `lr` down a half cosine to `lr_floor` x `lr` at the end of the budget: the run's
+    /// steps, else its minutes, else its epochs.
+    Cosine,
+}
+
 /// Everything a run needs (saved as `config.json`).
 #[derive(Config, Debug)]
 pub struct TrainConfig {
@@ -29,6 +40,13 @@ pub struct TrainConfig {
     /// AdamW learning rate.
     #[config(default = 1e-4)]
     pub lr: f64,
+    /// How the learning rate moves over the run's budget (a run saved before the setting reads
+    /// as constant).
+    #[config(default = "LrSchedule::Constant")]
+    pub lr_schedule: LrSchedule,
+    /// The cosine schedule's last learning rate, as a share of `lr`.
+    #[config(default = 0.1)]
+    pub lr_floor: f64,
     /// AdamW weight decay.
     #[config(default = 1e-4)]
     pub weight_decay: f64,
@@ -121,6 +139,20 @@ pub struct TrainConfig {
     pub normalisation: Option<Normalisation>,
 }
 
+impl TrainConfig {
+    /// The learning rate at a point of the run: `progress` is the share of the budget spent
+    /// (0 at the start, 1 at the end).
+    pub fn lr_at(&self, progress: f64) -> f64 {
+        match self.lr_schedule {
+            LrSchedule::Constant => self.lr,
+            LrSchedule::Cosine => {
+                let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress.clamp(0.0, 1.0)).cos());
+                self.lr * (self.lr_floor + (1.0 - self.lr_floor) * cosine)
+            }
+        }
+    }
+}
+
 impl Preset {
     /// The name `--preset` takes.
     pub fn name(self) -> &'static str {
@@ -147,5 +179,25 @@ impl Preset {
             Preset::Paper => 6,
             Preset::Cpu => 16,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cosine_schedule_falls_from_lr_to_its_floor_and_constant_stays() {
+        let model = Preset::Cpu.model(5, 5, false);
+        let constant = TrainConfig::new(model.clone(), 16, vec![], 240).with_lr(1e-3);
+        assert_eq!(constant.lr_at(0.0), 1e-3);
+        assert_eq!(constant.lr_at(0.7), 1e-3);
+        let cosine = constant.with_lr_schedule(LrSchedule::Cosine).with_lr_floor(0.1);
+        assert!((cosine.lr_at(0.0) - 1e-3).abs() < 1e-12);
+        assert!((cosine.lr_at(0.5) - 0.55e-3).abs() < 1e-12, "halfway: the mean of lr and floor");
+        assert!((cosine.lr_at(1.0) - 1e-4).abs() < 1e-12);
+        assert!((cosine.lr_at(3.0) - 1e-4).abs() < 1e-12, "past the budget (a resumed run): the floor");
+        let lrs: Vec<f64> = (0..=20).map(|i| cosine.lr_at(i as f64 / 20.0)).collect();
+        assert!(lrs.windows(2).all(|w| w[1] < w[0]), "strictly falling: {lrs:?}");
     }
 }

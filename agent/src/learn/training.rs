@@ -166,6 +166,15 @@ pub fn prepare(out: &Path, config: TrainConfig, options: &TrainOptions) -> Resul
             m.history, m.chunk, m.d_model, m.n_heads
         )));
     }
+    if !(0.0..=1.0).contains(&config.lr_floor) {
+        return Err(TrainError::Invalid(format!(
+            "invalid `--lr-floor` {}: a share of --lr in [0, 1]",
+            config.lr_floor
+        )));
+    }
+    if !(config.lr > 0.0 && config.lr.is_finite()) {
+        return Err(TrainError::Invalid(format!("invalid `--lr` {}: a positive learning rate", config.lr)));
+    }
     if !(0.0..1.0).contains(&config.ema_decay) {
         return Err(TrainError::Invalid(format!("ema_decay {} must be in [0, 1)", config.ema_decay)));
     }
@@ -273,6 +282,17 @@ impl Trainer<'_, '_> {
             || (self.config.max_steps > 0 && self.state.step >= self.config.max_steps)
     }
 
+    /// The share of the run's budget spent: of its steps, else its minutes, else its epochs.
+    fn progress(&self) -> f64 {
+        if self.config.max_steps > 0 {
+            self.state.step as f64 / self.config.max_steps as f64
+        } else if self.config.max_minutes > 0.0 {
+            self.state.seconds / (self.config.max_minutes * 60.0)
+        } else {
+            self.state.step as f64 / (self.config.epochs * self.steps_per_epoch) as f64
+        }
+    }
+
     /// Whether another epoch is to run.
     pub fn more(&self) -> bool {
         self.state.epoch < self.config.epochs && !self.out_of_time()
@@ -311,12 +331,13 @@ impl Trainer<'_, '_> {
             let windows = input.windows();
             let last = epoch_step + 1 == steps_per_epoch || (config.max_steps > 0 && step + 1 >= config.max_steps);
             let model = self.model.take().expect("a model between steps");
+            let lr = config.lr_at(self.progress());
             let (next, stats, prefetched) = train_step_prefetching(
                 model,
                 &mut self.optim,
                 input,
                 (!last).then_some(|| input_for(step + 1)),
-                config.lr,
+                lr,
                 config.kl_weight,
                 step_seed(config.seed, step),
                 &self.workers,

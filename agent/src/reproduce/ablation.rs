@@ -32,7 +32,7 @@ pub fn table(root: &Path) -> Result<String, String> {
     out.push_str(
         "Made by `mact ablation-table` from the reports in `docs/results/ablation/` (kept there by \
          `scripts/ablate.sh`). Each variant is one training run (seed 0 unless named) of the `cpu` preset on \
-         the same 50 expert demonstrations (TISSUE, 240 px recordings, 64 px input), trained for the steps of \
+         the expert demonstrations of its row (TISSUE, 240 px recordings, 64 px input; `noise σ` where the expert's executed actions had Gaussian noise of σ m added, the labels staying the expert's), trained for the steps of \
          its row (one count for every variant, or each variant's share of equal compute where its flags \
          set it), evaluated with its last weights on the held-out seeds from 1000 with each \
          execution: first (the newest chunk's first action, a chunk every step), chunk (ACT's open loop, \
@@ -47,11 +47,12 @@ pub fn table(root: &Path) -> Result<String, String> {
     let modes: Vec<&str> = evaluated.iter().map(|m| m.name()).collect();
     writeln!(
         out,
-        "| variant | memory | steps | window group | augment | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
+        "| variant | memory | demos | steps | window group | augment | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
         modes.join(" | ")
     )
     .expect("writing to a String");
-    writeln!(out, "|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len())).expect("writing to a String");
+    writeln!(out, "|---|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len()))
+        .expect("writing to a String");
     let runs = root.join("runs");
     let mut names: Vec<String> = std::fs::read_dir(&runs)
         .map_err(|e| format!("{}: {e}", runs.display()))?
@@ -113,12 +114,25 @@ fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Opti
     };
     let checks = if checks.is_empty() { "-".to_string() } else { checks.join(", ") };
     let line = format!(
-        "| {name} | {} | {steps} | {} | {augment} | {episodes} | {} | {checks} | {rate} |\n",
+        "| {name} | {} | {} | {steps} | {} | {augment} | {episodes} | {} | {checks} | {rate} |\n",
         memory(&config),
+        demonstrations(&root.join("runs").join(format!("{name}.data.json")))?,
         config.window_group,
         cells.join(" | ")
     );
     Ok((line, tissue))
+}
+
+/// A variant's demonstrations from its dataset's `info.json` (kept as `runs/NAME.data.json`):
+/// "50", or "200 noise 0.005" for noisy execution; "-" where it was not kept.
+fn demonstrations(path: &Path) -> Result<String, String> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok("-".to_string()) };
+    let info: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let episodes = info["total_episodes"].as_u64().ok_or_else(|| format!("{}: no total_episodes", path.display()))?;
+    Ok(match info["tissuescan"]["action_noise"].as_f64() {
+        Some(sigma) if sigma > 0.0 => format!("{episodes} noise {sigma}"),
+        _ => episodes.to_string(),
+    })
 }
 
 /// The variant a run belongs to: its name without a `_seedN` suffix.

@@ -86,6 +86,12 @@ pub enum DepthDtype {
 }
 
 impl DepthDtype {
+    /// Depth in metres as uint16 millimetres, rounded: depth is 0 or 0.07-0.3 m, so millimetres
+    /// fit with room to spare.
+    pub fn millimetres(depth: &[f32]) -> Vec<u16> {
+        depth.iter().map(|m| (m * 1000.0).round() as u16).collect()
+    }
+
     /// Wire / CLI name.
     pub fn name(self) -> &'static str {
         match self {

@@ -1,7 +1,8 @@
 //! `tissue-scan bench`: step throughput with RGB-D rendering, in-process or over gRPC (unary,
 //! streaming, the vector RPC) against a `tissue-scan serve` it starts on loopback, through the
-//! Python gymnasium package (`python -m tissue_scan_gym.bench`: one env, SyncVectorEnv, the native
-//! vector env), and of the PyBullet peer; `--wire all` measures every path and prints the table
+//! Python gymnasium package (`python -m tissue_scan_gym.bench`: one env, SyncVectorEnv, the vector
+//! env, each in the Python process or over gRPC, and the vector env beside a learner), and of the
+//! PyBullet peer; `--wire all` measures every path and prints the table
 //! of docs/performance.md.
 
 use std::sync::Arc;
@@ -58,12 +59,22 @@ pub enum Wire {
     InprocVector,
     /// Rust client, one vector environment of `--sessions` environments (`VectorStep`).
     Vector,
-    /// Python, `gym.make("TissueScan-v0")`: one environment.
+    /// Python, `gym.make("TissueScan-v0")`: one environment in the Python process.
     Python,
-    /// Python, `gym.make_vec` with SyncVectorEnv over `--sessions` environments.
+    /// Python, one environment through the package's embedded server (gRPC).
+    PythonGrpc,
+    /// Python, `gym.make_vec` with SyncVectorEnv over `--sessions` in-process environments.
     PythonSync,
-    /// Python, the native vector environment of `--sessions` environments.
+    /// Python, SyncVectorEnv over `--sessions` environments of the embedded server (gRPC).
+    PythonSyncGrpc,
+    /// Python, the vector environment of `--sessions` environments in the Python process.
     PythonVector,
+    /// Python, the vector environment on the embedded server (one `VectorStep` RPC a step).
+    PythonVectorGrpc,
+    /// Python, the in-process vector environment, then a 2 ms learner step, one after the other.
+    PythonLearner,
+    /// Python, the same with the learner overlapping the step (`send`, learn, `recv`).
+    PythonOverlap,
     /// The PyBullet peer (python -m tissue_scan_gym.bench pybullet; needs pybullet).
     Pybullet,
     /// Every path above, and the table of their ratios.
@@ -78,9 +89,14 @@ impl Wire {
             Wire::Stream => "Rust client, stream",
             Wire::InprocVector => "in-process `VectorEnv`",
             Wire::Vector => "Rust client, vector env (`VectorStep`)",
-            Wire::Python => "Python `gym.make`, one env",
-            Wire::PythonSync => "Python `SyncVectorEnv`",
-            Wire::PythonVector => "Python native vector env",
+            Wire::Python => "Python `gym.make`, in-process",
+            Wire::PythonGrpc => "Python `gym.make`, gRPC",
+            Wire::PythonSync => "Python `SyncVectorEnv`, in-process envs",
+            Wire::PythonSyncGrpc => "Python `SyncVectorEnv`, gRPC envs (one server)",
+            Wire::PythonVector => "Python vector env, in-process",
+            Wire::PythonVectorGrpc => "Python vector env, gRPC",
+            Wire::PythonLearner => "Python vector env + 2 ms learner, `step`",
+            Wire::PythonOverlap => "Python vector env + 2 ms learner, `send`/`recv`",
             Wire::Pybullet => "PyBullet peer (TinyRenderer + closest point)",
             Wire::All => "all",
         }
@@ -135,8 +151,19 @@ fn config(size: u32) -> EnvConfig {
 /// the median of `rounds` interleaved runs, with its ratio to in-process at the same size and
 /// count.
 fn table(steps: usize, rounds: usize, backend: Option<String>, python: &std::path::Path, json: bool) -> super::Result {
-    let singles = [Wire::Inproc, Wire::Unary, Wire::Stream, Wire::Python, Wire::Pybullet];
-    let eights = [Wire::Inproc, Wire::InprocVector, Wire::Unary, Wire::Vector, Wire::PythonSync, Wire::PythonVector];
+    let singles = [Wire::Inproc, Wire::Unary, Wire::Stream, Wire::Python, Wire::PythonGrpc, Wire::Pybullet];
+    let eights = [
+        Wire::Inproc,
+        Wire::InprocVector,
+        Wire::Unary,
+        Wire::Vector,
+        Wire::PythonSync,
+        Wire::PythonSyncGrpc,
+        Wire::PythonVector,
+        Wire::PythonVectorGrpc,
+        Wire::PythonLearner,
+        Wire::PythonOverlap,
+    ];
     let plan = [(240, 1, &singles[..]), (96, 1, &singles[..]), (96, 8, &eights[..])];
     if !json {
         println!(
@@ -252,13 +279,18 @@ fn measure(
     let result = |steps: usize, steps_per_s: f64| BenchResult { size, steps, steps_per_s, wire, sessions };
     let python_mode = match wire {
         Wire::Python => Some("single"),
+        Wire::PythonGrpc => Some("single-grpc"),
         Wire::PythonSync => Some("sync"),
+        Wire::PythonSyncGrpc => Some("sync-grpc"),
         Wire::PythonVector => Some("vector"),
+        Wire::PythonVectorGrpc => Some("vector-grpc"),
+        Wire::PythonLearner => Some("vector-learner"),
+        Wire::PythonOverlap => Some("vector-overlap"),
         Wire::Pybullet => Some("pybullet"),
         _ => None,
     };
     if let Some(mode) = python_mode {
-        let envs = if wire == Wire::Python { 1 } else { sessions };
+        let envs = if matches!(wire, Wire::Python | Wire::PythonGrpc) { 1 } else { sessions };
         let (steps, steps_per_s) = python_bench(python, mode, size, steps, envs, backend)?;
         return Ok(result(steps, steps_per_s));
     }
