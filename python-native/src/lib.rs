@@ -47,6 +47,9 @@ fn shared(assets: Option<PathBuf>) -> Result<Arc<Shared>, EnvError> {
     if let Some(s) = slot.as_ref().filter(|s| s.pid == std::process::id() && s.assets == assets) {
         return Ok(s.clone());
     }
+    // As the server does: lavapipe's per-frame memory stays in the process instead of costing
+    // fresh zeroed pages every frame (a third of a step otherwise).
+    tissue_scan_core::render::keep_freed_memory();
     let library = Arc::new(TissueLibrary::load(&assets)?);
     let gpus = GpuContext::per_core(&library, None)?;
     let s = Arc::new(Shared { pid: std::process::id(), assets, library, gpus, next_gpu: AtomicUsize::new(0) });
@@ -115,7 +118,8 @@ fn info_bytes<'py>(py: Python<'py>, info: &StepInfo, episode_seed: u64) -> Bound
 }
 
 /// Observations as numpy arrays stacked over `observations` (`batch`: with a leading axis of
-/// their number; else the one observation's own shapes), each owning its buffer.
+/// their number; else the one observation's own shapes), each owning its buffer: one
+/// observation's buffers are moved in, a batch's copied once into one buffer each.
 fn observation_dict<'py>(
     py: Python<'py>,
     observations: Vec<Observation>,
@@ -129,17 +133,29 @@ fn observation_dict<'py>(
     let positions: Vec<f32> = observations.iter().flat_map(|o| o.position).collect();
     out.set_item("position", PyArray1::from_vec(py, positions).reshape(shape(&[3]))?)?;
     let images: Vec<_> = observations.into_iter().filter_map(|o| o.images).collect();
-    if images.len() == n && n > 0 {
-        let side = images[0].size as usize;
-        let rgb: Vec<u8> = images.iter().flat_map(|i| i.rgb.iter().copied()).collect();
-        out.set_item("rgb", PyArray1::from_vec(py, rgb).reshape(shape(&[side, side, 3]))?)?;
-        if images.iter().all(|i| i.depth.is_some()) {
-            let depth: Vec<f32> = images.iter().flat_map(|i| i.depth.iter().flatten().copied()).collect();
-            let depth_shape = shape(&[side, side, 1]);
-            match depth_dtype {
-                DepthDtype::Float32 => out.set_item("depth", PyArray1::from_vec(py, depth).reshape(depth_shape)?)?,
-                DepthDtype::Uint16 => out
-                    .set_item("depth", PyArray1::from_vec(py, DepthDtype::millimetres(&depth)).reshape(depth_shape)?)?,
+    if images.len() != n || n == 0 {
+        return Ok(out);
+    }
+    let side = images[0].size as usize;
+    let has_depth = images.iter().all(|i| i.depth.is_some());
+    let (rgb, depth) = if n == 1 {
+        let image = images.into_iter().next().expect("one image");
+        (image.rgb, image.depth.unwrap_or_default())
+    } else {
+        let (mut rgb, mut depth) = (Vec::with_capacity(n * side * side * 3), Vec::new());
+        for image in &images {
+            rgb.extend_from_slice(&image.rgb);
+            depth.extend_from_slice(image.depth.as_deref().unwrap_or_default());
+        }
+        (rgb, depth)
+    };
+    out.set_item("rgb", PyArray1::from_vec(py, rgb).reshape(shape(&[side, side, 3]))?)?;
+    if has_depth {
+        let depth_shape = shape(&[side, side, 1]);
+        match depth_dtype {
+            DepthDtype::Float32 => out.set_item("depth", PyArray1::from_vec(py, depth).reshape(depth_shape)?)?,
+            DepthDtype::Uint16 => {
+                out.set_item("depth", PyArray1::from_vec(py, DepthDtype::millimetres(&depth)).reshape(depth_shape)?)?
             }
         }
     }
