@@ -130,7 +130,8 @@ fn demonstrations(path: &Path) -> Result<String, String> {
     let info: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     let episodes = info["total_episodes"].as_u64().ok_or_else(|| format!("{}: no total_episodes", path.display()))?;
     Ok(match info["tissuescan"]["action_noise"].as_f64() {
-        Some(sigma) if sigma > 0.0 => format!("{episodes} noise {sigma}"),
+        // Recorded as f32: printed as one, 0.002 rather than 0.0020000000949949026.
+        Some(sigma) if sigma > 0.0 => format!("{episodes} noise {}", sigma as f32),
         _ => episodes.to_string(),
     })
 }
