@@ -18,6 +18,9 @@ fi
 # One shared build directory, reused across clones when it exists (compile time is scarce).
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/tissuescan/target}"
 mkdir -p "$CARGO_TARGET_DIR"
+# Each clone links its own test executables (about 1 GB each) into the shared folder; those no
+# build has rewritten for two days belong to clones that are gone: they filled this disk once.
+find "$CARGO_TARGET_DIR/debug/deps" -maxdepth 1 -type f ! -name '*.*' -mtime +2 -delete 2>/dev/null || true
 
 cd "$repo"
 cargo build --workspace --locked --bins
