@@ -92,13 +92,16 @@ fn tissue_scan_error(py: Python<'_>, message: String) -> PyErr {
 
 /// `f` with the GIL released; a panic inside becomes the message of the failure.
 fn run_detached<T: Send>(py: Python<'_>, f: impl FnOnce() -> T + Send) -> Result<T, String> {
-    py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))).map_err(|panic| {
-        panic
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| panic.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "a panic without a message".to_string())
-    })
+    py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))).map_err(|panic| panic_message(&*panic))
+}
+
+/// What a panic said.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".to_string())
 }
 
 /// The configuration an encoded `EnvConfig` asks for, checked as the server checks it.
@@ -301,11 +304,7 @@ impl VectorEnv {
             Ok(steps) => steps.map_err(|e| env_error(py, e))?,
             Err(panic) => {
                 self.envs.lock().unwrap_or_else(|p| p.into_inner()).take();
-                let what = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_default();
+                let what = panic_message(&*panic);
                 return Err(tissue_scan_error(py, format!("the vector environment failed and was closed: {what}")));
             }
         };
