@@ -16,7 +16,7 @@ use common::{server, temp_dir};
 fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     let root = temp_dir("reproduce");
     let mut plan = Plan::new(Preset::Cpu, true);
-    plan.rows = vec!["script", "act_t1_k5", "still", "act_t1_k5_dagger"];
+    plan.rows = vec!["script", "act_t1_k5", "still", "act_t1_k5_dagger", "act_t1_k5_seed1"];
     (plan.dagger_rounds, plan.dagger_episodes, plan.dagger_val_episodes) = (1, 1, 2);
     (plan.demonstrations, plan.eval_episodes, plan.image_size, plan.budget_minutes) = (2, 2, 64, 0.02);
     (plan.rollout_checks, plan.rollout_episodes) = (2, 2);
@@ -30,6 +30,10 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
         assert!(table.contains(row), "{row:?} missing from\n{table}");
     }
     assert!(table.contains("(88.1)") && table.contains("(28.1)"), "the paper's figures beside ours:\n{table}");
+    // ACT's two seeds are two networks, shown as one row: their mean, the range of their means.
+    assert!(RunDir(root.join("runs/act_t1_k5_seed1-raster_1")).state().is_some());
+    let act = table.lines().find(|l| l.starts_with("| ACT | 1 | 5 |")).unwrap();
+    assert!(act.contains(", 2 seeds) [") && table.matches("| ACT | 1 | 5 |").count() == 1, "{table}");
     assert!(!table.contains("pending"), "{table}");
     assert!(table.contains("- Raster, 1 tissue: needs ACT and MACT rows."), "{table}");
     // DAgger from the ACT row's network, in a table of its own with its rounds and compute.
@@ -56,7 +60,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     }
     let run = RunDir(root.join("runs/act_t1_k5-raster_1"));
     let steps = run.state().unwrap().step;
-    assert_eq!(steps, plan.steps(1, 5, false));
+    assert_eq!(steps, plan.act_steps());
     // The rollout scores are in the log, the best weights kept and evaluated, and the table says so.
     let best = run.best_record().expect("best weights by validation rollouts");
     assert!(best.step >= 1 && best.step <= steps && best.episodes == 2, "{best:?}");
@@ -178,7 +182,7 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     reproduce(&twin, &Layout(beside.clone()), &servers, &beside.join("RESULTS.md"), &Device::flex()).unwrap();
     let k20 = RunDir(beside.join("runs/act_t1_k20-raster_1")).state().unwrap().step;
     assert_eq!(k20, steps, "ACT's step count");
-    assert_ne!(k20, full.steps(1, 20, false), "not its compute's");
+    assert_ne!(k20, full.steps(&mact::reproduce::table::net(1, 20, false, false)), "not its compute's");
     let table = mact::reproduce::run::write_results(&full, &Layout(root.clone()), &results).unwrap();
     let section = &table[table.find("## At equal optimizer steps").expect("the equal-steps section")..];
     assert!(section.contains("--equal-steps"), "{section}");
@@ -276,10 +280,11 @@ fn measured_rates_put_longer_memories_and_depth_at_a_higher_cost() {
     let r: Vec<f64> = rates.by_history.iter().map(|x| x.1).collect();
     assert!(r[0] > r[2] && r[2] > r[3], "longer memories train fewer windows per second: {r:?}");
     assert!(rates.depth_cost > 1.0, "a second backbone costs: {rates:?}");
+    assert!(rates.untracked_cost < 1.0, "memory frames without gradients cost less: {rates:?}");
     assert!(rates.measured.starts_with("20") && rates.measured.contains(", "), "{}", rates.measured);
     // A plan on them budgets ACT at its measured rate.
     let measured = Plan { rates: rates.clone(), ..Plan::new(Preset::Cpu, false) };
-    assert_eq!(measured.steps(1, 5, false), mact::reproduce::plan::budget_steps(Preset::Cpu, 10.0, r[0]));
+    assert_eq!(measured.act_steps(), mact::reproduce::plan::budget_steps(Preset::Cpu, 10.0, r[0]));
     std::fs::remove_dir_all(root).unwrap();
 }
 
@@ -289,6 +294,10 @@ fn the_committed_results_are_generated_from_the_committed_archive() {
     let docs = repo.join("docs");
     let mut plan = Plan::new(Preset::Cpu, false);
     plan.archive = Some(docs.join("results/cpu"));
+    // The budgets come from the rates the archive keeps, as `mact reproduce` takes them.
+    if let Some(rates) = mact::reproduce::plan::Rates::load(&docs.join("results/cpu")).unwrap() {
+        plan.rates = rates;
+    }
     let no_working_folder = temp_dir("results-doc");
     let layout = Layout(no_working_folder.clone());
     let times = mact::reproduce::layout::Times::load(&docs.join("results/cpu/wall_times.json")).unwrap();

@@ -16,7 +16,9 @@ pub fn status(e: EnvError) -> Status {
     let code = match &e {
         EnvError::InvalidOption { .. } | EnvError::InvalidAction(_) => Code::InvalidArgument,
         EnvError::NotReset | EnvError::EpisodeEnded => Code::FailedPrecondition,
-        EnvError::Asset { .. } | EnvError::Render(_) | EnvError::RegionGeneration(_) => Code::Internal,
+        EnvError::Asset { .. } | EnvError::Render(_) | EnvError::RegionGeneration(_) | EnvError::Failed(_) => {
+            Code::Internal
+        }
     };
     Status::new(code, e.to_string())
 }

@@ -21,6 +21,7 @@ use pyo3::types::{PyBytes, PyDict, PyList};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
+use tissue_scan_core::error::panic_message;
 use tissue_scan_core::{
     DepthDtype, EnvConfig, EnvError, EnvSpec, GpuContext, Observation, ResetOptions, StepInfo, TissueLibrary,
     TissueScanEnv, VectorStep,
@@ -93,15 +94,6 @@ fn tissue_scan_error(py: Python<'_>, message: String) -> PyErr {
 /// `f` with the GIL released; a panic inside becomes the message of the failure.
 fn run_detached<T: Send>(py: Python<'_>, f: impl FnOnce() -> T + Send) -> Result<T, String> {
     py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))).map_err(|panic| panic_message(&*panic))
-}
-
-/// What a panic said.
-fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
-    panic
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| panic.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "a panic without a message".to_string())
 }
 
 /// The configuration an encoded `EnvConfig` asks for, checked as the server checks it.
@@ -294,6 +286,12 @@ impl VectorEnv {
         tissue_scan_error(py, "the vector environment is closed".into())
     }
 
+    /// Closes the environments after a failure inside them (a panic): the error naming it.
+    fn failed(&self, py: Python<'_>, what: String) -> PyErr {
+        self.envs.lock().unwrap_or_else(|p| p.into_inner()).take();
+        tissue_scan_error(py, format!("the vector environment failed and was closed: {what}"))
+    }
+
     /// A step's arrays: observations, rewards, terminated, truncated, encoded infos.
     fn step_result<'py>(
         &self,
@@ -301,25 +299,12 @@ impl VectorEnv {
         outcome: std::thread::Result<StepOutcome>,
     ) -> PyResult<StepArrays<'py>> {
         let steps = match outcome {
-            Ok(steps) => steps.map_err(|e| env_error(py, e))?,
-            Err(panic) => {
-                self.envs.lock().unwrap_or_else(|p| p.into_inner()).take();
-                let what = panic_message(&*panic);
-                return Err(tissue_scan_error(py, format!("the vector environment failed and was closed: {what}")));
-            }
+            Ok(Ok(steps)) => steps,
+            Ok(Err(EnvError::Failed(what))) => return Err(self.failed(py, what)),
+            Ok(Err(e)) => return Err(env_error(py, e)),
+            Err(panic) => return Err(self.failed(py, panic_message(&*panic))),
         };
-        let rewards: Vec<f64> = steps.iter().map(|s| s.result.reward).collect();
-        let terminated: Vec<bool> = steps.iter().map(|s| s.result.terminated).collect();
-        let truncated: Vec<bool> = steps.iter().map(|s| s.result.truncated).collect();
-        let infos = PyList::new(py, steps.iter().map(|s| info_bytes(py, &s.result.info, s.episode_seed)))?;
-        let observations = steps.into_iter().map(|s| s.result.observation).collect();
-        Ok((
-            observation_dict(py, observations, self.depth_dtype, true)?,
-            PyArray1::from_vec(py, rewards).into_any(),
-            PyArray1::from_vec(py, terminated).into_any(),
-            PyArray1::from_vec(py, truncated).into_any(),
-            infos,
-        ))
+        step_arrays(py, steps, self.depth_dtype)
     }
 
     /// Starts a step of every environment on a thread of its own.
@@ -335,7 +320,7 @@ impl VectorEnv {
         *pending = Some(std::thread::spawn(move || {
             std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 let mut guard = envs.lock().unwrap_or_else(|p| p.into_inner());
-                let envs = guard.as_mut().ok_or(EnvError::Render("the vector environment is closed".into()))?;
+                let envs = guard.as_mut().ok_or(EnvError::Failed("the vector environment is closed".into()))?;
                 envs.step(&actions, Some(&reset_seeds))
             }))
         }));
@@ -345,6 +330,22 @@ impl VectorEnv {
 
 type StepArrays<'py> =
     (Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyList>);
+
+/// Steps as batched arrays: observations, rewards, terminated, truncated, encoded infos.
+fn step_arrays<'py>(py: Python<'py>, steps: Vec<VectorStep>, depth_dtype: DepthDtype) -> PyResult<StepArrays<'py>> {
+    let rewards: Vec<f64> = steps.iter().map(|s| s.result.reward).collect();
+    let terminated: Vec<bool> = steps.iter().map(|s| s.result.terminated).collect();
+    let truncated: Vec<bool> = steps.iter().map(|s| s.result.truncated).collect();
+    let infos = PyList::new(py, steps.iter().map(|s| info_bytes(py, &s.result.info, s.episode_seed)))?;
+    let observations = steps.into_iter().map(|s| s.result.observation).collect();
+    Ok((
+        observation_dict(py, observations, depth_dtype, true)?,
+        PyArray1::from_vec(py, rewards).into_any(),
+        PyArray1::from_vec(py, terminated).into_any(),
+        PyArray1::from_vec(py, truncated).into_any(),
+        infos,
+    ))
+}
 
 #[pymethods]
 impl VectorEnv {
@@ -399,12 +400,10 @@ impl VectorEnv {
             guard.as_mut().map(|v| v.reset(Some(&seeds), &options))
         });
         let results = match outcome {
-            Ok(Some(results)) => results.map_err(|e| env_error(py, e))?,
+            Ok(Some(Ok(results))) => results,
+            Ok(Some(Err(EnvError::Failed(what)))) | Err(what) => return Err(self.failed(py, what)),
+            Ok(Some(Err(e))) => return Err(env_error(py, e)),
             Ok(None) => return Err(Self::closed_error(py)),
-            Err(what) => {
-                self.envs.lock().unwrap_or_else(|p| p.into_inner()).take();
-                return Err(tissue_scan_error(py, format!("the vector environment failed and was closed: {what}")));
-            }
         };
         let infos = PyList::new(py, results.iter().map(|(_, info, seed)| info_bytes(py, info, *seed)))?;
         let observations = results.into_iter().map(|(o, _, _)| o).collect();
@@ -466,9 +465,128 @@ impl VectorEnv {
     }
 }
 
+/// Environments in this process, each on a thread of its own (the core's `EnvPool`): `send`
+/// starts steps of some of them and returns, `recv(n)` waits for the first `n` to finish (the
+/// GIL released) and returns them with their ids.
+#[pyclass(module = "tissue_scan_gym._native")]
+struct EnvPool {
+    pool: Mutex<Option<tissue_scan_core::EnvPool>>,
+    num_envs: usize,
+    depth_dtype: DepthDtype,
+    spec: Vec<u8>,
+}
+
+impl EnvPool {
+    /// `f` on the pool with the GIL released; a failure inside an environment (a panic) closes
+    /// the pool and raises `TissueScanError` naming it, bad input raises `ValueError`.
+    fn with_pool<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut tissue_scan_core::EnvPool) -> Result<T, EnvError> + Send,
+    ) -> PyResult<T> {
+        let mut guard = self.pool.lock().unwrap_or_else(|p| p.into_inner());
+        let Some(pool) = guard.as_mut() else {
+            return Err(tissue_scan_error(py, "the environment pool is closed".into()));
+        };
+        match py.detach(|| f(pool)) {
+            Ok(value) => Ok(value),
+            Err(EnvError::Failed(what)) => {
+                guard.take();
+                Err(tissue_scan_error(py, format!("the environment pool failed and was closed: {what}")))
+            }
+            Err(e) => Err(env_error(py, e)),
+        }
+    }
+}
+
+#[pymethods]
+impl EnvPool {
+    /// `num_envs` environments of the encoded `EnvConfig` `config` (tissues as for `Env`).
+    #[new]
+    #[pyo3(signature = (config, num_envs, assets=None))]
+    fn new(py: Python<'_>, config: &[u8], num_envs: usize, assets: Option<PathBuf>) -> PyResult<Self> {
+        let config = config_from(py, config)?;
+        tissue_scan_core::vector::check_count(num_envs).map_err(|e| env_error(py, e))?;
+        let made = run_detached(py, || {
+            let shared = shared(assets)?;
+            let envs = (0..num_envs).map(|_| shared.env(&config)).collect::<Result<Vec<_>, _>>()?;
+            let spec = EnvSpec::new(envs[0].config(), &envs[0].workspace());
+            Ok((tissue_scan_core::EnvPool::new(envs)?, spec))
+        });
+        let (pool, spec) = match made {
+            Ok(made) => made.map_err(|e| env_error(py, e))?,
+            Err(what) => return Err(tissue_scan_error(py, format!("creating the environments failed: {what}"))),
+        };
+        let depth_dtype = pool.config().depth_dtype;
+        let spec = convert::pb_spec("", &spec).encode_to_vec();
+        Ok(EnvPool { pool: Mutex::new(Some(pool)), num_envs, depth_dtype, spec })
+    }
+
+    /// The encoded `EnvSpec` (its `env_id` empty).
+    fn spec<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        PyBytes::new(py, &self.spec)
+    }
+
+    /// Starts a reset of every environment, environment i with `seeds[i]`; `recv` returns them.
+    #[pyo3(signature = (seeds, tissue=None))]
+    fn reset(&self, py: Python<'_>, seeds: Vec<u64>, tissue: Option<&str>) -> PyResult<()> {
+        let options = reset_options(py, tissue)?;
+        self.with_pool(py, move |pool| pool.reset(Some(&seeds), &options))
+    }
+
+    /// Starts a step of environment `env_ids[j]` towards `actions[j]` (an autoreset with
+    /// `reset_seeds[j]` where its episode ended) and returns at once.
+    fn send(
+        &self,
+        py: Python<'_>,
+        actions: PyReadonlyArray2<'_, f32>,
+        env_ids: Vec<usize>,
+        reset_seeds: Vec<u64>,
+    ) -> PyResult<()> {
+        let shape = actions.shape().to_vec();
+        if shape != [env_ids.len(), 3] {
+            return Err(PyValueError::new_err(format!(
+                "invalid `actions`: shape {shape:?}, expected [{}, 3] (one per env_id)",
+                env_ids.len()
+            )));
+        }
+        let actions: Vec<[f32; 3]> = actions.as_array().outer_iter().map(|a| [a[0], a[1], a[2]]).collect();
+        self.with_pool(py, move |pool| pool.send(&env_ids, &actions, Some(&reset_seeds)))
+    }
+
+    /// Waits for the first `batch_size` environments to finish: observations, rewards,
+    /// terminated, truncated, encoded infos, and the environments' ids, in the order they
+    /// finished.
+    fn recv<'py>(&self, py: Python<'py>, batch_size: usize) -> PyResult<(StepArrays<'py>, Bound<'py, PyAny>)> {
+        let steps = self.with_pool(py, move |pool| pool.recv(batch_size))?;
+        let (ids, steps): (Vec<usize>, Vec<VectorStep>) = steps.into_iter().unzip();
+        let ids: Vec<i64> = ids.into_iter().map(|i| i as i64).collect();
+        Ok((step_arrays(py, steps, self.depth_dtype)?, PyArray1::from_vec(py, ids).into_any()))
+    }
+
+    /// Frees the environments (after the steps in flight); later calls raise.
+    fn close(&self, py: Python<'_>) {
+        let pool = self.pool.lock().unwrap_or_else(|p| p.into_inner()).take();
+        py.detach(move || drop(pool));
+    }
+
+    /// Whether it is closed (by `close` or a failure).
+    #[getter]
+    fn closed(&self) -> bool {
+        self.pool.lock().unwrap_or_else(|p| p.into_inner()).is_none()
+    }
+
+    /// Number of environments.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
     m.add_class::<VectorEnv>()?;
+    m.add_class::<EnvPool>()?;
     Ok(())
 }

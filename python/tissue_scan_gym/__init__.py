@@ -10,14 +10,17 @@ Importing the package registers the environment (gymnasium 1.x has no plugin ent
 
 The vector entry point is ``TissueScanVectorEnv``: all environments step together on parallel
 threads (in this process, or on the server with one RPC), with EnvPool-style ``send``/``recv``.
+``TissueScanEnvPool`` is EnvPool's asynchronous execution in this process: ``recv()`` returns
+the first ``batch_size`` environments to finish, with their ids, and ``send(actions, env_id)``
+steps those again.
 """
 import gymnasium
 
 from .backend import TissueScanConnectionError, TissueScanError
 from .env import TissueScanEnv
-from .vector import TissueScanVectorEnv
+from .vector import TissueScanEnvPool, TissueScanVectorEnv
 
-__all__ = ["TissueScanEnv", "TissueScanVectorEnv", "TissueScanError", "TissueScanConnectionError"]
+__all__ = ["TissueScanEnv", "TissueScanVectorEnv", "TissueScanEnvPool", "TissueScanError", "TissueScanConnectionError"]
 
 # 150 steps is the longest default episode (raster); the server itself truncates contour
 # episodes at 100, so the time limit never cuts an episode short.

@@ -347,6 +347,25 @@ class NativeVectorEnv:
         self.envs.close()
 
 
+class NativeEnvPool:
+    def __init__(self, config: pb.EnvConfig, num_envs: int):
+        self.pool = _native().EnvPool(config.SerializeToString(), num_envs, packaged_assets())
+        self.spec = pb.EnvSpec.FromString(self.pool.spec())
+
+    def reset(self, seeds: list[int], tissue: str) -> None:
+        self.pool.reset(seeds, tissue)
+
+    def send(self, actions: np.ndarray, env_ids: list[int], reset_seeds: list[int]) -> None:
+        self.pool.send(actions, env_ids, reset_seeds)
+
+    def recv(self, batch_size: int):
+        (observation, rewards, terminated, truncated, infos), env_ids = self.pool.recv(batch_size)
+        return observation, rewards, terminated, truncated, [pb.Info.FromString(i) for i in infos], env_ids
+
+    def close(self) -> None:
+        self.pool.close()
+
+
 class GrpcVectorEnv:
     def __init__(self, config: pb.EnvConfig, num_envs: int, connection: _Connection):
         self.connection = connection

@@ -5,7 +5,10 @@ Modes: ``single`` (``gym.make``, one env), ``sync`` (``gym.make_vec`` with SyncV
 "vector_entry_point"``), each in this process (the native backend) or, with a ``-grpc`` suffix,
 through the process's embedded server; ``vector-learner`` and ``vector-overlap``: the native
 vector env beside a learner that computes for ``--learner-ms`` per step (holding the GIL), first
-one after the other (``step``), then overlapped (``send``, learn, ``recv``); and ``pybullet``: the
+one after the other (``step``), then overlapped (``send``, learn, ``recv``); ``pool`` and
+``pool-learner``: ``TissueScanEnvPool``'s asynchronous loop (receive the first ``--batch-size``
+environments to finish, send them their next actions), alone or beside the learner's share of
+its compute; and ``pybullet``: the
 paper's simulator as a peer, the same work per step
 in PyBullet (TinyRenderer ``getCameraImage`` at the wrist camera, 240x240-style RGB + depth, of
 the liver's 20k-triangle collider mesh, plus one closest-point query of the probe). Prints one
@@ -106,6 +109,40 @@ def bench_vector(args, mode: str, learner: str | None = None) -> tuple[int, floa
     return args.steps * args.sessions, elapsed
 
 
+def bench_pool(args, learner: bool = False) -> tuple[int, float]:
+    """EnvPool's asynchronous loop: receive the first ``--batch-size`` environments to finish,
+    (with ``learner``: compute for the learner's share of a vector step, ``--learner-ms`` x
+    batch / envs, so the learner's work per environment step is ``vector-learner``'s) and send
+    them their next actions."""
+    import tissue_scan_gym
+
+    batch = args.batch_size or max(1, args.sessions // 2)
+    pool = tissue_scan_gym.TissueScanEnvPool(
+        num_envs=args.sessions, batch_size=batch, task="raster", tissue="all", image_size=args.image_size
+    )
+    begin = time.perf_counter()
+    pool.async_reset(seed=0)
+    start = np.zeros((args.sessions, 3), dtype=np.float32)
+    t = np.zeros(args.sessions, dtype=np.int64)
+    # The first answers are the resets; every later one is a step.
+    received, total = -args.sessions, args.steps * args.sessions
+    while received < total:
+        obs, _, terminated, truncated, info = pool.recv()
+        ids = info["env_id"]
+        received += len(ids)
+        restarted = info["step"] == 0
+        start[ids[restarted]] = obs["position"][restarted]
+        t[ids[restarted]] = 0
+        if learner:
+            learn(args.learner_ms * batch / args.sessions)
+        pool.send(motion(start[ids], t[ids]), ids)
+        t[ids] += 1
+    elapsed = time.perf_counter() - begin
+    # The steps in flight are not counted; close waits for them.
+    pool.close()
+    return received, elapsed
+
+
 def bench_pybullet(args) -> tuple[int, float]:
     import pybullet as p
 
@@ -170,6 +207,8 @@ MODES = {
     "vector-grpc": lambda a: bench_vector(a, "vector_entry_point"),
     "vector-learner": lambda a: bench_vector(a, "vector_entry_point", "serial"),
     "vector-overlap": lambda a: bench_vector(a, "vector_entry_point", "overlap"),
+    "pool": bench_pool,
+    "pool-learner": lambda a: bench_pool(a, learner=True),
     "pybullet": bench_pybullet,
 }
 
@@ -182,7 +221,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="steps per environment")
     parser.add_argument("--sessions", type=int, default=8, help="environments (sync, vector), as tissue-scan bench --sessions")
     parser.add_argument("--envs", dest="sessions", type=int, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
-    parser.add_argument("--learner-ms", type=float, default=2.0, help="the learner's compute per step (vector-learner, vector-overlap)")
+    parser.add_argument("--learner-ms", type=float, default=2.0, help="the learner's compute per vector step (vector-learner, vector-overlap, pool-learner)")
+    parser.add_argument("--batch-size", type=int, default=0, help="environments per recv (pool; default: half of --sessions)")
     args = parser.parse_args()
     steps, elapsed = MODES[args.mode](args)
     print(json.dumps({"mode": args.mode, "size": args.image_size, "steps": steps, "steps_per_s": steps / elapsed}))

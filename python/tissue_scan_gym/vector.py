@@ -13,6 +13,46 @@ from gymnasium.vector.utils import batch_space
 from . import backend as _backend
 
 
+def _draw(rngs: list, i: int) -> int:
+    """Environment i's next unseeded reset seed, from its generator (seeded by its last seeded
+    reset, as the single environment's is)."""
+    if rngs[i] is None:
+        rngs[i], _ = seeding.np_random(None)
+    return _backend.unseeded(rngs[i])
+
+
+def _open_limited(open_sim, config, max_episode_steps: int | None):
+    """``open_sim()`` on ``config``, again with ``max_episode_steps`` where that shortens the
+    task's episodes: like gym.make's TimeLimit it may only shorten them, never lengthen them."""
+    sim = open_sim()
+    if max_episode_steps is not None and max_episode_steps < sim.spec.max_episode_steps:
+        sim.close()
+        config.max_episode_steps = max_episode_steps
+        sim = open_sim()
+    return sim
+
+
+def _reset_seeds(seed, rngs: list) -> list[int]:
+    """The seeds of a reset of every environment: ``seed`` None (each its own stream), an int
+    (environment i gets seed + i) or one seed (or None) per environment, as SyncVectorEnv takes
+    them; a seed given reseeds the environment's generator."""
+    n = len(rngs)
+    if seed is None:
+        seed = [None] * n
+    elif isinstance(seed, (int, np.integer)):
+        seed = [int(seed) + i for i in range(n)]
+    if len(seed) != n:
+        raise ValueError(f"invalid `seed`: {len(seed)} seeds for num_envs={n}")
+    seeds = []
+    for i, s in enumerate(seed):
+        if s is None:
+            seeds.append(_draw(rngs, i))
+        else:
+            rngs[i], _ = seeding.np_random(int(s))
+            seeds.append(int(s))
+    return seeds
+
+
 class TissueScanVectorEnv(VectorEnv):
     """``num_envs`` TissueScan environments stepped together on parallel threads.
 
@@ -54,13 +94,10 @@ class TissueScanVectorEnv(VectorEnv):
         self.backend = _backend.check_backend(backend, address)
         self._sim = None
         config = _backend.env_config(task, tissue, image_size, depth, depth_dtype, dynamic, max_step, seed, augmentation)
-        self._sim = self._open(config, num_envs, address, token, tls_ca, server_binary, timeout)
-        # gym.make_vec passes the registration's time limit; like gym.make's TimeLimit it may
-        # only shorten episodes, never lengthen the task's own.
-        if max_episode_steps is not None and max_episode_steps < self._sim.spec.max_episode_steps:
-            self._sim.close()
-            config.max_episode_steps = max_episode_steps
-            self._sim = self._open(config, num_envs, address, token, tls_ca, server_binary, timeout)
+        # gym.make_vec passes the registration's time limit.
+        self._sim = _open_limited(
+            lambda: self._open(config, num_envs, address, token, tls_ca, server_binary, timeout), config, max_episode_steps
+        )
         self.address = getattr(getattr(self._sim, "connection", None), "address", None)
         spec = self.spec_proto = self._sim.spec
         self.num_envs = num_envs
@@ -97,29 +134,12 @@ class TissueScanVectorEnv(VectorEnv):
             out = self._add_info(out, _backend.info_dict(info), i)
         return out
 
-    def _draw(self, i: int) -> int:
-        if self._rngs[i] is None:
-            self._rngs[i], _ = seeding.np_random(None)
-        return _backend.unseeded(self._rngs[i])
-
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Resets every environment: ``seed`` None (each its own stream), an int (environment i
         gets seed + i) or one seed (or None) per environment, as SyncVectorEnv takes them."""
         if options and "reset_mask" in options:
             raise ValueError("invalid `options`: reset_mask is not supported (autoreset is NEXT_STEP)")
-        if seed is None:
-            seed = [None] * self.num_envs
-        elif isinstance(seed, (int, np.integer)):
-            seed = [int(seed) + i for i in range(self.num_envs)]
-        if len(seed) != self.num_envs:
-            raise ValueError(f"invalid `seed`: {len(seed)} seeds for num_envs={self.num_envs}")
-        seeds = []
-        for i, s in enumerate(seed):
-            if s is None:
-                seeds.append(self._draw(i))
-            else:
-                self._rngs[i], _ = seeding.np_random(int(s))
-                seeds.append(int(s))
+        seeds = _reset_seeds(seed, self._rngs)
         if self._in_flight:
             raise _backend.TissueScanError("a step is in flight: call recv() first")
         observation, infos = self._live().reset(seeds, _backend.reset_tissue(options))
@@ -134,7 +154,7 @@ class TissueScanVectorEnv(VectorEnv):
         if actions.shape != (self.num_envs, 3):
             raise ValueError(f"invalid `actions`: shape {actions.shape}, expected ({self.num_envs}, 3)")
         # Seeds only for the environments that reset on this step, drawn as their reset() would.
-        reset_seeds = [self._draw(i) if self._autoreset[i] else 0 for i in range(self.num_envs)]
+        reset_seeds = [_draw(self._rngs, i) if self._autoreset[i] else 0 for i in range(self.num_envs)]
         self._live().send(actions, reset_seeds)
         self._in_flight = True
 
@@ -155,3 +175,134 @@ class TissueScanVectorEnv(VectorEnv):
         if getattr(self, "_sim", None) is not None:
             self._sim.close()
             self._sim = None
+
+
+class TissueScanEnvPool:
+    """EnvPool's asynchronous execution over ``num_envs`` environments in this process, each on a
+    thread of its own.
+
+    ``async_reset()`` starts every reset; ``recv()`` waits for the first ``batch_size``
+    environments to finish and returns their observations, rewards, terminated and truncated
+    flags and infos, in the order they finished, with their ids in ``info["env_id"]``;
+    ``send(actions, env_id)`` starts those environments' next steps and returns at once. With
+    ``batch_size < num_envs`` the learner acts on whichever environments finished first instead
+    of waiting for the slowest, so every environment keeps stepping. Each environment resets
+    itself on the step after its episode ended (``NEXT_STEP``, as ``TissueScanVectorEnv``), and
+    its episodes are those one ``TissueScanEnv`` gives for the same seeds and actions, whatever
+    the order they finish in. ``reset()`` and, with ``batch_size == num_envs``, ``step(actions)``
+    return every environment in id order, as ``TissueScanVectorEnv`` does. Arguments as
+    ``TissueScanEnv``'s (``max_episode_steps`` may shorten episodes); the native backend only.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        batch_size: int | None = None,
+        task: str = "contour",
+        tissue: str = "liver",
+        image_size: int = 240,
+        depth: bool = True,
+        depth_dtype: str = "float32",
+        dynamic: bool = False,
+        max_step: float = 0.01,
+        seed: int | None = None,
+        augmentation: float = 0.0,
+        max_episode_steps: int | None = None,
+    ):
+        batch_size = num_envs if batch_size is None else batch_size
+        if not 1 <= batch_size <= num_envs:
+            raise ValueError(f"invalid `batch_size` {batch_size}: 1 to num_envs ({num_envs})")
+        self._sim = None
+        config = _backend.env_config(task, tissue, image_size, depth, depth_dtype, dynamic, max_step, seed, augmentation)
+        self._sim = _open_limited(lambda: _backend.NativeEnvPool(config, num_envs), config, max_episode_steps)
+        spec = self.spec_proto = self._sim.spec
+        self.num_envs, self.batch_size = num_envs, batch_size
+        self.single_observation_space = spaces.Dict({f.name: _backend.space(f) for f in spec.observations})
+        self.single_action_space = _backend.space(spec.action)
+        self.observation_space = batch_space(self.single_observation_space, batch_size)
+        self.action_space = batch_space(self.single_action_space, batch_size)
+        self.max_episode_steps = spec.max_episode_steps
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
+        self._autoreset = np.zeros(num_envs, dtype=np.bool_)
+
+    def _live(self):
+        if self._sim is None:
+            raise _backend.TissueScanError("the environment pool is closed")
+        return self._sim
+
+    def async_reset(self, seed: int | list[int | None] | None = None, options: dict | None = None) -> None:
+        """Starts a reset of every environment (``seed`` as ``TissueScanVectorEnv.reset`` takes
+        it); ``recv`` returns them."""
+        self._live().reset(_reset_seeds(seed, self._rngs), _backend.reset_tissue(options))
+        self._autoreset[:] = False
+
+    def recv(self, batch_size: int | None = None):
+        """Waits for the first ``batch_size`` (by default the pool's) environments to finish."""
+        observation, rewards, terminated, truncated, infos, env_id = self._live().recv(batch_size or self.batch_size)
+        self._autoreset[env_id] = terminated | truncated
+        dicts = [_backend.info_dict(i) for i in infos]
+        info = {key: np.array([d[key] for d in dicts]) for key in dicts[0]}
+        info["env_id"] = env_id
+        observation = {name: observation[name] for name in self.single_observation_space.spaces}
+        return observation, rewards, terminated, truncated, info
+
+    def send(self, actions, env_id=None) -> None:
+        """Starts a step of each environment ``env_id[j]`` (all, in order, by default) towards
+        ``actions[j]`` and returns at once."""
+        env_id = np.arange(self.num_envs) if env_id is None else np.asarray(env_id, dtype=np.int64).reshape(-1)
+        actions = np.ascontiguousarray(actions, dtype=np.float32)
+        if actions.shape != (len(env_id), 3):
+            raise ValueError(f"invalid `actions`: shape {actions.shape}, expected ({len(env_id)}, 3), one per env_id")
+        if len(env_id) and not (0 <= env_id.min() and env_id.max() < self.num_envs):
+            raise ValueError(f"invalid `env_id`: {env_id.tolist()}, expected ids 0 to {self.num_envs - 1}")
+        # Autoreset seeds are drawn as their reset() would; a refused send gives its draws back.
+        rngs = self._rngs
+        drawn = {int(i): rngs[i] and rngs[i].bit_generator.state for i in env_id if self._autoreset[i]}
+        reset_seeds = [_draw(rngs, int(i)) if self._autoreset[i] else 0 for i in env_id]
+        try:
+            self._live().send(actions, env_id.tolist(), reset_seeds)
+        except BaseException:
+            for i, state in drawn.items():
+                if state is None:
+                    rngs[i] = None
+                else:
+                    rngs[i].bit_generator.state = state
+            raise
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        """Resets every environment and waits: observations and infos in id order."""
+        self.async_reset(seed, options)
+        observation, _, _, _, info = self._in_id_order(self.recv(self.num_envs))
+        return observation, info
+
+    def step(self, actions):
+        """With ``batch_size == num_envs``: steps every environment and waits, results in id order."""
+        if self.batch_size != self.num_envs:
+            raise _backend.TissueScanError(
+                f"step() needs batch_size == num_envs ({self.num_envs}); with batch_size {self.batch_size} "
+                "use send(actions, env_id) and recv()"
+            )
+        self.send(actions)
+        return self._in_id_order(self.recv())
+
+    @staticmethod
+    def _in_id_order(result):
+        observation, rewards, terminated, truncated, info = result
+        order = np.argsort(info["env_id"])
+        pick = lambda x: x[order]  # noqa: E731
+        info = {key: pick(value) for key, value in info.items()}
+        return {k: pick(v) for k, v in observation.items()}, pick(rewards), pick(terminated), pick(truncated), info
+
+    def close(self) -> None:
+        if getattr(self, "_sim", None) is not None:
+            self._sim.close()
+            self._sim = None
+
+    def __del__(self):
+        self.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

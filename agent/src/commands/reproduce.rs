@@ -82,9 +82,11 @@ pub struct Args {
 pub fn run(a: Args) -> super::Result {
     let mut plan = Plan::new(a.preset, a.quick);
     plan.select(&a.rows, &a.columns)?;
-    // The budgets' rates: the archive's when it keeps them (the equal-steps table reads the
-    // table's), else those the archived tables trained with.
-    let rates_archive = if a.no_archive { None } else { a.archive.clone().or(plan.archive.clone()) };
+    // The budgets' rates: the archive's when it keeps them (the equal-steps table and the quick
+    // subset, which keeps no archive, read the table's), else those the archived tables
+    // trained with.
+    let table_archive = Plan::new(a.preset, false).archive;
+    let rates_archive = if a.no_archive { None } else { a.archive.clone().or(plan.archive.clone()).or(table_archive) };
     if let Some(rates) = rates_archive.as_deref().map(Rates::load).transpose()?.flatten() {
         plan.rates = rates;
     }
@@ -111,7 +113,7 @@ pub fn run(a: Args) -> super::Result {
     let out = a.out.unwrap_or_else(|| plan.default_out());
     let results = a.results.unwrap_or_else(|| plan.default_results(&out));
     if a.measure_rates {
-        let archive = rates_archive.ok_or("invalid `--measure-rates` without an archive to keep the rates in (`--no-archive`, or `--quick`, which keeps none): give `--archive DIR`")?;
+        let archive = rates_archive.ok_or("invalid `--measure-rates` with `--no-archive`: the rates are kept in an archive (`--archive DIR`, by default the table's)")?;
         let servers = Servers::from_flags(&[], a.local_servers)?;
         let rates = mact::reproduce::run::measure_rates(
             &plan,

@@ -84,8 +84,8 @@ pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Optio
     let archive = Layout(plan.archive.clone()?);
     let part = read_part(&archive.eval(r, c)).ok()?;
     let network = match r.actor {
-        Actor::Net { t, k, depth, .. } => Some((r.run_key()?, plan.steps(t, k, depth))),
-        Actor::Dagger { t, k, .. } => Some((r.base_key()?, plan.steps(t, k, false))),
+        Actor::Net { .. } => Some((r.run_key()?, plan.steps(&r.actor))),
+        Actor::Dagger { .. } => Some((r.base_key()?, plan.steps(&r.actor))),
         _ => None,
     };
     let as_planned = network.is_none_or(|(key, steps)| {

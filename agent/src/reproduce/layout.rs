@@ -14,9 +14,10 @@ use std::path::{Path, PathBuf};
 pub struct Layout(pub PathBuf);
 
 impl Layout {
-    /// A column's demonstrations.
-    pub fn data(&self, c: &Column) -> PathBuf {
-        self.0.join("data").join(c.key)
+    /// A column's demonstrations: the plan's (`demos` None), or a row's own number of them.
+    pub fn data(&self, c: &Column, demos: Option<usize>) -> PathBuf {
+        let name = demos.map_or(c.key.to_string(), |n| format!("{}-{n}", c.key));
+        self.0.join("data").join(name)
     }
     /// The training run of a network (`run_key`) on a column.
     pub fn run(&self, run_key: &str, c: &Column) -> PathBuf {
@@ -173,10 +174,10 @@ pub fn dagger_state(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option
 /// `dagger_val_episodes` of the rollout validation seeds (700 on), retraining at
 /// [`DEFAULT_LR_SCALE`](crate::dagger::DEFAULT_LR_SCALE) of the network's learning rate.
 pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
-    let Actor::Dagger { t, k, control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
+    let Actor::Dagger { control, .. } = r.actor else { panic!("{} is not a DAgger row", r.key) };
     let (beta, beta_decay) =
         if control { (1.0, 1.0) } else { (crate::dagger::DEFAULT_BETA, crate::dagger::DEFAULT_BETA_DECAY) };
-    let third = plan.steps(t, k, false) / 3;
+    let third = plan.steps(&r.actor) / 3;
     crate::dagger::DaggerPlan {
         rounds: plan.dagger_rounds,
         episodes: plan.dagger_episodes,
@@ -201,15 +202,19 @@ pub fn row_job(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Result<Job,
     Ok(row_spec(plan, layout, r, c).job((c.task, c.tissue, false), image_size, plan.eval_episodes, plan.eval_seed)?)
 }
 
-/// The training config of a network row (what `mact train` with the row's flags builds):
-/// independent windows, validation rollouts `rollout_checks` times over the budget in each
+/// The training config of a network row (what `mact train` with the row's flags builds): its
+/// memory, demonstrations and training seed, independent windows, validation rollouts `rollout_checks` times over the budget in each
 /// execution the plan scores the network in ([`scored_executions`]), each keeping its own best
 /// weights, so every row is scored with the checkpoint its own execution chose.
 pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64) -> TrainConfig {
-    let Actor::Net { t, k, depth, posemb, .. } = r.actor else { panic!("{} is not a network row", r.key) };
-    let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb);
+    let Actor::Net { t, k, depth, posemb, stride, untracked, .. } = r.actor else {
+        panic!("{} is not a network row", r.key)
+    };
+    let model = plan.preset.model(t, k, depth).with_temporal_embedding(posemb).with_frame_stride(stride);
     let modes = scored_executions(plan, r);
-    let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0)
+    let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c, r.demos())], 0)
+        .with_seed(r.seed)
+        .with_memory_grad(!untracked)
         .with_max_steps(steps)
         .with_rollout_every(rollout_every(steps, plan.rollout_checks))
         .with_rollout_episodes(plan.rollout_episodes)
@@ -260,6 +265,34 @@ mod tests {
         assert_eq!((te_only.rollout_execution, te_only.rollout_also), (ExecutionMode::Ensemble, vec![]));
         assert_eq!(config("act_t1_k5").rollout_execution, ExecutionMode::Chunk);
         assert!(config("act_t1_k5").rollout_also.is_empty());
+    }
+
+    #[test]
+    fn a_recipe_row_trains_its_memory_on_its_own_demonstrations_and_each_seed_apart() {
+        use super::*;
+        use crate::learn::config::Preset;
+        use crate::reproduce::table::{COLUMNS, ROWS};
+        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap_or_else(|| panic!("{key}"));
+        let (plan, layout) = (Plan::new(Preset::Cpu, false), Layout("out".into()));
+        let raster = &COLUMNS[1];
+        let recipe = row("mact_t5_k5_s4_u_d200_seed2");
+        assert_eq!((recipe.family(), recipe.seed, recipe.seeds), ("mact_t5_k5_s4_u_d200", 2, 3));
+        assert_eq!(recipe.run_key().unwrap(), "mact_t5_k5_s4_u_d200_seed2");
+        assert_eq!(row("mact_t5_k5_s4_u_d200_te_seed2").run_key(), recipe.run_key(), "TE shares the network");
+        let config = row_config(&plan, &layout, recipe, raster, 100);
+        assert_eq!((config.model.history, config.model.frame_stride, config.memory_grad), (5, 4, false));
+        assert_eq!(config.seed, 2);
+        assert_eq!(config.data, [PathBuf::from("out/data/raster_1-200")]);
+        // The paper's rows: consecutive frames trained end to end on the plan's demonstrations.
+        let paper = row_config(&plan, &layout, row("mact_t15_k5"), raster, 100);
+        assert_eq!((paper.model.frame_stride, paper.memory_grad, paper.seed), (1, true, 0));
+        assert_eq!(paper.data, [PathBuf::from("out/data/raster_1")]);
+        assert_eq!(layout.run("mact_t15_k5_seed1", raster), PathBuf::from("out/runs/mact_t15_k5_seed1-raster_1"));
+        // Untracked memory trains more steps in the same minutes; a stride costs nothing.
+        let steps = |key: &str| plan.steps(&row(key).actor);
+        assert!(steps("mact_t5_k5_u_d200") > steps("mact_t5_k5"));
+        assert_eq!(steps("mact_t5_k5_u_d200"), steps("mact_t5_k5_s4_u_d200"));
+        assert_eq!(steps("act_t1_k5_d200"), steps("act_t1_k5"), "ACT has no memory frames to untrack");
     }
 
     #[test]

@@ -5,7 +5,7 @@ use super::archive::cell_part;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state, row_config};
 use super::plan::{Plan, equal_steps_folder};
-use super::table::{Actor, COLUMNS, Column, Row};
+use super::table::{Actor, COLUMNS, Column, ROWS, Row};
 use crate::eval::report::Report;
 use crate::run::{RunDir, metrics};
 use std::path::Path;
@@ -23,7 +23,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         format!(
             "Every network trained for the same number of optimizer steps, {} (ACT's share of {} minutes \
              of 2 CPU cores), whatever that costs it",
-            plan.steps(1, 5, false),
+            plan.act_steps(),
             plan.budget_minutes
         )
     } else {
@@ -39,8 +39,13 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
     let mut out = format!(
         "# Table I in our simulator ({} preset{}{})\n\n\
          Scores (coverage minus penalty, 0-100) on {} held-out seeds ({}..{}), mean ± half the 95% \
-         confidence interval; the paper's figure in brackets. Demonstrations: {} scripted-expert \
-         episodes per setting (seeds 0..{}), {} px wrist images. {budget}; \
+         confidence interval over the episodes; for a row trained with several seeds, the mean over \
+         their networks (each on the same held-out seeds), the interval over all their episodes and, \
+         beside it, the range of the seeds' own means (the spread a difference between rows must \
+         exceed). In square brackets the episodes of 50 that end with under half the region \
+         covered (a mean over the seeds), then in parentheses the paper's figure. Demonstrations: {} \
+         scripted-expert episodes per setting (seeds 0..{}; the recipe's rows: {} of their own, \
+         seeds 0..{}), {} px wrist images. {budget}; \
          every network trains on independent random windows, one augmentation per window{}, and is \
          rolled out on {} validation seeds (700 on) {} times over its training, the best-scoring weights \
          evaluated. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
@@ -53,6 +58,8 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         plan.eval_seed + plan.eval_episodes as u64 - 1,
         plan.demonstrations,
         plan.demonstrations - 1,
+        super::table::RECIPE_DEMOS,
+        super::table::RECIPE_DEMOS - 1,
         plan.image_size,
         if plan.recipe.trim_idle {
             " and on no frame of an episode's idle tail (the expert staying put after its plan)"
@@ -90,15 +97,21 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
             c.task,
             c.tissue,
             plan.demonstrations,
-            layout.data(c).display()
+            layout.data(c, None).display()
         );
         if let Some(r) = plan.rows().find(|r| matches!(r.actor, Actor::Net { t, .. } if t > 1)) {
-            let Actor::Net { t, k, depth, .. } = r.actor else { unreachable!() };
-            let steps = plan.steps(t, k, depth);
+            let Actor::Net { t, k, depth, stride, untracked, .. } = r.actor else { unreachable!() };
+            let steps = plan.steps(&r.actor);
             let config = row_config(plan, layout, r, c, steps);
             let also: String = config.rollout_also.iter().map(|m| format!(" --val-also {m}")).collect();
+            let memory = format!(
+                "{}{}{}",
+                if stride > 1 { format!(" --frame-stride {stride}") } else { String::new() },
+                if untracked { " --no-memory-grad" } else { "" },
+                if r.seed > 0 { format!(" --train-seed {}", r.seed) } else { String::new() }
+            );
             out += &format!(
-                "mact train --preset {} --T {t} --K {k}{} --max-steps {steps} --val-every {} --val-episodes {} --execution {}{} --ensemble-decay {} --data {} --out {}\n",
+                "mact train --preset {} --T {t} --K {k}{}{memory} --max-steps {steps} --val-every {} --val-episodes {} --execution {}{} --ensemble-decay {} --data {} --out {}\n",
                 plan.preset.name(),
                 if depth { " --depth" } else { "" },
                 rollout_every(steps, plan.rollout_checks),
@@ -106,7 +119,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
                 config.rollout_execution,
                 also,
                 plan.te_alpha,
-                layout.data(c).display(),
+                layout.data(c, r.demos()).display(),
                 layout.run(&r.run_key().expect("network row"), c).display()
             );
             out += &format!(
@@ -143,8 +156,21 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
     out
 }
 
-/// A row's scores by column (None: pending).
-type Scores<'p> = (&'p Row, Vec<Option<f64>>);
+/// A row's cells by column (None: pending).
+type Scores<'p> = (&'p Row, Vec<Option<Cell>>);
+
+/// A row's cell over the seeds reported so far.
+#[derive(Clone, Copy, Debug)]
+struct Cell {
+    /// Mean score.
+    mean: f64,
+    /// Episodes of 50 under half covered (a mean over the seeds).
+    low: f64,
+    /// Seeds reported, of how many the row trains.
+    seeds: (usize, usize),
+    /// The lowest and highest seed's mean score.
+    range: (f64, f64),
+}
 
 /// A cell's report: the working folder's when it is this job's (the weights' fingerprint
 /// checked), else the archive's (see `archive::archived_part`).
@@ -162,8 +188,47 @@ fn run_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> RunDir {
     archived_run(plan, key, c).unwrap_or(here)
 }
 
-/// The score table of the plan's rows but the DAgger ones (missing cells: "pending", and a line
-/// counting them), and the scores by row.
+/// The rows the table shows, each with its selected seeds (itself first): one line per family.
+fn families(plan: &Plan) -> Vec<(&'static Row, Vec<&'static Row>)> {
+    let mut out: Vec<(&'static Row, Vec<&'static Row>)> = Vec::new();
+    for r in plan.rows() {
+        match out.iter_mut().find(|(shown, _)| shown.key == r.family()) {
+            Some((_, seeds)) => seeds.push(r),
+            None => {
+                let shown = ROWS.iter().find(|x| x.key == r.family()).expect("a family's first seed is a row");
+                out.push((shown, vec![r]));
+            }
+        }
+    }
+    out
+}
+
+/// One cell of a family over its seeds' reports (None: no seed reported), and its text
+/// "mean ± half-interval (seed range) [episodes under half covered]".
+fn family_cell(reports: &[Report], seeds: usize) -> (Option<Cell>, String) {
+    if reports.is_empty() {
+        return (None, "pending".into());
+    }
+    let scores: Vec<f64> = reports.iter().flat_map(|r| r.part.episodes.iter().map(|e| e.score)).collect();
+    let all = crate::eval::report::Estimate::mean_of(&scores);
+    let low = |r: &Report| r.part.episodes.iter().filter(|e| e.coverage < 50.0).count() as f64 * 50.0;
+    let n = reports.len();
+    let low = reports.iter().map(|r| low(r) / r.part.episodes.len().max(1) as f64).sum::<f64>() / n as f64;
+    let means: Vec<f64> = reports.iter().map(|r| r.ci95.score.mean).collect();
+    let range = means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
+    let spread = match (n, seeds) {
+        (1, 1) => String::new(),
+        (1, _) => format!(" (1 of {seeds} seeds)"),
+        _ if n == seeds => format!(" ({:.1} to {:.1}, {n} seeds)", range.0, range.1),
+        _ => format!(" ({:.1} to {:.1}, {n} of {seeds} seeds)", range.0, range.1),
+    };
+    let low_text = if n == 1 { format!("{low:.0}") } else { format!("{low:.1}") };
+    let cell = Cell { mean: all.mean, low, seeds: (n, seeds), range };
+    (Some(cell), format!("{:.1} ± {:.1}{spread} [{low_text}]", all.mean, all.half_width()))
+}
+
+/// The score table of the plan's rows but the DAgger ones, one line per row over its seeds
+/// (missing cells: "pending", and a line counting them), and the scores by row.
 fn score_table<'p>(plan: &'p Plan, layout: &Layout, columns: &[&Column]) -> (String, Vec<Scores<'p>>) {
     let mut out = String::from("| Methods | T | K | Depth | TE |");
     for c in columns {
@@ -173,10 +238,14 @@ fn score_table<'p>(plan: &'p Plan, layout: &Layout, columns: &[&Column]) -> (Str
     out += &"---|".repeat(columns.len());
     out += "\n";
     let mut scores: Vec<Scores> = Vec::new();
-    for r in plan.rows().filter(|r| !matches!(r.actor, Actor::Dagger { .. })) {
+    let (mut cells, mut done) = (0, 0);
+    for (r, seeds) in families(plan).into_iter().filter(|(r, _)| !matches!(r.actor, Actor::Dagger { .. })) {
         let mark = |b: bool| if b { "✓" } else { "✗" };
         let (t, k, d, te) = match r.actor {
-            Actor::Net { t, k, depth, te, .. } => (t.to_string(), k.to_string(), mark(depth), mark(te)),
+            Actor::Net { t, k, depth, te, stride, .. } => {
+                let t = if stride > 1 { format!("{t} (every {stride})") } else { t.to_string() };
+                (t, k.to_string(), mark(depth), mark(te))
+            }
             _ => ("-".into(), "-".into(), "-", "-"),
         };
         out += &format!("| {} | {t} | {k} | {d} | {te} |", r.method);
@@ -184,25 +253,18 @@ fn score_table<'p>(plan: &'p Plan, layout: &Layout, columns: &[&Column]) -> (Str
         for c in columns {
             let i = COLUMNS.iter().position(|x| x.key == c.key).expect("known column");
             let paper = r.paper[i].map_or("-".into(), |p| format!("{p:.1}"));
-            match cell_report(plan, layout, r, c) {
-                Some(rep) => {
-                    out += &format!(" {:.1} ± {:.1} ({paper}) |", rep.summary.mean_score, rep.ci95.score.half_width());
-                    row_scores.push(Some(rep.summary.mean_score));
-                }
-                None => {
-                    out += &format!(" pending ({paper}) |");
-                    row_scores.push(None);
-                }
-            }
+            let reports: Vec<Report> = seeds.iter().filter_map(|s| cell_report(plan, layout, s, c)).collect();
+            (cells, done) = (cells + seeds.len(), done + reports.len());
+            let (score, text) = family_cell(&reports, seeds.len());
+            out += &format!(" {text} ({paper}) |");
+            row_scores.push(score);
         }
         out += "\n";
         scores.push((r, row_scores));
     }
-    let cells = scores.iter().map(|(_, s)| s.len()).sum::<usize>();
-    let done = scores.iter().flat_map(|(_, s)| s.iter()).filter(|v| v.is_some()).count();
     if done < cells {
         out += &format!(
-            "\n**In progress: {done} of {cells} cells.** `{}` resumes where it stopped and \
+            "\n**In progress: {done} of {cells} cells (one per seed).** `{}` resumes where it stopped and \
              rewrites its table after every evaluation.\n",
             plan.command()
         );
@@ -220,8 +282,8 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
         for r in plan.training_rows() {
             let key = r.run_key().expect("network row");
             let run = run_of(plan, layout, &key, c);
-            let Actor::Net { t, k, depth, .. } = r.actor else { continue };
-            let steps = plan.steps(t, k, depth);
+            let Actor::Net { .. } = r.actor else { continue };
+            let steps = plan.steps(&r.actor);
             let Some(state) = run.state() else {
                 out += &format!("| {key} | {} | 0 / {steps} | 0 | - | - | not trained yet | - |\n", c.key);
                 continue;
@@ -255,19 +317,20 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
 fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores: &[Scores]) -> String {
     let twin = plan.equal_steps_twin();
     let layout = Layout(equal_steps_folder(&layout.0));
-    let steps = twin.steps(1, 5, false);
+    let steps = twin.act_steps();
     let mut out = format!(
         "\n## At equal optimizer steps\n\nThe networks above trained again, each for ACT's {steps} steps \
          whatever that costs it (a T = 15 network {:.1} times ACT's compute per step), on the same \
          demonstrations, validation and held-out seeds. ACT (K = 5), the expert and the still policy are \
          the table's above. `{}` runs it.\n\n",
-        plan.rates.rate(1, 5, false) / plan.rates.rate(15, 5, false),
+        plan.rates.rate(1, 5, false, false) / plan.rates.rate(15, 5, false, false),
         twin.command()
     );
     let (table, twin_scores) = score_table(&twin, &layout, columns);
     out += &table;
     let cell =
         |key: &str, col: usize| twin_scores.iter().chain(scores).find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]);
+    let cell = |key: &str, col: usize| cell(key, col).map(|c| c.mean);
     out += "\n";
     for (i, c) in columns.iter().enumerate() {
         let compare = |a: &str, b: &str, what: &str| match (cell(a, i), cell(b, i)) {
@@ -423,12 +486,13 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
 
 /// The paper's findings, checked on the cells present.
 fn aims(columns: &[&Column], scores: &[Scores]) -> String {
-    let cell = |key: &str, col: usize| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]);
+    let cell =
+        |key: &str, col: usize| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[col]).map(|c| c.mean);
     let best_mact = |col: usize| {
         scores
             .iter()
             .filter(|(r, _)| matches!(r.actor, Actor::Net { t, .. } if t > 1))
-            .filter_map(|(r, s)| s[col].map(|v| (v, r.key)))
+            .filter_map(|(r, s)| s[col].map(|v| (v.mean, r.key)))
             .max_by(|a, b| a.0.total_cmp(&b.0))
     };
     let mut out = String::from("\n## The paper's findings, checked\n\n");
@@ -462,6 +526,70 @@ fn aims(columns: &[&Column], scores: &[Scores]) -> String {
                 c.label,
                 script - mact,
                 verdict(script - mact <= 10.0)
+            );
+        }
+    }
+    out + &memory_aims(columns, scores)
+}
+
+/// What memory must earn at equal compute, checked on the cells present: per column the best
+/// learned row against its aim (96 / 90 / 80 on contour/1, raster/1, raster/5) with its
+/// episodes left under half covered (raster/5: at most 5 of 50), and the recipe's long memory
+/// (span 17) against its T = 5 (at least 5 points ahead on raster), each over its seeds.
+fn memory_aims(columns: &[&Column], scores: &[Scores]) -> String {
+    let mut out = String::from("\n## What memory must earn at equal compute, checked\n\n");
+    let seeds = |c: &Cell| {
+        if c.seeds.1 == 1 {
+            "1 seed".to_string()
+        } else {
+            format!("{} of {} seeds, {:.1} to {:.1}", c.seeds.0, c.seeds.1, c.range.0, c.range.1)
+        }
+    };
+    let verdict = |met: bool, c: &Cell| {
+        let v = if met { "met" } else { "not met" };
+        if c.seeds.0 == c.seeds.1 { v.to_string() } else { format!("{v} so far") }
+    };
+    for (i, c) in columns.iter().enumerate() {
+        let learned = scores.iter().filter(|(r, _)| matches!(r.actor, Actor::Net { .. }));
+        let best = learned.filter_map(|(r, s)| Some((r, s[i]?))).max_by(|a, b| a.1.mean.total_cmp(&b.1.mean));
+        let aim = match c.key {
+            "contour_1" => 96.0,
+            "raster_1" => 90.0,
+            _ => 80.0,
+        };
+        match best {
+            Some((r, b)) => {
+                let low_aim = if c.key == "raster_5" { " and at most 5 of 50 under half covered" } else { "" };
+                let met = b.mean >= aim && (c.key != "raster_5" || b.low <= 5.0);
+                out += &format!(
+                    "- {}: best learned row ({}) {:.1} ({}), {:.1} of 50 episodes under half covered (aim: >= {aim:.0}{low_aim}) - {}.\n",
+                    c.label,
+                    r.key,
+                    b.mean,
+                    seeds(&b),
+                    b.low,
+                    verdict(met, &b)
+                );
+            }
+            None => out += &format!("- {}: best learned row: pending.\n", c.label),
+        }
+        let cell = |key: &str| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[i]);
+        if c.task == "raster"
+            && let (Some(long), Some(short)) = (cell("mact_t5_k5_s4_u_d200"), cell("mact_t5_k5_u_d200"))
+        {
+            let margin = long.mean - short.mean;
+            out += &format!(
+                "- {}: the recipe's span-17 memory {:.1} ({}) vs its T = 5 {:.1} ({}): {margin:+.1} points (aim: >= +5) - {}.\n",
+                c.label,
+                long.mean,
+                seeds(&long),
+                short.mean,
+                seeds(&short),
+                if long.seeds.0 == long.seeds.1 && short.seeds.0 == short.seeds.1 {
+                    verdict(margin >= 5.0, &long)
+                } else {
+                    verdict(margin >= 5.0, &Cell { seeds: (0, 1), ..long })
+                }
             );
         }
     }

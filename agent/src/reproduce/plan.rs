@@ -180,8 +180,16 @@ impl Plan {
             wanted.iter().map(key).collect()
         }
         // Both checked before either is kept: a refused selection changes nothing.
-        let rows = keys("--rows", rows, ROWS.iter().map(|r| r.key).collect())?;
+        let mut rows = keys("--rows", rows, ROWS.iter().map(|r| r.key).collect())?;
         let columns = keys("--columns", columns, COLUMNS.iter().map(|c| c.key).collect())?;
+        // A row trained with several seeds brings its other seeds, after every row named (all
+        // seed 1s first), so each named row has a first network before any has a second.
+        let named = rows.clone();
+        for r in ROWS.iter().filter(|r| r.seed > 0 && named.contains(&r.family())) {
+            if !rows.contains(&r.key) {
+                rows.push(r.key);
+            }
+        }
         if !rows.is_empty() {
             self.rows = rows;
         }
@@ -191,18 +199,16 @@ impl Plan {
         Ok(())
     }
 
-    /// Makes this the equal-steps table (`--equal-steps`): its network rows only, in a working
-    /// folder and an archive of their own. The expert and the still policy do not train, and
+    /// Makes this the equal-steps table (`--equal-steps`): its network rows only, one training
+    /// seed each, in a working folder and an archive of their own. The expert and the still policy do not train, and
     /// ACT (T = 1, K = 5) trains as many steps in both tables: their cells are the equal-compute
     /// table's.
     pub fn set_equal_steps(&mut self) -> Result<(), String> {
-        let act = self.compute_steps(1, 5, false);
+        let act = self.act_steps();
         let budgets: Vec<(&str, u64)> = ROWS
             .iter()
-            .filter_map(|r| match r.actor {
-                Actor::Net { t, k, depth, .. } => Some((r.key, self.compute_steps(t, k, depth))),
-                _ => None,
-            })
+            .filter(|r| r.seed == 0 && matches!(r.actor, Actor::Net { .. }))
+            .map(|r| (r.key, self.compute_steps(&r.actor)))
             .collect();
         let retrains = |r: &Row| budgets.iter().any(|&(key, steps)| key == r.key && steps != act);
         self.rows.retain(|key| ROWS.iter().any(|r| r.key == *key && retrains(r)));
@@ -224,15 +230,26 @@ impl Plan {
         twin
     }
 
-    /// A network's training budget in optimizer steps: `budget_minutes` at its own measured
-    /// rate, or ACT's (T = 1, K = 5) step count in the equal-steps table.
-    pub fn steps(&self, t: usize, k: usize, depth: bool) -> u64 {
-        if self.equal_steps { self.compute_steps(1, 5, false) } else { self.compute_steps(t, k, depth) }
+    /// The training budget in optimizer steps of a network row's network (a DAgger row: the
+    /// network it starts from): `budget_minutes` at its own measured rate, or ACT's (T = 1, K =
+    /// 5) step count in the equal-steps table.
+    pub fn steps(&self, actor: &Actor) -> u64 {
+        if self.equal_steps { self.act_steps() } else { self.compute_steps(actor) }
+    }
+
+    /// ACT's (T = 1, K = 5) budget in steps, the one every network trains in the equal-steps table.
+    pub fn act_steps(&self) -> u64 {
+        self.compute_steps(&super::table::net(1, 5, false, false))
     }
 
     /// The network's share of the budget's compute, in steps at its rate.
-    fn compute_steps(&self, t: usize, k: usize, depth: bool) -> u64 {
-        budget_steps(self.preset, self.budget_minutes, self.rates.rate(t, k, depth))
+    fn compute_steps(&self, actor: &Actor) -> u64 {
+        let rate = match *actor {
+            Actor::Net { t, k, depth, untracked, .. } => self.rates.rate(t, k, depth, untracked),
+            Actor::Dagger { t, k, .. } => self.rates.rate(t, k, false, false),
+            Actor::Script | Actor::Still => panic!("{actor:?} trains no network"),
+        };
+        budget_steps(self.preset, self.budget_minutes, rate)
     }
 
     /// Sets the training budget (`--budget-minutes`), refusing what is not a positive number.
@@ -303,7 +320,10 @@ impl Plan {
             command += " --equal-steps";
         }
         if self.selected_rows() != unselected.selected_rows() {
-            command += &format!(" --rows {}", self.selected_rows().join(","));
+            // A named row brings its other seeds: they are named only without it.
+            let named: Vec<&str> =
+                self.rows().filter(|r| r.seed == 0 || !self.rows.contains(&r.family())).map(|r| r.key).collect();
+            command += &format!(" --rows {}", named.join(","));
         }
         if self.columns != unselected.columns {
             command += &format!(" --columns {}", self.columns.join(","));
@@ -414,13 +434,17 @@ pub struct Rates {
     pub act_long_chunk_cost: f64,
     /// A memory with a long chunk (K > 5) relative to K = 5.
     pub long_chunk_cost: f64,
+    /// Memory frames without gradients (`--no-memory-grad`) relative to trained ones, measured
+    /// at T = 5.
+    pub untracked_cost: f64,
 }
 
 impl Rates {
     /// The rates of the archived tables, measured 2026-12-16 (T = 1 / 5 / 15 / 30), with
     /// relative costs measured with the 2026-12-15 trainer: depth x1.97 at T = 15 (6.6 against
     /// 13 windows/s); K = 30 with depth x1.12 at T = 15 (5.9 against 6.6); ACT with K = 20 x1.27
-    /// (49 against 62).
+    /// (49 against 62); untracked memory x0.75 at T = 5 (`mact bench`, 2026-12-22: 400 against
+    /// 301 windows/s).
     pub fn archived() -> Rates {
         Rates {
             measured: "2026-12-16, AMD EPYC".into(),
@@ -428,6 +452,7 @@ impl Rates {
             depth_cost: 13.0 / 6.6,
             act_long_chunk_cost: 62.0 / 49.0,
             long_chunk_cost: 6.6 / 5.9,
+            untracked_cost: 301.0 / 400.0,
         }
     }
 
@@ -457,14 +482,18 @@ impl Rates {
         if self.by_history.len() < 2 || !ascending || !self.by_history.iter().all(|&(_, r)| positive(r)) {
             return Err("`by_history` needs two or more (T, windows/s) pairs, T ascending, rates > 0".into());
         }
-        if ![self.depth_cost, self.act_long_chunk_cost, self.long_chunk_cost].into_iter().all(positive) {
+        if ![self.depth_cost, self.act_long_chunk_cost, self.long_chunk_cost, self.untracked_cost]
+            .into_iter()
+            .all(positive)
+        {
             return Err("the relative costs must be > 0".into());
         }
         Ok(())
     }
 
-    /// Windows per second of the network with memory `t`, chunk `k` and `depth`.
-    pub fn rate(&self, t: usize, k: usize, depth: bool) -> f64 {
+    /// Windows per second of the network with memory `t`, chunk `k`, `depth`, and memory frames
+    /// without gradients where `untracked`.
+    pub fn rate(&self, t: usize, k: usize, depth: bool, untracked: bool) -> f64 {
         let rates = &self.by_history;
         let i = rates.iter().position(|&(rt, _)| rt >= t).unwrap_or(rates.len() - 1).max(1);
         let ((t0, r0), (t1, r1)) = (rates[i - 1], rates[i]);
@@ -475,6 +504,9 @@ impl Rates {
         }
         if k > 5 {
             seconds *= if t == 1 { self.act_long_chunk_cost } else { self.long_chunk_cost };
+        }
+        if untracked && t > 1 {
+            seconds *= self.untracked_cost;
         }
         1.0 / seconds
     }
@@ -489,19 +521,20 @@ pub fn budget_steps(preset: Preset, minutes: f64, rate: f64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reproduce::table::net;
 
     #[test]
     fn budgets_follow_the_measured_rates() {
         let r = Rates::archived();
-        assert!((r.rate(15, 5, false) - 21.7).abs() < 1e-9);
-        assert!((r.rate(15, 5, true) - 21.7 / r.depth_cost).abs() < 1e-9);
-        assert!((r.rate(15, 30, true) - 21.7 / r.depth_cost / r.long_chunk_cost).abs() < 1e-9);
-        let rates: Vec<f64> = (1..=40).map(|t| r.rate(t, 5, false)).collect();
+        assert!((r.rate(15, 5, false, false) - 21.7).abs() < 1e-9);
+        assert!((r.rate(15, 5, true, false) - 21.7 / r.depth_cost).abs() < 1e-9);
+        assert!((r.rate(15, 30, true, false) - 21.7 / r.depth_cost / r.long_chunk_cost).abs() < 1e-9);
+        let rates: Vec<f64> = (1..=40).map(|t| r.rate(t, 5, false, false)).collect();
         assert!(rates.windows(2).all(|w| w[1] < w[0]), "longer memories cost more: {rates:?}");
         // 10 minutes: ACT 156 windows/s -> 93600 windows -> 5850 steps of 16.
         let plan = Plan::new(Preset::Cpu, false);
-        assert_eq!(plan.steps(1, 5, false), 5850);
-        assert_eq!(budget_steps(Preset::Cpu, 1e-6, r.rate(30, 30, true)), 1, "at least one step");
+        assert_eq!(plan.act_steps(), 5850);
+        assert_eq!(budget_steps(Preset::Cpu, 1e-6, r.rate(30, 30, true, false)), 1, "at least one step");
         // Rates measured elsewhere, kept in an archive, give that machine's budgets.
         let dir = std::env::temp_dir().join(format!("mact-rates-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -510,7 +543,7 @@ mod tests {
         std::fs::write(Rates::file(&dir), serde_json::to_string(&faster).unwrap()).unwrap();
         assert_eq!(Rates::load(&dir).unwrap(), Some(faster.clone()));
         let plan = Plan { rates: faster, ..Plan::new(Preset::Cpu, false) };
-        assert_eq!(plan.steps(1, 5, false), 4 * 5850);
+        assert_eq!(plan.act_steps(), 4 * 5850);
         let broken = Rates { by_history: vec![(5, 10.0), (1, 20.0)], ..Rates::archived() };
         std::fs::write(Rates::file(&dir), serde_json::to_string(&broken).unwrap()).unwrap();
         let error = Rates::load(&dir).unwrap_err();
@@ -566,10 +599,30 @@ mod tests {
         let given =
             ["mact_t15_k5_depth_te", "still", "mact_t5_k5_dagger", "mact_t15_k5_depth", "act_t1_k5", "mact_t5_k5"];
         shortest_first.select(&strings(&given), &[]).unwrap();
+        // A row trained with several seeds brings the others, after every row named.
         assert_eq!(
             run_rows(&shortest_first),
-            ["mact_t15_k5_depth", "mact_t15_k5_depth_te", "still", "mact_t5_k5", "mact_t5_k5_dagger", "act_t1_k5"]
+            [
+                "mact_t15_k5_depth",
+                "mact_t15_k5_depth_te",
+                "still",
+                "mact_t5_k5",
+                "mact_t5_k5_dagger",
+                "act_t1_k5",
+                "act_t1_k5_seed1",
+                "mact_t5_k5_seed1",
+                "act_t1_k5_seed2",
+                "mact_t5_k5_seed2"
+            ]
         );
+        assert_eq!(
+            shortest_first.command(),
+            "mact reproduce --preset cpu --rows act_t1_k5,mact_t5_k5,mact_t15_k5_depth,mact_t15_k5_depth_te,still,mact_t5_k5_dagger"
+        );
+        let mut one_seed = Plan::new(Preset::Cpu, false);
+        one_seed.select(&strings(&["act_t1_k5_seed2"]), &[]).unwrap();
+        assert_eq!(one_seed.selected_rows(), ["act_t1_k5_seed2"]);
+        assert_eq!(one_seed.command(), "mact reproduce --preset cpu --rows act_t1_k5_seed2");
         let error = plan.select(&strings(&["act"]), &[]).unwrap_err();
         assert!(error.contains("`--rows`") && error.contains("\"act\"") && error.contains("act_t1_k5"), "{error}");
         let error = plan.select(&[], &strings(&["raster_2"])).unwrap_err();
@@ -611,10 +664,10 @@ mod tests {
     #[test]
     fn the_equal_steps_table_retrains_every_network_whose_budget_changes() {
         let mut plan = Plan::new(Preset::Cpu, false);
-        let act = plan.steps(1, 5, false);
-        assert!(plan.steps(15, 5, false) < act, "equal compute: T = 15 gets fewer steps");
+        let act = plan.act_steps();
+        assert!(plan.steps(&net(15, 5, false, false)) < act, "equal compute: T = 15 gets fewer steps");
         plan.set_equal_steps().unwrap();
-        assert_eq!((plan.steps(15, 5, false), plan.steps(30, 30, true)), (act, act));
+        assert_eq!((plan.steps(&net(15, 5, false, false)), plan.steps(&net(30, 30, true, false))), (act, act));
         // The expert, the still policy, ACT K = 5 (as many steps either way) and DAgger do not train here.
         for key in ["script", "still", "act_t1_k5", "mact_t5_k5_dagger"] {
             assert!(!plan.rows.contains(&key), "{key}");

@@ -54,11 +54,18 @@ pub fn reproduce(
     let rows_of = |c: &Column| rows.iter().copied().filter(|r| plan.in_shard(c, r)).collect::<Vec<&Row>>();
     // Column by column, each row trained and then evaluated: an interrupted reproduction
     // leaves whole rows of the first settings.
+    // The plan's demonstrations, and those of the rows that train on more of their own.
+    let demos_of = |rows: &[&Row]| {
+        let mut demos: Vec<Option<usize>> = std::iter::once(None).chain(rows.iter().map(|r| r.demos())).collect();
+        demos.sort();
+        demos.dedup();
+        demos
+    };
     let stages: usize = columns
         .iter()
         .map(|c| rows_of(c))
         .filter(|rows| !rows.is_empty())
-        .map(|rows| 1 + rows.len() + rows.iter().filter(|r| trains(r)).count())
+        .map(|rows| demos_of(&rows).len() + rows.len() + rows.iter().filter(|r| trains(r)).count())
         .sum();
     let mut stage = 0;
     let mut announce = |what: String| {
@@ -75,22 +82,24 @@ pub fn reproduce(
         // resume; one it lacks is not redone for cells the archive holds (a fresh machine).
         let unreported =
             |uses: &dyn Fn(&Row) -> bool| rows.iter().any(|x| uses(x) && cell_part(plan, layout, x, c).is_none());
-        let name = format!("collect {}", c.key);
-        announce(format!("{} expert demonstrations, {}", plan.demonstrations, c.label));
-        let start = Instant::now();
-        // Under the dataset's lock: shards sharing the working folder collect it once.
-        let collected = crate::files::with_lock(&layout.data(c), || collect_column(plan, layout, c, servers))
-            .map_err(|e| stage_error(&name)(&e))?;
-        if collected.map_err(|e| stage_error(&name)(&e))? {
-            record_time(plan, layout, &name, StageTime::Spent(start))?;
+        for d in demos_of(&rows) {
+            let name = format!("collect {}", layout.data(c, d).file_name().expect("a folder").to_string_lossy());
+            announce(format!("{} expert demonstrations, {}", d.unwrap_or(plan.demonstrations), c.label));
+            let start = Instant::now();
+            // Under the dataset's lock: shards sharing the working folder collect it once.
+            let collected = crate::files::with_lock(&layout.data(c, d), || collect_column(plan, layout, c, d, servers))
+                .map_err(|e| stage_error(&name)(&e))?;
+            if collected.map_err(|e| stage_error(&name)(&e))? {
+                record_time(plan, layout, &name, StageTime::Spent(start))?;
+            }
         }
         for r in &rows {
-            if let Actor::Net { t, k, depth, .. } = r.actor
+            if let Actor::Net { .. } = r.actor
                 && trains(r)
             {
                 let run_key = r.run_key().expect("a network row");
                 let name = format!("train {run_key}-{}", c.key);
-                let steps = plan.steps(t, k, depth);
+                let steps = plan.steps(&r.actor);
                 announce(format!("train {run_key} on {} ({steps} steps)", c.label));
                 // Its cells and the DAgger runs that start from it.
                 let needs = |x: &Row| [x.run_key(), x.base_key()].contains(&Some(run_key.clone()));
@@ -200,10 +209,12 @@ pub fn write_results(plan: &Plan, layout: &Layout, path: &Path) -> Result<String
     Ok(table)
 }
 
+/// Collects the column's demonstrations (`demos` of them, None: the plan's), unless complete.
 fn collect_column(
     plan: &Plan,
     layout: &Layout,
     c: &Column,
+    demos: Option<usize>,
     servers: &[String],
 ) -> Result<bool, Box<dyn std::error::Error>> {
     let task: tissue_scan_core::Task = c.task.parse()?;
@@ -217,21 +228,21 @@ fn collect_column(
         chunk: 0,
         action_noise: 0.0,
     };
-    let dir = layout.data(c);
-    if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= plan.demonstrations) {
+    let (dir, episodes) = (layout.data(c, demos), demos.unwrap_or(plan.demonstrations));
+    if Dataset::open(&dir).is_ok_and(|d| d.episodes().len() >= episodes) {
         println!("  kept {} (complete)", dir.display());
         return Ok(false);
     }
-    let options = CollectOptions { recording, episodes: plan.demonstrations, sessions: 2, progress: true };
+    let options = CollectOptions { recording, episodes, sessions: 2, progress: true };
     collect(servers, &dir, &options)?;
     Ok(true)
 }
 
 /// Measures the training rates the equal-compute budgets come from, on this machine with
 /// nothing else running: the `T = 1, 5, 15, 30` networks (K = 5), depth at T = 15, K = 30 with
-/// depth and ACT with K = 20, each for `steps` steps as the plan trains them (no rollout
-/// validation) on the first column's demonstrations (collected when missing), in
-/// `OUT/rates/`.
+/// depth, ACT with K = 20 and T = 5 with untracked memory frames, each for `steps` steps as the
+/// plan trains them (no rollout validation) on the first column's demonstrations (collected
+/// when missing), in `OUT/rates/`.
 pub fn measure_rates(
     plan: &Plan,
     layout: &Layout,
@@ -241,29 +252,33 @@ pub fn measure_rates(
 ) -> Result<Rates, ReproduceError> {
     let c = *plan.run_order().first().ok_or_else(|| stage_error("measure rates")(&"no column selected"))?;
     let stage = stage_error("measure rates");
-    crate::files::with_lock(&layout.data(c), || collect_column(plan, layout, c, servers))
+    crate::files::with_lock(&layout.data(c, None), || collect_column(plan, layout, c, None, servers))
         .map_err(|e| stage(&e))?
         .map_err(|e| stage(&e))?;
-    let rate = |t: usize, k: usize, depth: bool| -> Result<f64, ReproduceError> {
-        let dir = layout.0.join("rates").join(format!("t{t}_k{k}{}", if depth { "_depth" } else { "" }));
+    let rate = |t: usize, k: usize, depth: bool, untracked: bool| -> Result<f64, ReproduceError> {
+        let name = format!("t{t}_k{k}{}{}", if depth { "_depth" } else { "" }, if untracked { "_u" } else { "" });
+        let dir = layout.0.join("rates").join(&name);
         let _ = std::fs::remove_dir_all(&dir);
         let model = plan.preset.model(t, k, depth);
-        let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c)], 0).with_max_steps(steps);
+        let config = TrainConfig::new(model, plan.preset.batch_size(), vec![layout.data(c, None)], 0)
+            .with_max_steps(steps)
+            .with_memory_grad(!untracked);
         let options = TrainOptions { resume: false, progress: false, device: device.clone() };
         let summary = train(&dir, plan.recipe.apply(config), &options).map_err(|e| stage(&e))?;
-        println!("  T = {t}, K = {k}{}: {:.1} windows/s", if depth { ", depth" } else { "" }, summary.samples_per_s);
+        println!("  {name}: {:.1} windows/s", summary.samples_per_s);
         Ok(summary.samples_per_s)
     };
     let mut by_history = Vec::new();
     for t in [1, 5, 15, 30] {
-        by_history.push((t, rate(t, 5, false)?));
+        by_history.push((t, rate(t, 5, false, false)?));
     }
-    let (t15, t15_depth) = (by_history[2].1, rate(15, 5, true)?);
+    let (t5, t15, t15_depth) = (by_history[1].1, by_history[2].1, rate(15, 5, true, false)?);
     let rates = Rates {
         measured: format!("{}, {}", today(), cpu_model()),
         depth_cost: t15 / t15_depth,
-        long_chunk_cost: t15_depth / rate(15, 30, true)?,
-        act_long_chunk_cost: by_history[0].1 / rate(1, 20, false)?,
+        long_chunk_cost: t15_depth / rate(15, 30, true, false)?,
+        act_long_chunk_cost: by_history[0].1 / rate(1, 20, false, false)?,
+        untracked_cost: t5 / rate(5, 5, false, true)?,
         by_history,
     };
     rates.check().map_err(|e| stage(&e))?;

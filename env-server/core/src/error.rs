@@ -32,10 +32,23 @@ pub enum EnvError {
     /// The renderer could not start or failed (no adapter, lost device, readback error).
     #[error("renderer: {0}")]
     Render(String),
+    /// The environment failed or is gone (a panic inside it, a stopped thread, used after
+    /// close).
+    #[error("{0}")]
+    Failed(String),
     /// No scannable target region could be drawn for this seed (should not happen with the
     /// shipped tissues; reported instead of looping forever).
     #[error("could not draw a target region after {0} attempts")]
     RegionGeneration(usize),
+}
+
+/// What a caught panic said (its `&str` or `String` payload).
+pub fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    match (panic.downcast_ref::<&str>(), panic.downcast_ref::<String>()) {
+        (Some(s), _) => (*s).to_string(),
+        (_, Some(s)) => s.clone(),
+        _ => "a panic without a message".into(),
+    }
 }
 
 impl EnvError {

@@ -30,6 +30,7 @@ pub mod image_io;
 pub mod metric;
 pub mod observation;
 pub mod plot;
+pub mod pool;
 pub mod region;
 #[cfg(feature = "render")]
 pub mod render;
@@ -50,6 +51,7 @@ pub use error::EnvError;
 pub use expert::{Progress, ScriptedExpert};
 pub use image_io::RgbImage;
 pub use observation::{DepthDtype, Observation, StepInfo, StepResult, WristImages};
+pub use pool::EnvPool;
 pub use region::TargetRegion;
 #[cfg(feature = "render")]
 pub use render::GpuContext;

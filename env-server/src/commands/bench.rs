@@ -75,6 +75,11 @@ pub enum Wire {
     PythonLearner,
     /// Python, the same with the learner overlapping the step (`send`, learn, `recv`).
     PythonOverlap,
+    /// Python, `TissueScanEnvPool`: receive the first half of the environments to finish,
+    /// send them their next actions (EnvPool's asynchronous loop).
+    PythonPool,
+    /// Python, the pool's loop with the learner's share of a vector step's 2 ms per batch.
+    PythonPoolLearner,
     /// The PyBullet peer (python -m tissue_scan_gym.bench pybullet; needs pybullet).
     Pybullet,
     /// Every path above, and the table of their ratios.
@@ -97,6 +102,8 @@ impl Wire {
             Wire::PythonVectorGrpc => "Python vector env, gRPC",
             Wire::PythonLearner => "Python vector env + 2 ms learner, `step`",
             Wire::PythonOverlap => "Python vector env + 2 ms learner, `send`/`recv`",
+            Wire::PythonPool => "Python env pool, batches of half the envs",
+            Wire::PythonPoolLearner => "Python env pool + the learner's share of 2 ms a batch",
             Wire::Pybullet => "PyBullet peer (TinyRenderer + closest point)",
             Wire::All => "all",
         }
@@ -163,6 +170,8 @@ fn table(steps: usize, rounds: usize, backend: Option<String>, python: &std::pat
         Wire::PythonVectorGrpc,
         Wire::PythonLearner,
         Wire::PythonOverlap,
+        Wire::PythonPool,
+        Wire::PythonPoolLearner,
     ];
     let plan = [(240, 1, &singles[..]), (96, 1, &singles[..]), (96, 8, &eights[..])];
     if !json {
@@ -286,6 +295,8 @@ fn measure(
         Wire::PythonVectorGrpc => Some("vector-grpc"),
         Wire::PythonLearner => Some("vector-learner"),
         Wire::PythonOverlap => Some("vector-overlap"),
+        Wire::PythonPool => Some("pool"),
+        Wire::PythonPoolLearner => Some("pool-learner"),
         Wire::Pybullet => Some("pybullet"),
         _ => None,
     };
