@@ -468,8 +468,8 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
         }
         // Like with like: each control row against the DAgger row of its network and execution.
         for (control_row, control_scores) in &cells {
-            let Actor::Dagger { t, k, te, control: true } = control_row.actor else { continue };
-            let dagger = cells.iter().find(|(r, _)| r.actor == Actor::Dagger { t, k, te, control: false });
+            let Actor::Dagger { base, te, control: true } = control_row.actor else { continue };
+            let dagger = cells.iter().find(|(r, _)| r.actor == Actor::Dagger { base, te, control: false });
             if let (Some(d), Some(control)) = (dagger.and_then(|(_, s)| s[i]), control_scores[i]) {
                 let met = if d > control { "met" } else { "not met" };
                 out += &format!(

@@ -246,7 +246,10 @@ impl Plan {
     fn compute_steps(&self, actor: &Actor) -> u64 {
         let rate = match *actor {
             Actor::Net { t, k, depth, untracked, .. } => self.rates.rate(t, k, depth, untracked),
-            Actor::Dagger { t, k, .. } => self.rates.rate(t, k, false, false),
+            Actor::Dagger { base, .. } => {
+                let base = super::table::ROWS.iter().find(|r| r.key == base).expect("a DAgger row's base is a row");
+                return self.compute_steps(&base.actor);
+            }
             Actor::Script | Actor::Still => panic!("{actor:?} trains no network"),
         };
         budget_steps(self.preset, self.budget_minutes, rate)

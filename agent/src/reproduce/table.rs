@@ -46,14 +46,12 @@ pub enum Actor {
         /// Demonstrations it trains on (0: the plan's).
         demos: usize,
     },
-    /// The network row `t`, `k` (its best weights) improved by interactive imitation
+    /// The network of row `base` (its best weights) improved by interactive imitation
     /// ([`crate::dagger`]), or its fair control (`control`: the expert acts at every step, so the
     /// labels are scripted demonstrations, with the same rounds, frames and steps).
     Dagger {
-        /// Frames of history of the network it starts from.
-        t: usize,
-        /// Its chunk length.
-        k: usize,
+        /// The network row it starts from (seed 0 of it).
+        base: &'static str,
         /// Executed with the temporal ensemble.
         te: bool,
         /// The control (beta 1).
@@ -113,12 +111,19 @@ impl Row {
         }
     }
 
-    /// The network a DAgger row starts from (its row's run key).
-    pub fn base_key(&self) -> Option<String> {
+    /// The network row a DAgger row starts from.
+    pub fn base(&self) -> Option<&'static Row> {
         match self.actor {
-            Actor::Dagger { t, k, .. } => Some(format!("{}_t{t}_k{k}", if t == 1 { "act" } else { "mact" })),
+            Actor::Dagger { base, .. } => {
+                Some(TABLE.iter().find(|r| r.key == base).expect("a DAgger row's base is a row"))
+            }
             _ => None,
         }
+    }
+
+    /// The network a DAgger row starts from (its base row's run key).
+    pub fn base_key(&self) -> Option<String> {
+        self.base()?.run_key()
     }
 
     /// The DAgger run of a DAgger row (the TE row shares its row's).
@@ -165,7 +170,7 @@ pub static ROWS: std::sync::LazyLock<Vec<Row>> = std::sync::LazyLock::new(|| {
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
 /// ablation, the kept recipe's rows, our still floor, and interactive imitation (DAgger, its
 /// own table). The rows compared (ACT, MACT T = 5, T = 15, the recipe's) train 3 seeds.
-const TABLE: [Row; 22] = [
+const TABLE: [Row; 24] = [
     Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)], ..ROW },
     Row {
         key: "act_t1_k5",
@@ -283,44 +288,64 @@ const TABLE: [Row; 22] = [
         ..ROW
     },
     Row { key: "still", method: "Stay still (floor)", actor: Actor::Still, paper: [None; 3], ..ROW },
-    Row { key: "act_t1_k5_dagger", method: "ACT + DAgger", actor: dagger(1, false, false), paper: [None; 3], ..ROW },
+    Row {
+        key: "act_t1_k5_dagger",
+        method: "ACT + DAgger",
+        actor: dagger("act_t1_k5", false, false),
+        paper: [None; 3],
+        ..ROW
+    },
     Row {
         key: "act_t1_k5_dagger_te",
         method: "ACT + DAgger (+ TE)",
-        actor: dagger(1, true, false),
+        actor: dagger("act_t1_k5", true, false),
         paper: [None; 3],
         ..ROW
     },
     Row {
         key: "mact_t5_k5_dagger",
         method: "MACT T = 5 + DAgger",
-        actor: dagger(5, false, false),
+        actor: dagger("mact_t5_k5", false, false),
         paper: [None; 3],
         ..ROW
     },
     Row {
         key: "mact_t5_k5_dagger_te",
         method: "MACT T = 5 + DAgger (+ TE)",
-        actor: dagger(5, true, false),
+        actor: dagger("mact_t5_k5", true, false),
         paper: [None; 3],
         ..ROW
     },
     Row {
         key: "mact_t5_k5_dagger_control",
         method: "MACT T = 5 + as many scripted labels (DAgger's control)",
-        actor: dagger(5, false, true),
+        actor: dagger("mact_t5_k5", false, true),
         paper: [None; 3],
         ..ROW
     },
     Row {
         key: "mact_t5_k5_dagger_control_te",
         method: "MACT T = 5 + as many scripted labels (+ TE)",
-        actor: dagger(5, true, true),
+        actor: dagger("mact_t5_k5", true, true),
+        paper: [None; 3],
+        ..ROW
+    },
+    Row {
+        key: "mact_t5_k5_s4_u_d200_dagger",
+        method: "MACT T = 5 every 4 steps, untracked, 200 demonstrations (recipe) + DAgger",
+        actor: dagger("mact_t5_k5_s4_u_d200", false, false),
+        paper: [None; 3],
+        ..ROW
+    },
+    Row {
+        key: "mact_t5_k5_s4_u_d200_dagger_te",
+        method: "MACT T = 5 every 4 steps, untracked, 200 demonstrations (recipe) + DAgger (+ TE)",
+        actor: dagger("mact_t5_k5_s4_u_d200", true, false),
         paper: [None; 3],
         ..ROW
     },
 ];
 
-const fn dagger(t: usize, te: bool, control: bool) -> Actor {
-    Actor::Dagger { t, k: 5, te, control }
+const fn dagger(base: &'static str, te: bool, control: bool) -> Actor {
+    Actor::Dagger { base, te, control }
 }
