@@ -275,14 +275,14 @@ mod tests {
         let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap_or_else(|| panic!("{key}"));
         let (plan, layout) = (Plan::new(Preset::Cpu, false), Layout("out".into()));
         let raster = &COLUMNS[1];
-        let recipe = row("mact_t5_k5_s4_u_d200_seed2");
-        assert_eq!((recipe.family(), recipe.seed, recipe.seeds), ("mact_t5_k5_s4_u_d200", 2, 3));
-        assert_eq!(recipe.run_key().unwrap(), "mact_t5_k5_s4_u_d200_seed2");
-        assert_eq!(row("mact_t5_k5_s4_u_d200_te_seed2").run_key(), recipe.run_key(), "TE shares the network");
+        let recipe = row("mact_t5_k5_s4_u_d400_seed2");
+        assert_eq!((recipe.family(), recipe.seed, recipe.seeds), ("mact_t5_k5_s4_u_d400", 2, 3));
+        assert_eq!(recipe.run_key().unwrap(), "mact_t5_k5_s4_u_d400_seed2");
+        assert_eq!(row("mact_t5_k5_s4_u_d400_te_seed2").run_key(), recipe.run_key(), "TE shares the network");
         let config = row_config(&plan, &layout, recipe, raster, 100);
         assert_eq!((config.model.history, config.model.frame_stride, config.memory_grad), (5, 4, false));
         assert_eq!(config.seed, 2);
-        assert_eq!(config.data, [PathBuf::from("out/data/raster_1-200")]);
+        assert_eq!(config.data, [PathBuf::from("out/data/raster_1-400")]);
         // The paper's rows: consecutive frames trained end to end on the plan's demonstrations.
         let paper = row_config(&plan, &layout, row("mact_t15_k5"), raster, 100);
         assert_eq!((paper.model.frame_stride, paper.memory_grad, paper.seed), (1, true, 0));
@@ -290,9 +290,9 @@ mod tests {
         assert_eq!(layout.run("mact_t15_k5_seed1", raster), PathBuf::from("out/runs/mact_t15_k5_seed1-raster_1"));
         // Untracked memory trains more steps in the same minutes; a stride costs nothing.
         let steps = |key: &str| plan.steps(&row(key).actor);
-        assert!(steps("mact_t5_k5_u_d200") > steps("mact_t5_k5"));
-        assert_eq!(steps("mact_t5_k5_u_d200"), steps("mact_t5_k5_s4_u_d200"));
-        assert_eq!(steps("act_t1_k5_d200"), steps("act_t1_k5"), "ACT has no memory frames to untrack");
+        assert!(steps("mact_t5_k5_u_d400") > steps("mact_t5_k5"));
+        assert_eq!(steps("mact_t5_k5_u_d400"), steps("mact_t5_k5_s4_u_d400"));
+        assert_eq!(steps("act_t1_k5_d400"), steps("act_t1_k5"), "ACT has no memory frames to untrack");
     }
 
     #[test]

@@ -42,10 +42,9 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
          confidence interval over the episodes; for a row trained with several seeds, the mean over \
          their networks (each on the same held-out seeds), the interval over all their episodes and, \
          beside it, the range of the seeds' own means (the spread a difference between rows must \
-         exceed). In square brackets the episodes of 50 that end with under half the region \
+         exceed). In square brackets the held-out episodes that end with under half the region \
          covered (a mean over the seeds), then in parentheses the paper's figure. Demonstrations: {} \
-         scripted-expert episodes per setting (seeds 0..{}; the recipe's rows: {} of their own, \
-         seeds 0..{}), {} px wrist images. {budget}; \
+         scripted-expert episodes per setting (seeds 0..{}{}), {} px wrist images. {budget}; \
          every network trains on independent random windows, one augmentation per window{}, and is \
          rolled out on {} validation seeds (700 on) {} times over its training, the best-scoring weights \
          evaluated. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
@@ -58,8 +57,12 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         plan.eval_seed + plan.eval_episodes as u64 - 1,
         plan.demonstrations,
         plan.demonstrations - 1,
-        super::table::RECIPE_DEMOS,
-        super::table::RECIPE_DEMOS - 1,
+        if plan.rows().any(|r| r.demos().is_some()) {
+            let n = super::table::RECIPE_DEMOS;
+            format!("; the recipe's rows: {n} of their own, seeds 0..{}", n - 1)
+        } else {
+            String::new()
+        },
         plan.image_size,
         if plan.recipe.trim_idle {
             " and on no frame of an episode's idle tail (the expert staying put after its plan)"
@@ -74,6 +77,9 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
     out += &table;
     if !plan.equal_steps {
         out += &aims(&columns, &scores); // the equal-steps table's own checks are in its section
+    }
+    if !plan.equal_steps && !plan.quick {
+        out += &memory_aims(&columns, &scores, plan.eval_episodes); // the 10-minute table's aims
     }
     out += &dagger_section(plan, layout, &columns, folder);
     if !plan.quick && !plan.equal_steps {
@@ -164,7 +170,7 @@ type Scores<'p> = (&'p Row, Vec<Option<Cell>>);
 struct Cell {
     /// Mean score.
     mean: f64,
-    /// Episodes of 50 under half covered (a mean over the seeds).
+    /// Held-out episodes under half covered (a mean over the seeds).
     low: f64,
     /// Seeds reported, of how many the row trains.
     seeds: (usize, usize),
@@ -211,9 +217,9 @@ fn family_cell(reports: &[Report], seeds: usize) -> (Option<Cell>, String) {
     }
     let scores: Vec<f64> = reports.iter().flat_map(|r| r.part.episodes.iter().map(|e| e.score)).collect();
     let all = crate::eval::report::Estimate::mean_of(&scores);
-    let low = |r: &Report| r.part.episodes.iter().filter(|e| e.coverage < 50.0).count() as f64 * 50.0;
+    let low = |r: &Report| r.part.episodes.iter().filter(|e| e.coverage < 50.0).count() as f64;
     let n = reports.len();
-    let low = reports.iter().map(|r| low(r) / r.part.episodes.len().max(1) as f64).sum::<f64>() / n as f64;
+    let low = reports.iter().map(low).sum::<f64>() / n as f64;
     let means: Vec<f64> = reports.iter().map(|r| r.ci95.score.mean).collect();
     let range = means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
     let spread = match (n, seeds) {
@@ -529,14 +535,15 @@ fn aims(columns: &[&Column], scores: &[Scores]) -> String {
             );
         }
     }
-    out + &memory_aims(columns, scores)
+    out
 }
 
-/// What memory must earn at equal compute, checked on the cells present: per column the best
-/// learned row against its aim (96 / 90 / 80 on contour/1, raster/1, raster/5) with its
-/// episodes left under half covered (raster/5: at most 5 of 50), and the recipe's long memory
-/// (span 17) against its T = 5 (at least 5 points ahead on raster), each over its seeds.
-fn memory_aims(columns: &[&Column], scores: &[Scores]) -> String {
+/// What memory must earn at equal compute (the 10-minute table), checked on the cells present:
+/// per column the best learned row against its aim (96 / 90 / 80 on contour/1, raster/1,
+/// raster/5) with its episodes left under half covered (raster/5: at most 5 in 50), and the
+/// recipe's long memory (span 17) against its T = 5 (at least 5 points ahead on raster), each
+/// over its seeds.
+fn memory_aims(columns: &[&Column], scores: &[Scores], episodes: usize) -> String {
     let mut out = String::from("\n## What memory must earn at equal compute, checked\n\n");
     let seeds = |c: &Cell| {
         if c.seeds.1 == 1 {
@@ -559,10 +566,15 @@ fn memory_aims(columns: &[&Column], scores: &[Scores]) -> String {
         };
         match best {
             Some((r, b)) => {
-                let low_aim = if c.key == "raster_5" { " and at most 5 of 50 under half covered" } else { "" };
-                let met = b.mean >= aim && (c.key != "raster_5" || b.low <= 5.0);
+                let most_low = 5.0 * episodes as f64 / 50.0;
+                let low_aim = if c.key == "raster_5" {
+                    format!(" and at most {most_low} under half covered")
+                } else {
+                    String::new()
+                };
+                let met = b.mean >= aim && (c.key != "raster_5" || b.low <= most_low);
                 out += &format!(
-                    "- {}: best learned row ({}) {:.1} ({}), {:.1} of 50 episodes under half covered (aim: >= {aim:.0}{low_aim}) - {}.\n",
+                    "- {}: best learned row ({}) {:.1} ({}), {:.1} of {episodes} episodes under half covered (aim: >= {aim:.0}{low_aim}) - {}.\n",
                     c.label,
                     r.key,
                     b.mean,
@@ -575,7 +587,7 @@ fn memory_aims(columns: &[&Column], scores: &[Scores]) -> String {
         }
         let cell = |key: &str| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[i]);
         if c.task == "raster"
-            && let (Some(long), Some(short)) = (cell("mact_t5_k5_s4_u_d200"), cell("mact_t5_k5_u_d200"))
+            && let (Some(long), Some(short)) = (cell("mact_t5_k5_s4_u_d400"), cell("mact_t5_k5_u_d400"))
         {
             let margin = long.mean - short.mean;
             out += &format!(

@@ -150,7 +150,7 @@ const fn recipe(t: usize, stride: usize, te: bool) -> Actor {
 }
 
 /// The kept recipe's demonstrations per setting.
-pub const RECIPE_DEMOS: usize = 200;
+pub const RECIPE_DEMOS: usize = 400;
 
 /// Every row, seed 0 of each in the table's order, then each further seed of the rows trained
 /// with several (`NAME_seed1`, ..., all seed 1s before any seed 2).
@@ -256,32 +256,32 @@ const TABLE: [Row; 24] = [
         ..ROW
     },
     Row {
-        key: "act_t1_k5_d200",
-        method: "ACT, 200 demonstrations (recipe)",
+        key: "act_t1_k5_d400",
+        method: "ACT, 400 demonstrations (recipe)",
         actor: recipe(1, 1, false),
         paper: [None; 3],
         seeds: 3,
         ..ROW
     },
     Row {
-        key: "mact_t5_k5_u_d200",
-        method: "MACT T = 5, untracked memory, 200 demonstrations (recipe)",
+        key: "mact_t5_k5_u_d400",
+        method: "MACT T = 5, untracked memory, 400 demonstrations (recipe)",
         actor: recipe(5, 1, false),
         paper: [None; 3],
         seeds: 3,
         ..ROW
     },
     Row {
-        key: "mact_t5_k5_s4_u_d200",
-        method: "MACT T = 5 every 4 steps (span 17), untracked memory, 200 demonstrations (recipe)",
+        key: "mact_t5_k5_s4_u_d400",
+        method: "MACT T = 5 every 4 steps (span 17), untracked memory, 400 demonstrations (recipe)",
         actor: recipe(5, 4, false),
         paper: [None; 3],
         seeds: 3,
         ..ROW
     },
     Row {
-        key: "mact_t5_k5_s4_u_d200_te",
-        method: "MACT T = 5 every 4 steps (span 17), untracked, 200 demonstrations (recipe, + TE)",
+        key: "mact_t5_k5_s4_u_d400_te",
+        method: "MACT T = 5 every 4 steps (span 17), untracked, 400 demonstrations (recipe, + TE)",
         actor: recipe(5, 4, true),
         paper: [None; 3],
         seeds: 3,
@@ -331,16 +331,16 @@ const TABLE: [Row; 24] = [
         ..ROW
     },
     Row {
-        key: "mact_t5_k5_s4_u_d200_dagger",
-        method: "MACT T = 5 every 4 steps, untracked, 200 demonstrations (recipe) + DAgger",
-        actor: dagger("mact_t5_k5_s4_u_d200", false, false),
+        key: "mact_t5_k5_s4_u_d400_dagger",
+        method: "MACT T = 5 every 4 steps, untracked, 400 demonstrations (recipe) + DAgger",
+        actor: dagger("mact_t5_k5_s4_u_d400", false, false),
         paper: [None; 3],
         ..ROW
     },
     Row {
-        key: "mact_t5_k5_s4_u_d200_dagger_te",
-        method: "MACT T = 5 every 4 steps, untracked, 200 demonstrations (recipe) + DAgger (+ TE)",
-        actor: dagger("mact_t5_k5_s4_u_d200", true, false),
+        key: "mact_t5_k5_s4_u_d400_dagger_te",
+        method: "MACT T = 5 every 4 steps, untracked, 400 demonstrations (recipe) + DAgger (+ TE)",
+        actor: dagger("mact_t5_k5_s4_u_d400", true, false),
         paper: [None; 3],
         ..ROW
     },
