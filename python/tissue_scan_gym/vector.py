@@ -21,6 +21,21 @@ def _draw(rngs: list, i: int) -> int:
     return _backend.unseeded(rngs[i])
 
 
+def _batch_infos(infos: list[dict[str, Any]], with_masks: bool) -> dict[str, Any]:
+    """One array per key over the environments' flat infos (every one has every key), typed as
+    gymnasium's ``VectorEnv._add_info`` types them (numbers by their Python type, the rest as
+    objects), and with ``with_masks`` its ``_key`` masks, all set."""
+    out: dict[str, Any] = {}
+    for key in infos[0]:
+        values = [info[key] for info in infos]
+        kind = type(values[0])
+        numeric = kind in (int, float, bool) or issubclass(kind, np.number)
+        out[key] = np.array(values, dtype=kind if numeric else object)
+        if with_masks:
+            out[f"_{key}"] = np.ones(len(infos), dtype=np.bool_)
+    return out
+
+
 def _open_limited(open_sim, config, max_episode_steps: int | None):
     """``open_sim()`` on ``config``, again with ``max_episode_steps`` where that shortens the
     task's episodes: like gym.make's TimeLimit it may only shorten them, never lengthen them."""
@@ -129,10 +144,8 @@ class TissueScanVectorEnv(VectorEnv):
         return {name: observation[name] for name in self.single_observation_space.spaces}
 
     def _infos(self, infos) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for i, info in enumerate(infos):
-            out = self._add_info(out, _backend.info_dict(info), i)
-        return out
+        # What gymnasium's _add_info makes of every environment's flat info, built per key.
+        return _batch_infos([_backend.info_dict(i) for i in infos], with_masks=True)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Resets every environment: ``seed`` None (each its own stream), an int (environment i
@@ -240,8 +253,7 @@ class TissueScanEnvPool:
         """Waits for the first ``batch_size`` (by default the pool's) environments to finish."""
         observation, rewards, terminated, truncated, infos, env_id = self._live().recv(batch_size or self.batch_size)
         self._autoreset[env_id] = terminated | truncated
-        dicts = [_backend.info_dict(i) for i in infos]
-        info = {key: np.array([d[key] for d in dicts]) for key in dicts[0]}
+        info = _batch_infos([_backend.info_dict(i) for i in infos], with_masks=False)
         info["env_id"] = env_id
         observation = {name: observation[name] for name in self.single_observation_space.spaces}
         return observation, rewards, terminated, truncated, info
