@@ -8,8 +8,22 @@
 use crate::env::{EnvConfig, ResetOptions, TissueScanEnv, parse_action};
 use crate::error::EnvError;
 use crate::observation::StepResult;
-use crate::vector::{VectorStep, check_count, per_env};
 use std::sync::mpsc;
+
+/// Most environments in one pool (or vector environment).
+pub const MAX_ENVS: usize = 64;
+
+/// What one environment of a vector step returned.
+#[derive(Clone, Debug)]
+pub struct VectorStep {
+    /// The step's result; after an automatic reset, the reset's observation and info with reward
+    /// 0 and neither flag set.
+    pub result: StepResult,
+    /// Whether the environment was reset on this step instead of stepped.
+    pub reset: bool,
+    /// Its episode's seed.
+    pub episode_seed: u64,
+}
 
 /// What a worker is asked to do.
 enum Command {
@@ -37,8 +51,7 @@ pub struct EnvPool {
 }
 
 impl EnvPool {
-    /// A pool of `envs` (1 to [`VectorEnv::MAX_ENVS`](crate::VectorEnv::MAX_ENVS)), each moved
-    /// to a thread of its own.
+    /// A pool of `envs` (1 to [`MAX_ENVS`]), each moved to a thread of its own.
     pub fn new(envs: Vec<TissueScanEnv>) -> Result<Self, EnvError> {
         check_count(envs.len())?;
         let config = envs[0].config().clone();
@@ -204,5 +217,26 @@ fn work(i: usize, mut env: TissueScanEnv, inbox: mpsc::Receiver<Command>, answer
         if answer.send((i, outcome)).is_err() {
             return;
         }
+    }
+}
+
+/// One optional seed per environment (or per environment sent an action), `n` of them.
+pub(crate) fn per_env(seeds: Option<&[u64]>, n: usize, field: &'static str) -> Result<Vec<Option<u64>>, EnvError> {
+    match seeds {
+        None => Ok(vec![None; n]),
+        Some(s) if s.len() == n => Ok(s.iter().copied().map(Some).collect()),
+        Some(s) => Err(EnvError::InvalidOption {
+            field,
+            reason: format!("{} seeds for {n} environments (give one each, or none)", s.len()),
+        }),
+    }
+}
+
+/// Checks a requested number of environments.
+pub fn check_count(n: usize) -> Result<(), EnvError> {
+    if (1..=MAX_ENVS).contains(&n) {
+        Ok(())
+    } else {
+        Err(EnvError::InvalidOption { field: "num_envs", reason: format!("{n}, expected 1 to {MAX_ENVS}") })
     }
 }

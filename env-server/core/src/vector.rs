@@ -6,20 +6,9 @@
 
 use crate::env::{EnvConfig, ResetOptions, TissueScanEnv};
 use crate::error::EnvError;
-use crate::observation::{Observation, StepInfo, StepResult};
+use crate::observation::{Observation, StepInfo};
 use crate::pool::EnvPool;
-
-/// What one environment of a vector step returned.
-#[derive(Clone, Debug)]
-pub struct VectorStep {
-    /// The step's result; after an automatic reset, the reset's observation and info with reward
-    /// 0 and neither flag set.
-    pub result: StepResult,
-    /// Whether the environment was reset on this step instead of stepped.
-    pub reset: bool,
-    /// Its episode's seed.
-    pub episode_seed: u64,
-}
+pub use crate::pool::{VectorStep, check_count};
 
 /// Environments of one configuration, stepped together: an [`EnvPool`] whose every step sends
 /// every environment its action and waits for all of them.
@@ -31,7 +20,7 @@ pub struct VectorEnv {
 
 impl VectorEnv {
     /// Most environments in one vector environment.
-    pub const MAX_ENVS: usize = 64;
+    pub const MAX_ENVS: usize = crate::pool::MAX_ENVS;
 
     /// A vector environment of `envs` (1 to [`Self::MAX_ENVS`]).
     pub fn new(envs: Vec<TissueScanEnv>) -> Result<Self, EnvError> {
@@ -87,29 +76,5 @@ impl VectorEnv {
         let mut steps = self.pool.recv(self.len())?;
         steps.sort_by_key(|(i, _)| *i);
         Ok(steps.into_iter().map(|(_, s)| s).collect())
-    }
-}
-
-/// Checks a requested number of environments.
-pub fn check_count(n: usize) -> Result<(), EnvError> {
-    if (1..=VectorEnv::MAX_ENVS).contains(&n) {
-        Ok(())
-    } else {
-        Err(EnvError::InvalidOption {
-            field: "num_envs",
-            reason: format!("{n}, expected 1 to {}", VectorEnv::MAX_ENVS),
-        })
-    }
-}
-
-/// One optional seed per environment (or per environment sent an action), `n` of them.
-pub(crate) fn per_env(seeds: Option<&[u64]>, n: usize, field: &'static str) -> Result<Vec<Option<u64>>, EnvError> {
-    match seeds {
-        None => Ok(vec![None; n]),
-        Some(s) if s.len() == n => Ok(s.iter().copied().map(Some).collect()),
-        Some(s) => Err(EnvError::InvalidOption {
-            field,
-            reason: format!("{} seeds for {n} environments (give one each, or none)", s.len()),
-        }),
     }
 }
