@@ -157,33 +157,94 @@ fn observation_dict<'py>(
     Ok(out)
 }
 
+/// A native object that closing, or a failure inside it, empties: calls on it then raise.
+struct Slot<T> {
+    value: Mutex<Option<T>>,
+    /// What it is, for messages ("environment", "vector environment", "environment pool").
+    name: &'static str,
+}
+
+impl<T: Send> Slot<T> {
+    fn new(value: T, name: &'static str) -> Self {
+        Slot { value: Mutex::new(Some(value)), name }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Option<T>> {
+        self.value.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// `f` on the open value with the GIL released. A failure inside (a panic, or
+    /// `EnvError::Failed`) closes it and raises `TissueScanError` naming what failed; bad input
+    /// raises as the gRPC backend raises it.
+    fn with<R: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut T) -> Result<R, EnvError> + Send) -> PyResult<R> {
+        let mut guard = self.lock();
+        let Some(value) = guard.as_mut() else {
+            return Err(tissue_scan_error(py, format!("the {} is closed", self.name)));
+        };
+        match run_detached(py, || f(value)) {
+            Ok(Ok(result)) => Ok(result),
+            Ok(Err(EnvError::Failed(what))) | Err(what) => {
+                guard.take();
+                Err(tissue_scan_error(py, format!("the {} failed and was closed: {what}", self.name)))
+            }
+            Ok(Err(e)) => Err(env_error(py, e)),
+        }
+    }
+
+    /// Frees the value (with the GIL released: a pool joins its threads); later calls raise.
+    fn close(&self, py: Python<'_>) {
+        let value = self.lock().take();
+        py.detach(move || drop(value));
+    }
+
+    fn closed(&self) -> bool {
+        self.lock().is_none()
+    }
+}
+
+/// `num_envs` environments of the encoded `EnvConfig` `config` with the tissues of `assets`
+/// (None: `$TISSUE_SCAN_ASSETS` or the workspace's), made with the GIL released; `build` makes
+/// the native object of them. Returns it with the encoded `EnvSpec` (its `env_id` empty) and
+/// the configuration.
+fn open_envs<T: Send>(
+    py: Python<'_>,
+    config: &[u8],
+    num_envs: usize,
+    assets: Option<PathBuf>,
+    build: impl FnOnce(Vec<TissueScanEnv>) -> Result<T, EnvError> + Send,
+) -> PyResult<(T, Vec<u8>, EnvConfig)> {
+    let config = config_from(py, config)?;
+    tissue_scan_core::vector::check_count(num_envs).map_err(|e| env_error(py, e))?;
+    let made = run_detached(py, || {
+        let shared = shared(assets)?;
+        let envs = (0..num_envs).map(|_| shared.env(&config)).collect::<Result<Vec<_>, _>>()?;
+        let spec = EnvSpec::new(envs[0].config(), &envs[0].workspace());
+        Ok((build(envs)?, spec))
+    });
+    match made {
+        Ok(Ok((value, spec))) => Ok((value, convert::pb_spec("", &spec).encode_to_vec(), config)),
+        Ok(Err(e)) => Err(env_error(py, e)),
+        Err(what) => Err(tissue_scan_error(py, format!("creating the environments failed: {what}"))),
+    }
+}
+
+/// Actions as a `(n, 3)` float32 array, `n` the number expected (`per` says of what).
+fn actions_from(actions: PyReadonlyArray2<'_, f32>, n: usize, per: &str) -> PyResult<Vec<[f32; 3]>> {
+    let shape = actions.shape().to_vec();
+    if shape != [n, 3] {
+        return Err(PyValueError::new_err(format!("invalid `actions`: shape {shape:?}, expected [{n}, 3] ({per})")));
+    }
+    Ok(actions.as_array().outer_iter().map(|a| [a[0], a[1], a[2]]).collect())
+}
+
 /// One environment in this process.
 #[pyclass(module = "tissue_scan_gym._native")]
 struct Env {
-    /// `None` once closed, or after a failure closed it.
-    env: Mutex<Option<TissueScanEnv>>,
+    env: Slot<TissueScanEnv>,
     spec: Vec<u8>,
+    depth_dtype: DepthDtype,
     /// Test hook: a reset with this seed panics inside (proves that a failure stays contained).
     panic_on_seed: Option<u64>,
-}
-
-impl Env {
-    /// `f` on the open environment with the GIL released; a panic closes the environment.
-    fn with_env<T: Send>(
-        &self,
-        py: Python<'_>,
-        f: impl FnOnce(&mut TissueScanEnv) -> Result<T, EnvError> + Send,
-    ) -> PyResult<T> {
-        let mut guard = self.env.lock().unwrap_or_else(|p| p.into_inner());
-        let env = guard.as_mut().ok_or_else(|| tissue_scan_error(py, "the environment is closed".into()))?;
-        match run_detached(py, || f(env)) {
-            Ok(result) => result.map_err(|e| env_error(py, e)),
-            Err(what) => {
-                *guard = None;
-                Err(tissue_scan_error(py, format!("the environment failed and was closed: {what}")))
-            }
-        }
-    }
 }
 
 #[pymethods]
@@ -193,13 +254,9 @@ impl Env {
     #[new]
     #[pyo3(signature = (config, assets=None, panic_on_seed=None))]
     fn new(py: Python<'_>, config: &[u8], assets: Option<PathBuf>, panic_on_seed: Option<u64>) -> PyResult<Self> {
-        let config = config_from(py, config)?;
-        let env = match run_detached(py, || shared(assets).and_then(|s| s.env(&config))) {
-            Ok(env) => env.map_err(|e| env_error(py, e))?,
-            Err(what) => return Err(tissue_scan_error(py, format!("creating the environment failed: {what}"))),
-        };
-        let spec = convert::pb_spec("", &EnvSpec::new(env.config(), &env.workspace())).encode_to_vec();
-        Ok(Env { env: Mutex::new(Some(env)), spec, panic_on_seed })
+        let first = |envs: Vec<TissueScanEnv>| Ok(envs.into_iter().next().expect("one environment"));
+        let (env, spec, config) = open_envs(py, config, 1, assets, first)?;
+        Ok(Env { env: Slot::new(env, "environment"), spec, depth_dtype: config.depth_dtype, panic_on_seed })
     }
 
     /// The encoded `EnvSpec` (its `env_id` empty).
@@ -217,14 +274,14 @@ impl Env {
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyBytes>)> {
         let options = reset_options(py, tissue)?;
         let panic_on_seed = self.panic_on_seed;
-        let (observation, info, episode_seed, depth_dtype) = self.with_env(py, |env| {
+        let (observation, info, episode_seed) = self.env.with(py, |env| {
             if panic_on_seed == Some(seed) {
                 panic!("injected failure (panic_on_seed)");
             }
             let (o, i) = env.reset(Some(seed), &options)?;
-            Ok((o, i, env.episode_seed()?, env.config().depth_dtype))
+            Ok((o, i, env.episode_seed()?))
         })?;
-        Ok((observation_dict(py, vec![observation], depth_dtype, false)?, info_bytes(py, &info, episode_seed)))
+        Ok((observation_dict(py, vec![observation], self.depth_dtype, false)?, info_bytes(py, &info, episode_seed)))
     }
 
     /// One step towards `action` (3 float32): observation, reward, terminated, truncated and the
@@ -236,95 +293,39 @@ impl Env {
         action: PyReadonlyArray1<'py, f32>,
     ) -> PyResult<(Bound<'py, PyDict>, f64, bool, bool, Bound<'py, PyBytes>)> {
         let action = action.as_slice().map_err(|e| PyValueError::new_err(format!("invalid `action`: {e}")))?.to_vec();
-        let (r, episode_seed, depth_dtype) =
-            self.with_env(py, |env| Ok((env.step(&action)?, env.episode_seed()?, env.config().depth_dtype)))?;
+        let (r, episode_seed) = self.env.with(py, |env| Ok((env.step(&action)?, env.episode_seed()?)))?;
         let info = info_bytes(py, &r.info, episode_seed);
-        Ok((observation_dict(py, vec![r.observation], depth_dtype, false)?, r.reward, r.terminated, r.truncated, info))
+        Ok((
+            observation_dict(py, vec![r.observation], self.depth_dtype, false)?,
+            r.reward,
+            r.terminated,
+            r.truncated,
+            info,
+        ))
     }
 
     /// The expert's next `steps` targets, float32 `(steps, 3)`.
     fn expert_targets<'py>(&self, py: Python<'py>, steps: usize) -> PyResult<Bound<'py, PyAny>> {
-        let targets = self.with_env(py, |env| env.expert_targets(steps))?;
+        let targets = self.env.with(py, |env| env.expert_targets(steps))?;
         Ok(PyArray1::from_vec(py, targets.concat()).reshape([steps, 3])?.into_any())
     }
 
     /// The overview image, uint8 `(height, width, 3)`.
     fn render<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let image = self.with_env(py, |env| env.render_overview())?;
+        let image = self.env.with(py, |env| env.render_overview())?;
         let shape = [image.height as usize, image.width as usize, 3];
         Ok(PyArray1::from_vec(py, image.data).reshape(shape)?.into_any())
     }
 
     /// Frees the environment; later calls raise.
-    fn close(&self) {
-        self.env.lock().unwrap_or_else(|p| p.into_inner()).take();
+    fn close(&self, py: Python<'_>) {
+        self.env.close(py);
     }
 
     /// Whether it is closed (by `close` or a failure).
     #[getter]
     fn closed(&self) -> bool {
-        self.env.lock().unwrap_or_else(|p| p.into_inner()).is_none()
-    }
-}
-
-type StepOutcome = Result<Vec<VectorStep>, EnvError>;
-
-/// Environments of one configuration in this process, stepped together on parallel threads
-/// (the core's `VectorEnv`, autoreset on the step after an episode ends). `send` starts a step
-/// on a thread of its own and returns; `recv` waits for it, so the caller can work meanwhile.
-#[pyclass(module = "tissue_scan_gym._native")]
-struct VectorEnv {
-    envs: Arc<Mutex<Option<tissue_scan_core::VectorEnv>>>,
-    pending: Mutex<Option<std::thread::JoinHandle<std::thread::Result<StepOutcome>>>>,
-    num_envs: usize,
-    depth_dtype: DepthDtype,
-    spec: Vec<u8>,
-}
-
-impl VectorEnv {
-    fn closed_error(py: Python<'_>) -> PyErr {
-        tissue_scan_error(py, "the vector environment is closed".into())
-    }
-
-    /// Closes the environments after a failure inside them (a panic): the error naming it.
-    fn failed(&self, py: Python<'_>, what: String) -> PyErr {
-        self.envs.lock().unwrap_or_else(|p| p.into_inner()).take();
-        tissue_scan_error(py, format!("the vector environment failed and was closed: {what}"))
-    }
-
-    /// A step's arrays: observations, rewards, terminated, truncated, encoded infos.
-    fn step_result<'py>(
-        &self,
-        py: Python<'py>,
-        outcome: std::thread::Result<StepOutcome>,
-    ) -> PyResult<StepArrays<'py>> {
-        let steps = match outcome {
-            Ok(Ok(steps)) => steps,
-            Ok(Err(EnvError::Failed(what))) => return Err(self.failed(py, what)),
-            Ok(Err(e)) => return Err(env_error(py, e)),
-            Err(panic) => return Err(self.failed(py, panic_message(&*panic))),
-        };
-        step_arrays(py, steps, self.depth_dtype)
-    }
-
-    /// Starts a step of every environment on a thread of its own.
-    fn start_step(&self, py: Python<'_>, actions: Vec<[f32; 3]>, reset_seeds: Vec<u64>) -> PyResult<()> {
-        let mut pending = self.pending.lock().unwrap_or_else(|p| p.into_inner());
-        if pending.is_some() {
-            return Err(tissue_scan_error(py, "a step is already in flight: call recv() first".into()));
-        }
-        if self.envs.lock().unwrap_or_else(|p| p.into_inner()).is_none() {
-            return Err(Self::closed_error(py));
-        }
-        let envs = self.envs.clone();
-        *pending = Some(std::thread::spawn(move || {
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                let mut guard = envs.lock().unwrap_or_else(|p| p.into_inner());
-                let envs = guard.as_mut().ok_or(EnvError::Failed("the vector environment is closed".into()))?;
-                envs.step(&actions, Some(&reset_seeds))
-            }))
-        }));
-        Ok(())
+        self.env.closed()
     }
 }
 
@@ -347,33 +348,27 @@ fn step_arrays<'py>(py: Python<'py>, steps: Vec<VectorStep>, depth_dtype: DepthD
     ))
 }
 
+/// Environments of one configuration in this process, each on a thread of its own for its
+/// lifetime (the core's `VectorEnv`, autoreset on the step after an episode ends): `send`
+/// hands every environment its action and returns, `recv` waits for all of them with the GIL
+/// released, so the caller can work meanwhile.
+#[pyclass(module = "tissue_scan_gym._native")]
+struct VectorEnv {
+    envs: Slot<tissue_scan_core::VectorEnv>,
+    num_envs: usize,
+    depth_dtype: DepthDtype,
+    spec: Vec<u8>,
+}
+
 #[pymethods]
 impl VectorEnv {
     /// `num_envs` environments of the encoded `EnvConfig` `config` (tissues as for `Env`).
     #[new]
     #[pyo3(signature = (config, num_envs, assets=None))]
     fn new(py: Python<'_>, config: &[u8], num_envs: usize, assets: Option<PathBuf>) -> PyResult<Self> {
-        let config = config_from(py, config)?;
-        tissue_scan_core::vector::check_count(num_envs).map_err(|e| env_error(py, e))?;
-        let made = run_detached(py, || {
-            let shared = shared(assets)?;
-            let envs = (0..num_envs).map(|_| shared.env(&config)).collect::<Result<Vec<_>, _>>()?;
-            let spec = EnvSpec::new(envs[0].config(), &envs[0].workspace());
-            Ok((tissue_scan_core::VectorEnv::new(envs)?, spec))
-        });
-        let (envs, spec) = match made {
-            Ok(made) => made.map_err(|e| env_error(py, e))?,
-            Err(what) => return Err(tissue_scan_error(py, format!("creating the environments failed: {what}"))),
-        };
-        let first = envs.config().clone();
-        let spec = convert::pb_spec("", &spec).encode_to_vec();
-        Ok(VectorEnv {
-            envs: Arc::new(Mutex::new(Some(envs))),
-            pending: Mutex::new(None),
-            num_envs,
-            depth_dtype: first.depth_dtype,
-            spec,
-        })
+        let (envs, spec, config) = open_envs(py, config, num_envs, assets, tissue_scan_core::VectorEnv::new)?;
+        let envs = Slot::new(envs, "vector environment");
+        Ok(VectorEnv { envs, num_envs, depth_dtype: config.depth_dtype, spec })
     }
 
     /// The encoded `EnvSpec` (its `env_id` empty).
@@ -390,21 +385,8 @@ impl VectorEnv {
         seeds: Vec<u64>,
         tissue: Option<&str>,
     ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyList>)> {
-        if self.pending.lock().unwrap_or_else(|p| p.into_inner()).is_some() {
-            return Err(tissue_scan_error(py, "a step is in flight: call recv() first".into()));
-        }
         let options = reset_options(py, tissue)?;
-        let envs = self.envs.clone();
-        let outcome = run_detached(py, move || {
-            let mut guard = envs.lock().unwrap_or_else(|p| p.into_inner());
-            guard.as_mut().map(|v| v.reset(Some(&seeds), &options))
-        });
-        let results = match outcome {
-            Ok(Some(Ok(results))) => results,
-            Ok(Some(Err(EnvError::Failed(what)))) | Err(what) => return Err(self.failed(py, what)),
-            Ok(Some(Err(e))) => return Err(env_error(py, e)),
-            Ok(None) => return Err(Self::closed_error(py)),
-        };
+        let results = self.envs.with(py, move |envs| envs.reset(Some(&seeds), &options))?;
         let infos = PyList::new(py, results.iter().map(|(_, info, seed)| info_bytes(py, info, *seed)))?;
         let observations = results.into_iter().map(|(o, _, _)| o).collect();
         Ok((observation_dict(py, observations, self.depth_dtype, true)?, infos))
@@ -424,38 +406,25 @@ impl VectorEnv {
 
     /// Starts a step and returns at once; `recv` gives its result.
     fn send(&self, py: Python<'_>, actions: PyReadonlyArray2<'_, f32>, reset_seeds: Vec<u64>) -> PyResult<()> {
-        let shape = actions.shape().to_vec();
-        if shape != [self.num_envs, 3] {
-            return Err(PyValueError::new_err(format!(
-                "invalid `actions`: shape {shape:?}, expected [{}, 3]",
-                self.num_envs
-            )));
-        }
-        let values = actions.as_array();
-        let actions: Vec<[f32; 3]> = values.outer_iter().map(|a| [a[0], a[1], a[2]]).collect();
-        self.start_step(py, actions, reset_seeds)
+        let actions = actions_from(actions, self.num_envs, "one per environment")?;
+        self.envs.with(py, move |envs| envs.send(&actions, Some(&reset_seeds)))
     }
 
     /// Waits for the step `send` started (the GIL released meanwhile) and returns its result.
     fn recv<'py>(&self, py: Python<'py>) -> PyResult<StepArrays<'py>> {
-        let handle = self.pending.lock().unwrap_or_else(|p| p.into_inner()).take();
-        let handle = handle.ok_or_else(|| tissue_scan_error(py, "no step in flight: call send() first".into()))?;
-        let outcome = py.detach(|| handle.join().unwrap_or_else(Err));
-        self.step_result(py, outcome)
+        let steps = self.envs.with(py, |envs| envs.recv())?;
+        step_arrays(py, steps, self.depth_dtype)
     }
 
     /// Frees the environments (after any step in flight); later calls raise.
     fn close(&self, py: Python<'_>) {
-        if let Some(handle) = self.pending.lock().unwrap_or_else(|p| p.into_inner()).take() {
-            let _ = py.detach(|| handle.join());
-        }
-        self.envs.lock().unwrap_or_else(|p| p.into_inner()).take();
+        self.envs.close(py);
     }
 
     /// Whether it is closed (by `close` or a failure).
     #[getter]
     fn closed(&self) -> bool {
-        self.envs.lock().unwrap_or_else(|p| p.into_inner()).is_none()
+        self.envs.closed()
     }
 
     /// Number of environments.
@@ -470,33 +439,10 @@ impl VectorEnv {
 /// GIL released) and returns them with their ids.
 #[pyclass(module = "tissue_scan_gym._native")]
 struct EnvPool {
-    pool: Mutex<Option<tissue_scan_core::EnvPool>>,
+    pool: Slot<tissue_scan_core::EnvPool>,
     num_envs: usize,
     depth_dtype: DepthDtype,
     spec: Vec<u8>,
-}
-
-impl EnvPool {
-    /// `f` on the pool with the GIL released; a failure inside an environment (a panic) closes
-    /// the pool and raises `TissueScanError` naming it, bad input raises `ValueError`.
-    fn with_pool<T: Send>(
-        &self,
-        py: Python<'_>,
-        f: impl FnOnce(&mut tissue_scan_core::EnvPool) -> Result<T, EnvError> + Send,
-    ) -> PyResult<T> {
-        let mut guard = self.pool.lock().unwrap_or_else(|p| p.into_inner());
-        let Some(pool) = guard.as_mut() else {
-            return Err(tissue_scan_error(py, "the environment pool is closed".into()));
-        };
-        match py.detach(|| f(pool)) {
-            Ok(value) => Ok(value),
-            Err(EnvError::Failed(what)) => {
-                guard.take();
-                Err(tissue_scan_error(py, format!("the environment pool failed and was closed: {what}")))
-            }
-            Err(e) => Err(env_error(py, e)),
-        }
-    }
 }
 
 #[pymethods]
@@ -505,21 +451,9 @@ impl EnvPool {
     #[new]
     #[pyo3(signature = (config, num_envs, assets=None))]
     fn new(py: Python<'_>, config: &[u8], num_envs: usize, assets: Option<PathBuf>) -> PyResult<Self> {
-        let config = config_from(py, config)?;
-        tissue_scan_core::vector::check_count(num_envs).map_err(|e| env_error(py, e))?;
-        let made = run_detached(py, || {
-            let shared = shared(assets)?;
-            let envs = (0..num_envs).map(|_| shared.env(&config)).collect::<Result<Vec<_>, _>>()?;
-            let spec = EnvSpec::new(envs[0].config(), &envs[0].workspace());
-            Ok((tissue_scan_core::EnvPool::new(envs)?, spec))
-        });
-        let (pool, spec) = match made {
-            Ok(made) => made.map_err(|e| env_error(py, e))?,
-            Err(what) => return Err(tissue_scan_error(py, format!("creating the environments failed: {what}"))),
-        };
-        let depth_dtype = pool.config().depth_dtype;
-        let spec = convert::pb_spec("", &spec).encode_to_vec();
-        Ok(EnvPool { pool: Mutex::new(Some(pool)), num_envs, depth_dtype, spec })
+        let (pool, spec, config) = open_envs(py, config, num_envs, assets, tissue_scan_core::EnvPool::new)?;
+        let pool = Slot::new(pool, "environment pool");
+        Ok(EnvPool { pool, num_envs, depth_dtype: config.depth_dtype, spec })
     }
 
     /// The encoded `EnvSpec` (its `env_id` empty).
@@ -531,7 +465,7 @@ impl EnvPool {
     #[pyo3(signature = (seeds, tissue=None))]
     fn reset(&self, py: Python<'_>, seeds: Vec<u64>, tissue: Option<&str>) -> PyResult<()> {
         let options = reset_options(py, tissue)?;
-        self.with_pool(py, move |pool| pool.reset(Some(&seeds), &options))
+        self.pool.with(py, move |pool| pool.reset(Some(&seeds), &options))
     }
 
     /// Starts a step of environment `env_ids[j]` towards `actions[j]` (an autoreset with
@@ -543,22 +477,15 @@ impl EnvPool {
         env_ids: Vec<usize>,
         reset_seeds: Vec<u64>,
     ) -> PyResult<()> {
-        let shape = actions.shape().to_vec();
-        if shape != [env_ids.len(), 3] {
-            return Err(PyValueError::new_err(format!(
-                "invalid `actions`: shape {shape:?}, expected [{}, 3] (one per env_id)",
-                env_ids.len()
-            )));
-        }
-        let actions: Vec<[f32; 3]> = actions.as_array().outer_iter().map(|a| [a[0], a[1], a[2]]).collect();
-        self.with_pool(py, move |pool| pool.send(&env_ids, &actions, Some(&reset_seeds)))
+        let actions = actions_from(actions, env_ids.len(), "one per env_id")?;
+        self.pool.with(py, move |pool| pool.send(&env_ids, &actions, Some(&reset_seeds)))
     }
 
     /// Waits for the first `batch_size` environments to finish: observations, rewards,
     /// terminated, truncated, encoded infos, and the environments' ids, in the order they
     /// finished.
     fn recv<'py>(&self, py: Python<'py>, batch_size: usize) -> PyResult<(StepArrays<'py>, Bound<'py, PyAny>)> {
-        let steps = self.with_pool(py, move |pool| pool.recv(batch_size))?;
+        let steps = self.pool.with(py, move |pool| pool.recv(batch_size))?;
         let (ids, steps): (Vec<usize>, Vec<VectorStep>) = steps.into_iter().unzip();
         let ids: Vec<i64> = ids.into_iter().map(|i| i as i64).collect();
         Ok((step_arrays(py, steps, self.depth_dtype)?, PyArray1::from_vec(py, ids).into_any()))
@@ -566,14 +493,13 @@ impl EnvPool {
 
     /// Frees the environments (after the steps in flight); later calls raise.
     fn close(&self, py: Python<'_>) {
-        let pool = self.pool.lock().unwrap_or_else(|p| p.into_inner()).take();
-        py.detach(move || drop(pool));
+        self.pool.close(py);
     }
 
     /// Whether it is closed (by `close` or a failure).
     #[getter]
     fn closed(&self) -> bool {
-        self.pool.lock().unwrap_or_else(|p| p.into_inner()).is_none()
+        self.pool.closed()
     }
 
     /// Number of environments.

@@ -5,7 +5,9 @@ Modes: ``single`` (``gym.make``, one env), ``sync`` (``gym.make_vec`` with SyncV
 "vector_entry_point"``), each in this process (the native backend) or, with a ``-grpc`` suffix,
 through the process's embedded server; ``vector-learner`` and ``vector-overlap``: the native
 vector env beside a learner that computes for ``--learner-ms`` per step (holding the GIL), first
-one after the other (``step``), then overlapped (``send``, learn, ``recv``); ``pool`` and
+one after the other (``step``), then overlapped (``send``, learn, ``recv``); the same with a
+``-wait`` suffix: a learner that waits ``--learner-ms`` for its accelerator instead (a sleep,
+the GIL and both cores free, as a GPU learner's step looks from the CPU); ``pool`` and
 ``pool-learner``: ``TissueScanEnvPool``'s asynchronous loop (receive the first ``--batch-size``
 environments to finish, send them their next actions), alone or beside the learner's share of
 its compute; and ``pybullet``: the
@@ -65,14 +67,18 @@ def backend(args) -> dict:
     return dict(backend="native")
 
 
-def learn(milliseconds: float) -> None:
-    """A learner's step as the environments see it: this thread computing (holding the GIL)."""
+def learn(milliseconds: float, wait: bool = False) -> None:
+    """A learner's step as the environments see it: this thread computing (holding the GIL and
+    a core), or with ``wait`` waiting for an accelerator (neither)."""
+    if wait:
+        time.sleep(milliseconds / 1000)
+        return
     end = time.perf_counter() + milliseconds / 1000
     while time.perf_counter() < end:
         pass
 
 
-def bench_vector(args, mode: str, learner: str | None = None) -> tuple[int, float]:
+def bench_vector(args, mode: str, learner: str | None = None, wait: bool = False) -> tuple[int, float]:
     import gymnasium as gym
 
     import tissue_scan_gym  # noqa: F401
@@ -92,12 +98,12 @@ def bench_vector(args, mode: str, learner: str | None = None) -> tuple[int, floa
     for _ in range(args.steps):
         if learner == "overlap":
             envs.unwrapped.send(motion(start, t))
-            learn(args.learner_ms)
+            learn(args.learner_ms, wait)
             obs, _, terminated, truncated, _ = envs.unwrapped.recv()
         else:
             obs, _, terminated, truncated, _ = envs.step(motion(start, t))
             if learner == "serial":
-                learn(args.learner_ms)
+                learn(args.learner_ms, wait)
         t += 1
         # NEXT_STEP autoreset: the observation after the next step is a fresh episode's.
         ended = terminated | truncated
@@ -207,6 +213,8 @@ MODES = {
     "vector-grpc": lambda a: bench_vector(a, "vector_entry_point"),
     "vector-learner": lambda a: bench_vector(a, "vector_entry_point", "serial"),
     "vector-overlap": lambda a: bench_vector(a, "vector_entry_point", "overlap"),
+    "vector-learner-wait": lambda a: bench_vector(a, "vector_entry_point", "serial", wait=True),
+    "vector-overlap-wait": lambda a: bench_vector(a, "vector_entry_point", "overlap", wait=True),
     "pool": bench_pool,
     "pool-learner": lambda a: bench_pool(a, learner=True),
     "pybullet": bench_pybullet,
@@ -221,7 +229,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="steps per environment")
     parser.add_argument("--sessions", type=int, default=8, help="environments (sync, vector), as tissue-scan bench --sessions")
     parser.add_argument("--envs", dest="sessions", type=int, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
-    parser.add_argument("--learner-ms", type=float, default=2.0, help="the learner's compute per vector step (vector-learner, vector-overlap, pool-learner)")
+    parser.add_argument("--learner-ms", type=float, default=2.0, help="the learner's compute (or wait) per vector step (vector-learner, vector-overlap, their -wait forms, pool-learner)")
     parser.add_argument("--batch-size", type=int, default=0, help="environments per recv (pool; default: half of --sessions)")
     args = parser.parse_args()
     steps, elapsed = MODES[args.mode](args)

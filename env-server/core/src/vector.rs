@@ -51,7 +51,7 @@ impl VectorEnv {
         options: &ResetOptions,
     ) -> Result<Vec<(Observation, StepInfo, u64)>, EnvError> {
         self.pool.reset(seeds, options)?;
-        let steps = self.all()?;
+        let steps = self.recv()?;
         self.started = true;
         Ok(steps.into_iter().map(|s| (s.result.observation, s.result.info, s.episode_seed)).collect())
     }
@@ -60,6 +60,13 @@ impl VectorEnv {
     /// where its episode ended on the previous step. Every action is checked before any
     /// environment moves.
     pub fn step(&mut self, actions: &[[f32; 3]], reset_seeds: Option<&[u64]>) -> Result<Vec<VectorStep>, EnvError> {
+        self.send(actions, reset_seeds)?;
+        self.recv()
+    }
+
+    /// Starts [`Self::step`] and returns at once; [`Self::recv`] waits for it, so the caller can
+    /// work while the environments step.
+    pub fn send(&mut self, actions: &[[f32; 3]], reset_seeds: Option<&[u64]>) -> Result<(), EnvError> {
         if !self.started {
             return Err(EnvError::NotReset);
         }
@@ -67,12 +74,15 @@ impl VectorEnv {
             let reason = format!("{} actions for {} environments", actions.len(), self.len());
             return Err(EnvError::InvalidOption { field: "actions", reason });
         }
-        self.pool.send(&self.ids, actions, reset_seeds)?;
-        self.all()
+        self.pool.send(&self.ids, actions, reset_seeds)
     }
 
-    /// Every environment's answer, in environment order.
-    fn all(&mut self) -> Result<Vec<VectorStep>, EnvError> {
+    /// Waits for the step [`Self::send`] started: every environment's answer, in environment
+    /// order.
+    pub fn recv(&mut self) -> Result<Vec<VectorStep>, EnvError> {
+        if self.pool.in_flight() == 0 {
+            return Err(EnvError::option("actions", "no step in flight: send actions first"));
+        }
         let mut steps = self.pool.recv(self.len())?;
         steps.sort_by_key(|(i, _)| *i);
         Ok(steps.into_iter().map(|(_, s)| s).collect())

@@ -75,6 +75,11 @@ pub enum Wire {
     PythonLearner,
     /// Python, the same with the learner overlapping the step (`send`, learn, `recv`).
     PythonOverlap,
+    /// Python, the in-process vector environment, then a learner that waits 2 ms for its
+    /// accelerator (a sleep: the GIL and the cores free), one after the other.
+    PythonWaitLearner,
+    /// Python, the same with the waiting learner overlapping the step.
+    PythonWaitOverlap,
     /// Python, `TissueScanEnvPool`: receive the first half of the environments to finish,
     /// send them their next actions (EnvPool's asynchronous loop).
     PythonPool,
@@ -102,6 +107,8 @@ impl Wire {
             Wire::PythonVectorGrpc => "Python vector env, gRPC",
             Wire::PythonLearner => "Python vector env + 2 ms learner, `step`",
             Wire::PythonOverlap => "Python vector env + 2 ms learner, `send`/`recv`",
+            Wire::PythonWaitLearner => "Python vector env + 2 ms waiting learner, `step`",
+            Wire::PythonWaitOverlap => "Python vector env + 2 ms waiting learner, `send`/`recv`",
             Wire::PythonPool => "Python env pool, batches of half the envs",
             Wire::PythonPoolLearner => "Python env pool + the learner's share of 2 ms a batch",
             Wire::Pybullet => "PyBullet peer (TinyRenderer + closest point)",
@@ -170,6 +177,8 @@ fn table(steps: usize, rounds: usize, backend: Option<String>, python: &std::pat
         Wire::PythonVectorGrpc,
         Wire::PythonLearner,
         Wire::PythonOverlap,
+        Wire::PythonWaitLearner,
+        Wire::PythonWaitOverlap,
         Wire::PythonPool,
         Wire::PythonPoolLearner,
     ];
@@ -295,6 +304,8 @@ fn measure(
         Wire::PythonVectorGrpc => Some("vector-grpc"),
         Wire::PythonLearner => Some("vector-learner"),
         Wire::PythonOverlap => Some("vector-overlap"),
+        Wire::PythonWaitLearner => Some("vector-learner-wait"),
+        Wire::PythonWaitOverlap => Some("vector-overlap-wait"),
         Wire::PythonPool => Some("pool"),
         Wire::PythonPoolLearner => Some("pool-learner"),
         Wire::Pybullet => Some("pybullet"),
