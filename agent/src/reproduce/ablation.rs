@@ -30,12 +30,12 @@ pub fn table(root: &Path) -> Result<String, String> {
     let name = root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut out = format!("# Recipe ablations, {name}\n\n");
     out.push_str(
-        "Made by `mact ablation-table` from the reports in `docs/results/ablation/` (kept there by \
-         `scripts/ablate.sh`). Each variant is one training run (seed 0 unless named) of the `cpu` preset on \
+        "Made by `mact ablation-table` from the reports in `docs/results/ablation/` (kept there by `scripts/ablate.sh`, or \
+         `scripts/ablate-weights.sh` for the weights alone). Each variant is one training run (seed 0 unless named) of the `cpu` preset on \
          the expert demonstrations of its row (TISSUE, 240 px recordings, 64 px input; `noise σ` where the expert's executed actions had Gaussian noise of σ m added, the labels staying the expert's), trained for the steps of \
          its row (one count for every variant, or each variant's share of equal compute where its flags \
-         set it), evaluated with its last weights on the held-out seeds from 1000 with each \
-         execution: first (the newest chunk's first action, a chunk every step), chunk (ACT's open loop, \
+         set it), evaluated with the weights its weights column names (the last, or the best by \
+         validation rollouts) on the held-out seeds from 1000 with each execution: first (the newest chunk's first action, a chunk every step), chunk (ACT's open loop, \
          a chunk every K steps), ensemble (temporal ensemble, alpha 0.01). Mean score ± half the 95% \
          confidence interval over the episodes (their number in the episodes column), and in brackets the \
          episodes that end with under half the region covered; the training seed's own spread is not in it (see the `_seed1` rows and, below the table, each \
@@ -47,11 +47,11 @@ pub fn table(root: &Path) -> Result<String, String> {
     let modes: Vec<&str> = evaluated.iter().map(|m| m.name()).collect();
     writeln!(
         out,
-        "| variant | memory | demos | steps | window group | augment | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
+        "| variant | memory | demos | steps | window group | augment | weights | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
         modes.join(" | ")
     )
     .expect("writing to a String");
-    writeln!(out, "|---|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len()))
+    writeln!(out, "|---|---|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len()))
         .expect("writing to a String");
     let runs = root.join("runs");
     let mut names: Vec<String> = std::fs::read_dir(&runs)
@@ -83,13 +83,14 @@ fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Opti
     let steps = run.state().map_or("training".to_string(), |s| s.step.to_string());
     let scope = format!("{:?}", config.augment_scope).to_lowercase();
     let augment = if config.augment == 0.0 { "none".to_string() } else { format!("{:?} per {scope}", config.augment) };
-    let (mut cells, mut episodes, mut tissue) = (Vec::new(), Vec::new(), None);
+    let (mut cells, mut episodes, mut weights, mut tissue) = (Vec::new(), Vec::new(), Vec::new(), None);
     for &mode in modes {
         let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
         cells.push(if report.exists() {
             let r = Report::new(read_part(&report)?)?;
             episodes.push(r.part.episodes.len());
             tissue = Some(r.part.job.tissue.clone());
+            weights.push(weights_of(r.part.job.weights.as_deref()));
             let low = r.part.episodes.iter().filter(|e| e.coverage < 50.0).count();
             format!("{:.1} ± {:.1} ({low})", r.ci95.score.mean, r.ci95.score.half_width())
         } else {
@@ -98,6 +99,8 @@ fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Opti
     }
     episodes.dedup();
     let episodes = episodes.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(" / ");
+    weights.dedup();
+    let weights = if weights.is_empty() { "-".to_string() } else { weights.join(" / ") };
     let metrics = crate::run::metrics::read(&run.metrics()).map_err(|e| e.to_string())?;
     let checks: Vec<String> =
         metrics.iter().filter_map(|m| m.rollout_score.map(|s| format!("{}: {s:.1}", m.step))).collect();
@@ -114,13 +117,27 @@ fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Opti
     };
     let checks = if checks.is_empty() { "-".to_string() } else { checks.join(", ") };
     let line = format!(
-        "| {name} | {} | {} | {steps} | {} | {augment} | {episodes} | {} | {checks} | {rate} |\n",
+        "| {name} | {} | {} | {steps} | {} | {augment} | {weights} | {episodes} | {} | {checks} | {rate} |\n",
         memory(&config),
         demonstrations(&root.join("runs").join(format!("{name}.data.json")))?,
         config.window_group,
         cells.join(" | ")
     );
     Ok((line, tissue))
+}
+
+/// The weights a report evaluated, in a few words: "last (step 10081)", "best (step 8068)"
+/// (without the validation score that chose them, which the report keeps); "last" for reports
+/// older than the field, which `scripts/ablate.sh` always made with the last weights.
+fn weights_of(job_weights: Option<&str>) -> String {
+    match job_weights {
+        Some(w) if w.starts_with("best") => match w.split_once(',') {
+            Some((head, _)) => format!("{head})"),
+            None => w.to_string(),
+        },
+        Some(w) => w.to_string(),
+        None => "last".to_string(),
+    }
 }
 
 /// A variant's demonstrations from its dataset's `info.json` (kept as `runs/NAME.data.json`):
@@ -217,5 +234,14 @@ mod tests {
         assert_eq!(super::variant_of("mact5"), "mact5");
         assert_eq!(super::variant_of("mact5_seed"), "mact5_seed", "no number: part of the name");
         assert_eq!(super::variant_of("mact5_seedless"), "mact5_seedless");
+    }
+
+    #[test]
+    fn the_weights_column_names_the_checkpoint_in_a_few_words() {
+        let best = "best (step 8068, score 78.8 on 10 validation seeds from 700, chunk)";
+        assert_eq!(super::weights_of(Some(best)), "best (step 8068)");
+        assert_eq!(super::weights_of(Some("last (step 10081)")), "last (step 10081)");
+        assert_eq!(super::weights_of(Some("last (step 1950, moving average)")), "last (step 1950, moving average)");
+        assert_eq!(super::weights_of(None), "last");
     }
 }
