@@ -172,7 +172,17 @@ fn sigint_mid_collection_leaves_a_valid_dataset_and_resuming_completes_it() {
         .stderr(std::process::Stdio::null());
         c
     };
-    let mut child = args(&out).spawn().unwrap();
+    let mut interruptible = args(&out);
+    // A Ctrl-C as a terminal delivers it: a test run in the background of a shell without job
+    // control inherits SIGINT ignored, and the child would finish every episode.
+    // SAFETY: only resets a signal disposition between fork and exec (async-signal-safe).
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut interruptible, || {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
+    let mut child = interruptible.spawn().unwrap();
     let deadline = Instant::now() + Duration::from_secs(60);
     let finished = |out: &PathBuf| Dataset::open(out).map(|d| d.episodes().len()).unwrap_or(0);
     while finished(&out) < 2 {
