@@ -15,7 +15,6 @@ pub use crate::pool::{VectorStep, check_count};
 pub struct VectorEnv {
     pool: EnvPool,
     ids: Vec<usize>,
-    started: bool,
 }
 
 impl VectorEnv {
@@ -25,7 +24,7 @@ impl VectorEnv {
     /// A vector environment of `envs` (1 to [`Self::MAX_ENVS`]).
     pub fn new(envs: Vec<TissueScanEnv>) -> Result<Self, EnvError> {
         let ids = (0..envs.len()).collect();
-        Ok(VectorEnv { pool: EnvPool::new(envs)?, ids, started: false })
+        Ok(VectorEnv { pool: EnvPool::new(envs)?, ids })
     }
 
     /// Number of environments.
@@ -52,7 +51,6 @@ impl VectorEnv {
     ) -> Result<Vec<(Observation, StepInfo, u64)>, EnvError> {
         self.pool.reset(seeds, options)?;
         let steps = self.recv()?;
-        self.started = true;
         Ok(steps.into_iter().map(|s| (s.result.observation, s.result.info, s.episode_seed)).collect())
     }
 
@@ -67,9 +65,8 @@ impl VectorEnv {
     /// Starts [`Self::step`] and returns at once; [`Self::recv`] waits for it, so the caller can
     /// work while the environments step.
     pub fn send(&mut self, actions: &[[f32; 3]], reset_seeds: Option<&[u64]>) -> Result<(), EnvError> {
-        if !self.started {
-            return Err(EnvError::NotReset);
-        }
+        // The pool refuses an environment never reset; this check only words the count for a
+        // vector env's caller, who names no env_ids.
         if actions.len() != self.len() {
             let reason = format!("{} actions for {} environments", actions.len(), self.len());
             return Err(EnvError::InvalidOption { field: "actions", reason });

@@ -1,7 +1,9 @@
 //! Behaviour of `TissueScanEnv` a caller relies on, on the real tissue meshes.
 
 use std::sync::{Arc, OnceLock};
-use tissue_scan_core::{EnvConfig, EnvError, ResetOptions, StepResult, TissueChoice, TissueLibrary, TissueScanEnv};
+use tissue_scan_core::{
+    EnvConfig, EnvError, ResetOptions, StepResult, TissueChoice, TissueLibrary, TissueScanEnv, VectorEnv,
+};
 
 fn library() -> Arc<TissueLibrary> {
     static LIBRARY: OnceLock<Arc<TissueLibrary>> = OnceLock::new();
@@ -90,6 +92,18 @@ fn bad_input_gives_typed_errors_naming_the_field_and_the_env_survives() {
     }
     assert!(matches!(env.step(&[0.0, 0.0, 0.1]), Err(EnvError::EpisodeEnded)));
     env.reset(Some(2), &ResetOptions::default()).unwrap();
+}
+
+#[test]
+fn a_vector_env_refuses_a_step_before_reset_and_a_wrong_action_count() {
+    let mut vector = VectorEnv::new(vec![env("raster", "kidney", false), env("raster", "kidney", false)]).unwrap();
+    let still = [[0.0, 0.0, 0.1]; 2];
+    assert!(matches!(vector.step(&still, None), Err(EnvError::NotReset)));
+    vector.reset(Some(&[1, 2]), &ResetOptions::default()).unwrap();
+    let err = vector.step(&still[..1], None).unwrap_err();
+    assert!(err.to_string().contains("1 actions for 2 environments"), "{err}");
+    assert_eq!(field_of(err), "actions");
+    assert_eq!(vector.step(&still, None).unwrap().len(), 2);
 }
 
 #[test]
