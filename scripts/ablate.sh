@@ -17,7 +17,11 @@
 # minutes). EPISODES (default 20) held-out episodes per evaluation, MODES (default "first chunk
 # ensemble") the executions evaluated; TISSUE
 # (default liver; `all` for five tissues); NAME (default TASK) names the ablation's folders and
-# its table, docs/ablation-NAME.md.
+# its table, docs/ablation-NAME.md. STAGES (e.g. "12000 13000 14000") trains each variant in
+# stages to these step counts instead, one run resumed (exactly: the same weights as one
+# uninterrupted run), and evaluates the last weights of every stage as a row of its own,
+# VARIANT_stepN: how far the score of one run moves between neighbouring checkpoints. Not for
+# `--lr-schedule cosine`, whose schedule is fixed by the budget (--max-steps) it starts with.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/setup.sh"
 cd "$repo"
@@ -38,7 +42,8 @@ mkdir -p "$root/runs"
 episodes="${EPISODES:-20}"
 for v in "${variants[@]}"; do
   variant="${v%%=*}"; flags="${v#*=}"
-  run="$root/runs/$variant"
+  # With STAGES the run trains outside runs/, which holds one copy of it per stage.
+  run="$root/runs/$variant"; [ -n "${STAGES:-}" ] && run="$root/staged/$variant" && mkdir -p "$root/staged"
   demos=$(sed -nE 's/.*--demos[ =]([0-9]+).*/\1/p' <<<"$flags")
   noise=$(sed -nE 's/.*--action-noise[ =]([0-9.]+).*/\1/p' <<<"$flags")
   flags=$(sed -E 's/--(demos|action-noise)[ =][0-9.]+//g' <<<"$flags")
@@ -49,22 +54,42 @@ for v in "${variants[@]}"; do
   cp "$data/meta/info.json" "$run.data.json"
   own=$(sed -nE 's/.*--max-steps[ =]([0-9]+).*/\1/p' <<<"$flags")
   minutes=$(sed -nE 's/.*--max-minutes[ =]([0-9.]+).*/\1/p' <<<"$flags")
-  [ -n "$own$minutes" ] || flags="$flags --max-steps $steps"
-  # Done: the steps asked for, or (a time budget) the minutes.
-  done_test="s['step'] >= ${own:-$steps}"
-  [ -n "$minutes" ] && done_test="s['seconds'] >= $minutes * 60"
-  if [ -f "$run/checkpoint/state.json" ] && python3 -c "import json,sys; s = json.load(open('$run/checkpoint/state.json')); sys.exit(not ($done_test))"; then
-    echo "kept $run"
-  else
-    resume=""; [ -f "$run/config.json" ] && resume="--resume"
-    # shellcheck disable=SC2086
-    mact train --data "$data" --out "$run" --preset cpu $flags $resume --json | tee "$run.train.json"
-  fi
-  for e in ${MODES:-first chunk ensemble}; do
-    out="$root/eval/$variant-$e"
-    [ -f "$out/report.json" ] && { echo "kept $out"; continue; }
-    mact eval --policy "$run" --task "$task" --tissue "$tissue" --episodes "$episodes" --seed 1000 --weights last \
-      --execution "$e" --pictures 0 --out "$out"
+  # One (stage) run per row: the run itself, or a copy of its weights at each stage.
+  rows=("$variant")
+  [ -n "${STAGES:-}" ] && rows=() && for n in $STAGES; do rows+=("${variant}_step$n"); done
+  for row in "${rows[@]}"; do
+    goal=${own:-$steps}; row_flags=$flags
+    if [ "$row" != "$variant" ]; then
+      goal=${row##*_step}; row_flags="$(sed -E 's/--max-steps[ =][0-9]+//' <<<"$flags") --max-steps $goal"
+    elif [ -z "$own$minutes" ]; then
+      row_flags="$flags --max-steps $steps"
+    fi
+    # Done: the steps asked for, or (a time budget) the minutes.
+    done_test="s['step'] >= $goal"
+    [ -n "$minutes" ] && [ "$row" = "$variant" ] && done_test="s['seconds'] >= $minutes * 60"
+    if [ -f "$root/runs/$row/checkpoint/state.json" ] &&
+      python3 -c "import json,sys; s = json.load(open('$root/runs/$row/checkpoint/state.json')); sys.exit(not ($done_test))"; then
+      echo "kept $root/runs/$row"
+    else
+      resume=""; [ -f "$run/config.json" ] && resume="--resume"
+      # shellcheck disable=SC2086
+      mact train --data "$data" --out "$run" --preset cpu $row_flags $resume --json | tee "$root/runs/$row.train.json"
+      if [ "$row" != "$variant" ]; then
+        python3 -c "import json,sys; s = json.load(open('$run/checkpoint/state.json')); sys.exit(s['step'] != $goal)" ||
+          { echo "$run is past step $goal: its stage copy cannot be made" >&2; exit 1; }
+        mkdir -p "$root/runs/$row/checkpoint"
+        cp "$run/config.json" "$run/metrics.csv" "$root/runs/$row/"
+        cp "$run"/checkpoint/{model.bpk,state.json} "$root/runs/$row/checkpoint/"
+        [ -f "$run/checkpoint/ema.bpk" ] && cp "$run/checkpoint/ema.bpk" "$root/runs/$row/checkpoint/"
+        cp "$run.data.json" "$root/runs/$row.data.json"
+      fi
+    fi
+    for e in ${MODES:-first chunk ensemble}; do
+      out="$root/eval/$row-$e"
+      [ -f "$out/report.json" ] && { echo "kept $out"; continue; }
+      mact eval --policy "$root/runs/$row" --task "$task" --tissue "$tissue" --episodes "$episodes" --seed 1000 \
+        --weights last --execution "$e" --pictures 0 --out "$out"
+    done
   done
 done
 # Keep the small files in the repository and make the table from them.

@@ -39,7 +39,7 @@ pub fn table(root: &Path) -> Result<String, String> {
          a chunk every K steps), ensemble (temporal ensemble, alpha 0.01). Mean score ± half the 95% \
          confidence interval over the episodes (their number in the episodes column), and in brackets the \
          episodes that end with under half the region covered; the training seed's own spread is not in it (see the `_seed1` rows and, below the table, each \
-         variant's range over its seeds). Memory: T frames, `stride` steps apart (span \
+         variant's range over its seeds, and over its checkpoints for `_stepN` rows). Memory: T frames, `stride` steps apart (span \
          (T - 1) x stride + 1), `untracked` where the backbone trains through the current frame only, \
          `P past tips` where past tip positions are tokens of their own.\n\n",
     );
@@ -67,7 +67,7 @@ pub fn table(root: &Path) -> Result<String, String> {
         out.push_str(&line);
         tissues.extend(tissue.filter(|t| !tissues.contains(t)));
     }
-    out.push_str(&seed_summary(root, &names, &evaluated)?);
+    out.push_str(&group_summary(root, &names, &evaluated)?);
     let tissues = match tissues.as_slice() {
         [] => "no evaluation yet".to_string(),
         [one] if one == "all" => "the five tissues".to_string(),
@@ -153,57 +153,75 @@ fn demonstrations(path: &Path) -> Result<String, String> {
     })
 }
 
-/// The variant a run belongs to: its name without a `_seedN` suffix.
-fn variant_of(name: &str) -> &str {
-    match name.rsplit_once("_seed") {
-        Some((variant, n)) if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) => variant,
+/// The group a run belongs to under a numbered suffix: `mact5_seed1` is `mact5` under `_seed`,
+/// `mact5_step9000` is `mact5` under `_step`.
+fn group_of<'a>(name: &'a str, suffix: &str) -> &'a str {
+    match name.rsplit_once(suffix) {
+        Some((group, n)) if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) => group,
         _ => name,
     }
 }
 
-/// For each variant trained with more than one seed (`NAME`, `NAME_seed1`, ...), the mean over
-/// its seeds of each execution's mean score, with their range: the spread between training seeds
-/// that a difference between variants must exceed.
-fn seed_summary(root: &Path, names: &[String], modes: &[ExecutionMode]) -> Result<String, String> {
-    let mut variants: Vec<&str> = names.iter().map(|n| variant_of(n)).collect();
-    variants.sort();
-    variants.dedup();
-    let mut lines = String::new();
-    for variant in variants {
-        let seeds: Vec<&String> = names.iter().filter(|n| variant_of(n) == variant).collect();
-        if seeds.len() < 2 {
-            continue;
-        }
-        let mut cells = Vec::new();
-        for &mode in modes {
-            let mut means = Vec::new();
-            for name in &seeds {
-                let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
-                if report.exists() {
-                    means.push(Report::new(read_part(&report)?)?.ci95.score.mean);
-                }
+/// The numbered groups a table summarises, with the heading of each summary.
+const GROUPS: [(&str, &str, &str); 2] = [
+    ("_seed", "seeds", "Across training seeds: the mean of the seeds' mean scores, and their range."),
+    (
+        "_step",
+        "checkpoints",
+        "Across the checkpoints of one run (`VARIANT_stepN`: its last weights at step N, one training \
+         resumed from stage to stage): the mean of their mean scores, and their range, how far one \
+         training's score moves between neighbouring checkpoints.",
+    ),
+];
+
+/// For each group of runs (`NAME`, `NAME_seed1`, ... or `NAME_step9000`, ...) with more than one
+/// member, the mean over them of each execution's mean score, with their range: the spread
+/// between training seeds, or checkpoints, that a difference between variants must exceed.
+fn group_summary(root: &Path, names: &[String], modes: &[ExecutionMode]) -> Result<String, String> {
+    let mut out = String::new();
+    for (suffix, unit, heading) in GROUPS {
+        let mut groups: Vec<&str> = names.iter().map(|n| group_of(n, suffix)).collect();
+        groups.sort();
+        groups.dedup();
+        let mut lines = String::new();
+        for group in groups {
+            let members: Vec<&String> = names.iter().filter(|n| group_of(n, suffix) == group).collect();
+            if members.len() < 2 {
+                continue;
             }
-            cells.push(match means.len() {
-                0 => "pending".to_string(),
-                n => {
-                    let mean = means.iter().sum::<f64>() / n as f64;
-                    let (lo, hi) =
-                        means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
-                    format!("{mean:.1} ({lo:.1} to {hi:.1}, {n} seeds)")
+            let mut cells = Vec::new();
+            for &mode in modes {
+                let mut means = Vec::new();
+                for name in &members {
+                    let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
+                    if report.exists() {
+                        means.push(Report::new(read_part(&report)?)?.ci95.score.mean);
+                    }
                 }
-            });
+                cells.push(match means.len() {
+                    0 => "pending".to_string(),
+                    n => {
+                        let mean = means.iter().sum::<f64>() / n as f64;
+                        let (lo, hi) =
+                            means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
+                        format!("{mean:.1} ({lo:.1} to {hi:.1}, {n} {unit})")
+                    }
+                });
+            }
+            writeln!(lines, "| {group} | {} | {} |", members.len(), cells.join(" | ")).expect("writing to a String");
         }
-        writeln!(lines, "| {variant} | {} | {} |", seeds.len(), cells.join(" | ")).expect("writing to a String");
+        if !lines.is_empty() {
+            let names: Vec<&str> = modes.iter().map(|m| m.name()).collect();
+            write!(
+                out,
+                "\n{heading}\n\n| variant | {unit} | {} |\n|---|---|{}\n{lines}",
+                names.join(" | "),
+                "---|".repeat(modes.len())
+            )
+            .expect("writing to a String");
+        }
     }
-    if lines.is_empty() {
-        return Ok(String::new());
-    }
-    let names: Vec<&str> = modes.iter().map(|m| m.name()).collect();
-    Ok(format!(
-        "\nAcross training seeds: the mean of the seeds' mean scores, and their range.\n\n| variant | seeds | {} |\n|---|---|{}\n{lines}",
-        names.join(" | "),
-        "---|".repeat(modes.len())
-    ))
+    Ok(out)
 }
 
 /// A run's memory in a few words: "T 5", "T 5 stride 3 (span 13) untracked", "+ 30 past tips x2".
@@ -228,12 +246,15 @@ pub fn memory(config: &crate::learn::config::TrainConfig) -> String {
 #[cfg(test)]
 mod tests {
     #[test]
-    fn a_seed_suffix_names_the_same_variant() {
-        assert_eq!(super::variant_of("mact5_seed1"), "mact5");
-        assert_eq!(super::variant_of("mact5_seed12"), "mact5");
-        assert_eq!(super::variant_of("mact5"), "mact5");
-        assert_eq!(super::variant_of("mact5_seed"), "mact5_seed", "no number: part of the name");
-        assert_eq!(super::variant_of("mact5_seedless"), "mact5_seedless");
+    fn a_numbered_suffix_names_the_same_group() {
+        use super::group_of;
+        assert_eq!(group_of("mact5_seed1", "_seed"), "mact5");
+        assert_eq!(group_of("mact5_seed12", "_seed"), "mact5");
+        assert_eq!(group_of("mact5", "_seed"), "mact5");
+        assert_eq!(group_of("mact5_seed", "_seed"), "mact5_seed", "no number: part of the name");
+        assert_eq!(group_of("mact5_seedless", "_seed"), "mact5_seedless");
+        assert_eq!(group_of("ema_seed1_step12000", "_step"), "ema_seed1");
+        assert_eq!(group_of("ema_seed1_step12000", "_seed"), "ema_seed1_step12000");
     }
 
     #[test]
