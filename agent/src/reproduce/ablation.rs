@@ -60,7 +60,11 @@ pub fn table(root: &Path) -> Result<String, String> {
         .filter(|entry| entry.path().join("config.json").exists())
         .map(|entry| entry.file_name().to_string_lossy().into_owned())
         .collect();
-    names.sort();
+    // A run's checkpoints (`NAME_stepN`) in step order.
+    names.sort_by_key(|n| {
+        let run = group_of(n, "_step");
+        (run.to_string(), n[run.len()..].trim_start_matches("_step").parse::<u64>().unwrap_or(0))
+    });
     let mut tissues = Vec::new();
     for name in &names {
         let (line, tissue) = row(root, name, &evaluated)?;
