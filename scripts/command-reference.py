@@ -38,8 +38,13 @@ def help_text(argv: list[str]) -> str:
     if done.returncode != 0:
         sys.exit(f"{' '.join(argv)} --help failed: {done.stderr}")
     # A default that is a path inside the checkout the binary was built from (the tissue assets)
-    # names it <checkout>, so the reference is the same from any clone.
-    text = re.sub(r"/[^\s\]]*/env-server/core/\.\./\.\./assets/tissues", "<checkout>/assets/tissues", done.stdout)
+    # names it <checkout>, so the reference is the same from any clone; so does the relative
+    # fallback a binary shows once that checkout is gone (a build folder shared with a removed clone).
+    text = re.sub(
+        r"\[default: (?:/[^\s\]]*/env-server/core/\.\./\.\./)?assets/tissues\]",
+        "[default: <checkout>/assets/tissues]",
+        done.stdout,
+    )
     return text.rstrip() + "\n"
 
 
