@@ -8,6 +8,7 @@ use crate::learn::config::{Preset, TrainConfig};
 use crate::learn::data::frames::FrameStore;
 use crate::learn::data::normalise::Normalisation;
 use crate::learn::data::windows::{AugmentScope, WindowSampler};
+use crate::learn::ema::Ema;
 use crate::learn::step::{StepInput, Workers, train_step_prefetching};
 use burn::prelude::*;
 use std::time::Instant;
@@ -26,6 +27,9 @@ pub struct BenchResult {
     /// Whether the backbone trains through the memory frames (training; true for the policy).
     #[serde(default)]
     pub memory_grad: bool,
+    /// The moving average's decay each training step also updates (0: none).
+    #[serde(default)]
+    pub ema_decay: f64,
     /// Batching ("naive", "shared" or "adjacent-pairs"), empty for the policy.
     pub batching: String,
     /// Data-parallel workers (training; 0 for the policy).
@@ -80,13 +84,15 @@ impl Memory {
 
 /// Training throughput: `steps` optimizer steps after one warm-up step, on `workers`
 /// data-parallel workers, windows augmented as training's default does them when `augmented`
-/// (the PyTorch twin augments nothing, so the comparison with it passes false).
+/// (the PyTorch twin augments nothing, so the comparison with it passes false), with a moving
+/// average of the weights updated after each step as training does when `ema_decay > 0`.
 pub fn train_rate(
     memory: Memory,
     batching: &str,
     steps: usize,
     workers: usize,
     augmented: bool,
+    ema_decay: f64,
     device: &Device,
 ) -> BenchResult {
     let preset = Preset::Cpu;
@@ -120,6 +126,7 @@ pub fn train_rate(
     let (mut windows, mut frames) = (0usize, 0usize);
     let pool = Workers::new(workers);
     let latent_dim = model.latent_dim();
+    let mut ema = (ema_decay > 0.0).then(|| Ema::new(&model));
     // As training runs its steps: each step's input built while the previous step runs.
     let input_for = |i: usize| {
         StepInput::sampled(&sampler, &episodes, batch_size, group, i as u64, pool.len(), latent_dim, &device)
@@ -136,6 +143,9 @@ pub fn train_rate(
         let (next_model, stats, prefetched) =
             train_step_prefetching(model, &mut optim, input, next, 1e-4, 10.0, i as u64, &pool);
         (model, pending) = (next_model, prefetched);
+        if let Some(ema) = &mut ema {
+            ema.update(&model, ema_decay, i as u64 + 1);
+        }
         frames += stats.frames;
     }
     let secs = start.elapsed().as_secs_f64();
@@ -145,6 +155,7 @@ pub fn train_rate(
         history,
         span: model_config.span(),
         memory_grad: memory.grad,
+        ema_decay,
         batching: batching.into(),
         workers,
         samples_per_s: Some(windows as f64 / secs),
@@ -176,6 +187,7 @@ pub fn policy_latency(memory: Memory, steps: usize, device: &Device) -> BenchRes
         history,
         span: model_config.span(),
         memory_grad: true,
+        ema_decay: 0.0,
         batching: String::new(),
         workers: 0,
         samples_per_s: None,
@@ -216,6 +228,7 @@ pub fn pytorch(
         history,
         span: history,
         memory_grad: true,
+        ema_decay: 0.0,
         batching: if what == "train" { "naive".into() } else { String::new() },
         workers: 0,
         samples_per_s: v["samples_per_s"].as_f64(),

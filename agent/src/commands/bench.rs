@@ -22,6 +22,10 @@ pub struct Args {
     /// forward without gradients.
     #[arg(long)]
     no_memory_grad: bool,
+    /// Also update a moving average of the weights of this decay after each training step, as
+    /// `mact train --ema-decay` does (0: none), to measure what it adds to a step.
+    #[arg(long, default_value_t = 0.0)]
+    ema_decay: f64,
     /// Data-parallel training workers to measure (comma-separated).
     #[arg(long, value_delimiter = ',', default_values_t = [2])]
     workers: Vec<usize>,
@@ -55,6 +59,9 @@ pub fn run(a: Args) -> super::Result {
     if a.frame_stride == 0 {
         return Err("invalid `--frame-stride` 0: at least 1".into());
     }
+    if !(0.0..1.0).contains(&a.ema_decay) {
+        return Err(format!("invalid `--ema-decay` {}: in [0, 1)", a.ema_decay).into());
+    }
     let memory = |history: usize| match history {
         1 => Memory { history, frame_stride: 1, grad: true },
         _ => Memory { history, frame_stride: a.frame_stride, grad: !a.no_memory_grad },
@@ -64,7 +71,8 @@ pub fn run(a: Args) -> super::Result {
             for batching in batchings {
                 let mut ratios = Vec::with_capacity(rounds);
                 for _ in 0..rounds {
-                    let ours = train_rate(memory(history), batching, a.train_steps, workers, augmented, &device);
+                    let ours =
+                        train_rate(memory(history), batching, a.train_steps, workers, augmented, a.ema_decay, &device);
                     print(&ours, a.json);
                     if a.vs_pytorch {
                         ratios.push(compare(
@@ -154,5 +162,6 @@ fn print(r: &BenchResult, json: bool) {
 /// "span 13", with "untracked" when the backbone trains through the current frame only.
 fn memory_label(r: &BenchResult) -> String {
     let untracked = if r.memory_grad || r.history == 1 { "" } else { " untracked" };
-    format!("span {}{untracked}", r.span)
+    let averaged = if r.ema_decay > 0.0 { " ema" } else { "" };
+    format!("span {}{untracked}{averaged}", r.span)
 }

@@ -193,25 +193,8 @@ fn group_summary(root: &Path, names: &[String], modes: &[ExecutionMode]) -> Resu
             if members.len() < 2 {
                 continue;
             }
-            let mut cells = Vec::new();
-            for &mode in modes {
-                let mut means = Vec::new();
-                for name in &members {
-                    let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
-                    if report.exists() {
-                        means.push(Report::new(read_part(&report)?)?.ci95.score.mean);
-                    }
-                }
-                cells.push(match means.len() {
-                    0 => "pending".to_string(),
-                    n => {
-                        let mean = means.iter().sum::<f64>() / n as f64;
-                        let (lo, hi) =
-                            means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
-                        format!("{mean:.1} ({lo:.1} to {hi:.1}, {n} {unit})")
-                    }
-                });
-            }
+            let cells =
+                modes.iter().map(|&mode| group_cell(root, &members, mode, unit)).collect::<Result<Vec<_>, _>>()?;
             writeln!(lines, "| {group} | {} | {} |", members.len(), cells.join(" | ")).expect("writing to a String");
         }
         if !lines.is_empty() {
@@ -226,6 +209,25 @@ fn group_summary(root: &Path, names: &[String], modes: &[ExecutionMode]) -> Resu
         }
     }
     Ok(out)
+}
+
+/// One execution's cell of a group: the mean over its members' reports and their range, or
+/// "pending" before the first.
+fn group_cell(root: &Path, members: &[&String], mode: ExecutionMode, unit: &str) -> Result<String, String> {
+    let mut means = Vec::new();
+    for name in members {
+        let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");
+        if report.exists() {
+            means.push(Report::new(read_part(&report)?)?.ci95.score.mean);
+        }
+    }
+    if means.is_empty() {
+        return Ok("pending".into());
+    }
+    let n = means.len();
+    let mean = means.iter().sum::<f64>() / n as f64;
+    let (lo, hi) = means.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &m| (a.min(m), b.max(m)));
+    Ok(format!("{mean:.1} ({lo:.1} to {hi:.1}, {n} {unit})"))
 }
 
 /// A run's memory in a few words: "T 5", "T 5 stride 3 (span 13) untracked", "+ 30 past tips x2".
