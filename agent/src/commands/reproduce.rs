@@ -16,7 +16,7 @@ pub struct Args {
     /// 4.5-minute budgets (fixed step counts), 20 held-out episodes: 3-15 minutes on 2 cores.
     #[arg(long)]
     quick: bool,
-    /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick].
+    /// Working folder (datasets, runs, reports, pictures); default out/reproduce-PRESET[-quick][-ema][-equal-steps].
     #[arg(long)]
     out: Option<PathBuf>,
     /// The table's Markdown file; default docs/RESULTS.md (the whole table) or OUT/RESULTS.md
@@ -41,7 +41,7 @@ pub struct Args {
     columns: Vec<String>,
     /// Where each finished cell's small files (report.json; the run's config.json, metrics.csv,
     /// state and best.json) are copied, to be committed: the table survives a lost machine and
-    /// parts run elsewhere merge. Default docs/results/PRESET (none for --quick).
+    /// parts run elsewhere merge. Default docs/results/PRESET[-ema][-equal-steps] (none for --quick).
     #[arg(long)]
     archive: Option<PathBuf>,
     /// Keep no archive.
@@ -54,7 +54,8 @@ pub struct Args {
     #[arg(long)]
     equal_steps: bool,
     /// Train every network with a moving average of its weights of this decay at most, the
-    /// average validated, kept and evaluated (0: the weights themselves).
+    /// average validated, kept and evaluated (0: the weights themselves); above 0 in its own
+    /// working folder (out/reproduce-PRESET-ema) and archive (docs/results/PRESET-ema).
     #[arg(long)]
     ema_decay: Option<f64>,
     #[command(flatten)]

@@ -218,7 +218,7 @@ impl Plan {
                 .into());
         }
         self.equal_steps = true;
-        self.archive = self.archive.take().map(|a| a.with_file_name(format!("{}-equal-steps", self.preset.name())));
+        self.name_archive();
         Ok(())
     }
 
@@ -270,7 +270,22 @@ impl Plan {
             return Err(format!("invalid `--ema-decay` {decay}: in [0, 1)"));
         }
         self.recipe.ema_decay = decay;
+        self.name_archive();
         Ok(())
+    }
+
+    /// The variant's part of its folders' names: `-ema` for a moving average (its cells are
+    /// another recipe's, kept apart from the table's), `-equal-steps` after it.
+    fn variant_suffix(&self) -> String {
+        let averaged = if self.recipe.ema_decay > 0.0 { "-ema" } else { "" };
+        let steps = if self.equal_steps { "-equal-steps" } else { "" };
+        format!("{averaged}{steps}")
+    }
+
+    /// Points the archive, when there is one, at the variant's: `docs/results/PRESET-SUFFIX`.
+    fn name_archive(&mut self) {
+        let name = format!("{}{}", self.preset.name(), self.variant_suffix());
+        self.archive = self.archive.take().map(|a| a.with_file_name(name));
     }
 
     /// Sets the held-out episodes per evaluation (`--eval-episodes`), at least one.
@@ -282,12 +297,11 @@ impl Plan {
         Ok(())
     }
 
-    /// The working folder when none is given: `out/reproduce-PRESET[-quick]`, and its
-    /// [`equal_steps_folder`] for `--equal-steps`.
+    /// The working folder when none is given: `out/reproduce-PRESET[-quick][-ema][-equal-steps]`
+    /// (the equal-steps one is the equal-compute one's [`equal_steps_folder`]).
     pub fn default_out(&self) -> PathBuf {
-        let suffix = if self.quick { "-quick" } else { "" };
-        let out = PathBuf::from("out").join(format!("reproduce-{}{suffix}", self.preset.name()));
-        if self.equal_steps { equal_steps_folder(&out) } else { out }
+        let quick = if self.quick { "-quick" } else { "" };
+        PathBuf::from("out").join(format!("reproduce-{}{quick}{}", self.preset.name(), self.variant_suffix()))
     }
 
     /// Where the table goes when `--results` is not given: only the whole table goes to
@@ -636,6 +650,17 @@ mod tests {
         averaged.set_ema_decay(0.999).unwrap();
         assert_eq!(averaged.command(), "mact reproduce --preset cpu --ema-decay 0.999");
         assert!(!averaged.is_whole());
+        // Its cells live apart from the table's, so its command resumes them as printed.
+        assert_eq!(averaged.archive, Some(PathBuf::from("docs/results/cpu-ema")));
+        assert_eq!(averaged.default_out(), PathBuf::from("out/reproduce-cpu-ema"));
+        assert_eq!(
+            averaged.default_results(&averaged.default_out()),
+            PathBuf::from("out/reproduce-cpu-ema/RESULTS.md")
+        );
+        let twin = averaged.equal_steps_twin();
+        assert_eq!(twin.archive, Some(PathBuf::from("docs/results/cpu-ema-equal-steps")));
+        assert_eq!(twin.default_out(), PathBuf::from("out/reproduce-cpu-ema-equal-steps"));
+        assert_eq!(twin.command(), "mact reproduce --preset cpu --equal-steps --ema-decay 0.999");
         let error = averaged.set_ema_decay(1.0).unwrap_err();
         assert!(error.contains("`--ema-decay`"), "{error}");
         assert_eq!(averaged.recipe.ema_decay, 0.999, "a refused decay changes nothing");
