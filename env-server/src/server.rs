@@ -195,6 +195,7 @@ pub async fn serve(
         let stopping = stopping.clone();
         async move {
             shutdown.await;
+            info!(grace = ?SHUTDOWN_GRACE, "stopping: draining open connections");
             stopping.notify_waiters();
         }
     };

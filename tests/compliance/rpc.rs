@@ -1,7 +1,7 @@
 //! The RPCs themselves: every answer's shape, every error's code, determinism over the wire,
 //! depth as uint16, the streaming session, health and reflection, a Unix socket, graceful shutdown.
 
-use crate::common::{client, code, config, raw, shared, start, streaming_client, wait_until};
+use crate::common::{client, code, config, raw, shared, start_logging, streaming_client, wait_until};
 use std::time::Duration;
 use tissue_scan_client::{Code, LocalServer, LocalServerOptions};
 use tissue_scan_core::{DepthDtype, Dtype, EnvConfig};
@@ -321,13 +321,19 @@ fn a_unix_socket_serves_local_clients_like_tcp() {
 
 #[test]
 fn sigterm_shuts_down_gracefully() {
-    let mut server = start(&[]);
+    let log_file = std::env::temp_dir().join(format!("tissue-scan-sigterm-{}.log", std::process::id()));
+    let mut server = start_logging(&[], "debug", &log_file);
+    // The client keeps its connection open and idle: the server must not wait for it forever.
     let mut c = client(server.address());
     c.create_env(&config("contour", "liver", 96)).unwrap();
+    let sent = std::time::Instant::now();
     // SAFETY: sending a signal to our own child process.
     unsafe { libc::kill(server.pid() as i32, libc::SIGTERM) };
-    match server.wait_exit(Duration::from_secs(10)).unwrap() {
-        Some(status) => assert!(status.success(), "the server ended with {status} after SIGTERM"),
-        None => panic!("server did not stop on SIGTERM"),
+    let exited = server.wait_exit(Duration::from_secs(10)).unwrap();
+    let log = std::fs::read_to_string(&log_file).unwrap_or_default();
+    let _ = std::fs::remove_file(&log_file);
+    match exited {
+        Some(status) => assert!(status.success(), "the server ended with {status} after SIGTERM; its log:\n{log}"),
+        None => panic!("server did not stop within {:.1?} of SIGTERM; its log:\n{log}", sent.elapsed()),
     }
 }

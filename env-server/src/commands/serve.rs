@@ -99,9 +99,12 @@ pub fn run(args: Args) -> super::Result {
         let _inside = runtime.enter();
         termination_signal()?
     };
-    runtime.block_on(serve(config, signal, |a| {
+    let served = runtime.block_on(serve(config, signal, |a| {
         // One machine-readable line on stdout, for launchers that asked for port 0.
         println!("listening on {a}");
-    }))?;
+    }));
+    // Dropping the runtime would wait without end for any blocking task still running.
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    served?;
     Ok(())
 }
