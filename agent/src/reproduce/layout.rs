@@ -129,7 +129,7 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
         Actor::Still => PolicySpec::StayStill,
         Actor::Net { te, .. } => PolicySpec::Run {
             dir: layout.run(&r.run_key().expect("network row"), c),
-            weights: Weights::Best,
+            weights: plan.recipe.weights(),
             // ACT's two settings: the temporal ensemble, or (no TE) each chunk executed whole.
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
@@ -170,7 +170,7 @@ pub fn dagger_state(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option
 /// base network's training, the rounds' and their rollouts stay within 3 cells' compute;
 /// beta [`DEFAULT_BETA`](crate::dagger::DEFAULT_BETA) decaying by
 /// [`DEFAULT_BETA_DECAY`](crate::dagger::DEFAULT_BETA_DECAY) a round (the control: 1, every
-/// step the expert's), the base row's best weights, chunk execution, validation on
+/// step the expert's), the base row's evaluated weights ([`Recipe::weights`]), chunk execution, validation on
 /// `dagger_val_episodes` of the rollout validation seeds (700 on), retraining at
 /// [`DEFAULT_LR_SCALE`](crate::dagger::DEFAULT_LR_SCALE) of the network's learning rate.
 pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
@@ -186,7 +186,7 @@ pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
         beta_decay,
         seed: 5000,
         execution: Execution::Chunk,
-        weights: Weights::Best,
+        weights: plan.recipe.weights(),
         val_episodes: plan.dagger_val_episodes,
         val_seed: 700,
         // The TE rows take the round the ensemble validates best.
@@ -265,6 +265,27 @@ mod tests {
         assert_eq!((te_only.rollout_execution, te_only.rollout_also), (ExecutionMode::Ensemble, vec![]));
         assert_eq!(config("act_t1_k5").rollout_execution, ExecutionMode::Chunk);
         assert!(config("act_t1_k5").rollout_also.is_empty());
+    }
+
+    #[test]
+    fn a_row_evaluates_the_best_weights_by_validation_or_the_moving_average_s_last() {
+        use super::*;
+        use crate::learn::config::Preset;
+        use crate::reproduce::table::{COLUMNS, ROWS};
+        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap();
+        let layout = Layout("out".into());
+        let weights = |plan: &Plan, key: &str| match row_spec(plan, &layout, row(key), &COLUMNS[1]) {
+            PolicySpec::Run { weights, .. } => weights,
+            _ => panic!("{key} is a network row"),
+        };
+        let mut plan = Plan::new(Preset::Cpu, false);
+        assert_eq!(weights(&plan, "mact_t5_k5_te"), Weights::Best);
+        assert_eq!(dagger_plan(&plan, row("mact_t5_k5_dagger")).weights, Weights::Best);
+        plan.set_ema_decay(0.999).unwrap();
+        for key in ["mact_t5_k5", "mact_t5_k5_te", "act_t1_k5"] {
+            assert_eq!(weights(&plan, key), Weights::Last, "{key}");
+        }
+        assert_eq!(dagger_plan(&plan, row("mact_t5_k5_dagger")).weights, Weights::Last);
     }
 
     #[test]

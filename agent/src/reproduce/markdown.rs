@@ -46,8 +46,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
          covered (a mean over the seeds), then in parentheses the paper's figure. Demonstrations: {} \
          scripted-expert episodes per setting (seeds 0..{}{}), {} px wrist images. {budget}; \
          every network trains on independent random windows, one augmentation per window{}, and is \
-         rolled out on {} validation seeds (700 on) {} times over its training, the best-scoring weights \
-         evaluated. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
+         rolled out on {} validation seeds (700 on) {} times over its training, {}. TE ✗: ACT's chunk execution (a chunk every K steps, executed whole); TE ✓: the \
          temporal ensemble, alpha {}.\n\n",
         plan.preset.name(),
         if plan.quick { ", quick subset" } else { "" },
@@ -71,6 +70,14 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         },
         plan.rollout_episodes,
         plan.rollout_checks,
+        match plan.recipe.averaged() {
+            true => format!(
+                "keeping a moving average of its weights (decay {}), validated; the average's last weights \
+                 evaluated (its validation scores rise to the end of the budget)",
+                plan.recipe.ema_decay
+            ),
+            false => "the best-scoring weights evaluated".to_string(),
+        },
         plan.te_alpha,
     );
     let (table, scores) = score_table(plan, layout, &columns);

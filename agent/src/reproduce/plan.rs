@@ -79,6 +79,18 @@ impl Recipe {
         Recipe { ema_decay: config.ema_decay, trim_idle: config.trim_idle }
     }
 
+    /// Whether the networks keep a moving average of their weights.
+    pub fn averaged(&self) -> bool {
+        self.ema_decay > 0.0
+    }
+
+    /// The weights of a network that its rows evaluate: the best by validation rollouts, or,
+    /// under a moving average, the last. The average's validation scores rise to the end of the
+    /// budget, so a choice among them on 10 seeds adds only noise.
+    pub fn weights(&self) -> crate::run::Weights {
+        if self.averaged() { crate::run::Weights::Last } else { crate::run::Weights::Best }
+    }
+
     /// `config` with this recipe's switches.
     pub fn apply(&self, config: TrainConfig) -> TrainConfig {
         config.with_ema_decay(self.ema_decay).with_trim_idle(self.trim_idle)
@@ -277,7 +289,7 @@ impl Plan {
     /// The variant's part of its folders' names: `-ema` for a moving average (its cells are
     /// another recipe's, kept apart from the table's), `-equal-steps` after it.
     fn variant_suffix(&self) -> String {
-        let averaged = if self.recipe.ema_decay > 0.0 { "-ema" } else { "" };
+        let averaged = if self.recipe.averaged() { "-ema" } else { "" };
         let steps = if self.equal_steps { "-equal-steps" } else { "" };
         format!("{averaged}{steps}")
     }
