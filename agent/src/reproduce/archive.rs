@@ -12,6 +12,7 @@ use crate::dagger::DaggerDir;
 use crate::eval::jobs::PolicySpec;
 use crate::eval::part::{Job, Part};
 use crate::eval::report::read_part;
+use crate::run::Weights;
 use std::path::Path;
 
 /// A run's files worth keeping (relative to the run folder).
@@ -54,21 +55,31 @@ fn copy(from: &Path, to: &Path) -> std::io::Result<()> {
 /// Whether an archived part is this cell's evaluation: the same policy (its folder inside the
 /// working folder, wherever that working folder was: a part run elsewhere with another `--out`
 /// merges), scene, seeds, episodes and execution. The weights' fingerprint cannot be checked
-/// (the archive holds no weights); it is in the report.
+/// (the archive holds no weights); it is in the report. Under a moving average the cell is
+/// the average's last weights: a report of weights chosen at an earlier step is not the cell.
 pub fn is_cell(plan: &Plan, layout: &Layout, r: &Row, c: &Column, job: &Job) -> bool {
-    let (same_policy, execution) = match row_spec(plan, layout, r, c) {
-        PolicySpec::Expert => (job.policy == "expert", None),
-        PolicySpec::StayStill => (job.policy == "still", None),
-        PolicySpec::Run { dir, execution, .. } => {
+    let (same_policy, execution, weights) = match row_spec(plan, layout, r, c) {
+        PolicySpec::Expert => (job.policy == "expert", None, true),
+        PolicySpec::StayStill => (job.policy == "still", None, true),
+        PolicySpec::Run { dir, execution, weights } => {
             let inside = dir.strip_prefix(&layout.0).unwrap_or(&dir);
-            (Path::new(&job.policy).ends_with(inside), Some(execution))
+            let last = || evaluated_step(job.weights.as_deref()) == Some(plan.steps(&r.actor));
+            (Path::new(&job.policy).ends_with(inside), Some(execution), weights == Weights::Best || last())
         }
     };
     same_policy
+        && weights
         && job.execution == execution
         && (job.task.as_str(), job.tissue.as_str(), job.dynamic) == (c.task, c.tissue, false)
         && (job.seed, job.episodes) == (plan.eval_seed, plan.eval_episodes)
         && job.image_size == plan.image_size
+}
+
+/// The training step of the weights a report evaluated, from its description ("best (step S,
+/// ..." or "last (step S...").
+fn evaluated_step(weights: Option<&str>) -> Option<u64> {
+    let (_, after) = weights?.split_once("(step ")?;
+    after.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
 }
 
 /// The working folder's complete report of the cell's job (the weights' fingerprint checked).
@@ -112,4 +123,45 @@ fn archived_rounds(layout: &Layout, archive: &Layout, r: &Row, c: &Column) -> bo
 /// The cell's report: the working folder's, else the archive's.
 pub fn cell_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Part> {
     current_part(plan, layout, r, c).or_else(|| archived_part(plan, layout, r, c))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::policy::Execution;
+    use crate::learn::config::Preset;
+    use crate::reproduce::table::{COLUMNS, ROWS};
+
+    #[test]
+    fn under_a_moving_average_only_a_report_of_the_last_weights_is_the_cell() {
+        let row = ROWS.iter().find(|r| r.key == "mact_t5_k5_s4_u_d400_seed1").unwrap();
+        let column = COLUMNS.iter().find(|c| c.key == "raster_5").unwrap();
+        let mut plan = Plan::new(Preset::Cpu, false);
+        plan.set_ema_decay(0.999).unwrap();
+        let (layout, steps) = (Layout("out/reproduce-cpu-ema".into()), plan.steps(&row.actor));
+        let job = |weights: String| Job {
+            policy: "elsewhere/runs/mact_t5_k5_s4_u_d400_seed1-raster_5".into(),
+            checkpoint: Some("fnv1a:0".into()),
+            weights: Some(weights),
+            execution: Some(Execution::Chunk),
+            task: column.task.into(),
+            tissue: column.tissue.into(),
+            dynamic: false,
+            image_size: plan.image_size,
+            seed: plan.eval_seed,
+            episodes: plan.eval_episodes,
+            max_episode_steps: None,
+        };
+        let last = job(format!("last (step {steps}, moving average)"));
+        let chosen_early = job("best (step 11048, score 77.4 on 10 validation seeds from 700, chunk)".into());
+        let chosen_last = job(format!("best (step {steps}, score 90.6 on 10 validation seeds from 700, chunk)"));
+        assert!(is_cell(&plan, &layout, row, column, &last));
+        assert!(is_cell(&plan, &layout, row, column, &chosen_last), "the same weights");
+        assert!(!is_cell(&plan, &layout, row, column, &chosen_early));
+        // Constant weights: the best by validation, whichever step it was.
+        let constant = Plan::new(Preset::Cpu, false);
+        assert!(is_cell(&constant, &Layout("out/reproduce-cpu".into()), row, column, &chosen_early));
+        assert_eq!(evaluated_step(Some("last (step 7; the run has no rollout-validated best)")), Some(7));
+        assert_eq!(evaluated_step(None), None);
+    }
 }
