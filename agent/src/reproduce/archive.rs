@@ -64,7 +64,9 @@ pub fn is_cell(plan: &Plan, layout: &Layout, r: &Row, c: &Column, job: &Job) -> 
         PolicySpec::Run { dir, execution, weights } => {
             let inside = dir.strip_prefix(&layout.0).unwrap_or(&dir);
             let last = || evaluated_step(job.weights.as_deref()) == Some(plan.steps(&r.actor));
-            (Path::new(&job.policy).ends_with(inside), Some(execution), weights == Weights::Best || last())
+            // A DAgger row evaluates its round's last weights, whatever the recipe.
+            let chosen = !matches!(r.actor, Actor::Net { .. }) || weights == Weights::Best || last();
+            (Path::new(&job.policy).ends_with(inside), Some(execution), chosen)
         }
     };
     same_policy
