@@ -70,13 +70,14 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
         },
         plan.rollout_episodes,
         plan.rollout_checks,
-        match plan.recipe.averaged() {
-            true => format!(
+        if plan.recipe.averaged() {
+            format!(
                 "keeping a moving average of its weights (decay {}), validated; the average's last weights \
                  evaluated (its validation scores rise to the end of the budget)",
                 plan.recipe.ema_decay
-            ),
-            false => "the best-scoring weights evaluated".to_string(),
+            )
+        } else {
+            "the best-scoring weights evaluated".to_string()
         },
         plan.te_alpha,
     );
