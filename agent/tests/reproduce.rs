@@ -104,9 +104,9 @@ fn a_miniature_table_is_made_and_a_rerun_keeps_every_stage() {
     assert_eq!(strip(&again), strip(&table));
     // A kept network trained on another recipe is not passed off as this plan's: the plan that
     // trains on idle tails stops at it, naming the run and the switch.
-    assert!(plan.recipe.trim_idle, "the quick plan trims idle tails by default");
+    assert!(plan.trim_idle, "the quick plan trims idle tails by default");
     let mut untrimmed = plan.clone();
-    untrimmed.recipe.trim_idle = false;
+    untrimmed.trim_idle = false;
     let error = reproduce(&untrimmed, &Layout(root.clone()), &servers, &results, &Device::flex()).unwrap_err();
     let message = error.to_string();
     assert!(message.contains("act_t1_k5-raster_1") && message.contains("trim_idle"), "{message}");

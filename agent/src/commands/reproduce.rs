@@ -54,8 +54,10 @@ pub struct Args {
     #[arg(long)]
     equal_steps: bool,
     /// Train every network with a moving average of its weights of this decay at most, the
-    /// average validated, kept and evaluated (0: the weights themselves); above 0 in its own
-    /// working folder (out/reproduce-PRESET-ema) and archive (docs/results/PRESET-ema).
+    /// average validated, kept and its last weights evaluated (0: none, every network evaluating
+    /// its best weights by validation). Default: the recipe's rows average with 0.999, the
+    /// paper's rows do not. Given, in its own working folder and archive (`-ema` after
+    /// PRESET above 0, `-constant` at 0: out/reproduce-cpu-ema, docs/results/cpu-ema).
     #[arg(long)]
     ema_decay: Option<f64>,
     #[command(flatten)]
@@ -103,7 +105,7 @@ pub fn run(a: Args) -> super::Result {
     if let Some(d) = a.ema_decay {
         plan.set_ema_decay(d)?;
     }
-    plan.recipe.trim_idle = a.idle.trim();
+    plan.trim_idle = a.idle.trim();
     plan.shard = mact::eval::part::Shard::resolve(a.shard.as_deref())?;
     if let Some(dir) = a.archive {
         plan.archive = Some(dir);

@@ -102,7 +102,7 @@ pub fn archived_part(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Optio
         _ => None,
     };
     let as_planned = network.is_none_or(|(key, steps)| {
-        archived_run(plan, &key, c).is_some_and(|run| run.state().is_some_and(|s| s.step == steps))
+        archived_run(plan, &key, &r.actor, c).is_some_and(|run| run.state().is_some_and(|s| s.step == steps))
     });
     (as_planned
         && archived_rounds(layout, &archive, r, c)
@@ -160,9 +160,15 @@ mod tests {
         assert!(is_cell(&plan, &layout, row, column, &last));
         assert!(is_cell(&plan, &layout, row, column, &chosen_last), "the same weights");
         assert!(!is_cell(&plan, &layout, row, column, &chosen_early));
+        // The table averages the recipe's rows, as `--ema-decay 0.999` does every row.
+        let table = Plan::new(Preset::Cpu, false);
+        let table_layout = Layout("out/reproduce-cpu".into());
+        assert!(is_cell(&table, &table_layout, row, column, &last));
+        assert!(!is_cell(&table, &table_layout, row, column, &chosen_early));
         // Constant weights: the best by validation, whichever step it was.
-        let constant = Plan::new(Preset::Cpu, false);
-        assert!(is_cell(&constant, &Layout("out/reproduce-cpu".into()), row, column, &chosen_early));
+        let mut constant = Plan::new(Preset::Cpu, false);
+        constant.set_ema_decay(0.0).unwrap();
+        assert!(is_cell(&constant, &Layout("out/reproduce-cpu-constant".into()), row, column, &chosen_early));
         assert_eq!(evaluated_step(Some("last (step 7; the run has no rollout-validated best)")), Some(7));
         assert_eq!(evaluated_step(None), None);
     }

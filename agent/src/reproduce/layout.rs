@@ -129,7 +129,7 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
         Actor::Still => PolicySpec::StayStill,
         Actor::Net { te, .. } => PolicySpec::Run {
             dir: layout.run(&r.run_key().expect("network row"), c),
-            weights: plan.recipe.weights(),
+            weights: plan.recipe(&r.actor).weights(),
             // ACT's two settings: the temporal ensemble, or (no TE) each chunk executed whole.
             execution: if te { Execution::TemporalEnsemble { alpha: plan.te_alpha } } else { Execution::Chunk },
         },
@@ -148,11 +148,11 @@ pub fn row_spec(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> PolicySpec
     }
 }
 
-/// The archive's files of a network, when it was trained on the plan's recipe (another
-/// recipe's run is not this plan's, whatever its steps).
-pub fn archived_run(plan: &Plan, key: &str, c: &Column) -> Option<RunDir> {
+/// The archive's files of network `key` (of a row with `actor`), when it was trained on the
+/// recipe the plan gives that row (another recipe's run is not this plan's, whatever its steps).
+pub fn archived_run(plan: &Plan, key: &str, actor: &Actor, c: &Column) -> Option<RunDir> {
     let run = RunDir(Layout(plan.archive.clone()?).run(key, c));
-    run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe).then_some(run)
+    run.load_config().is_ok_and(|config| Recipe::of(&config) == plan.recipe(actor)).then_some(run)
 }
 
 /// The DAgger row's run on `c` as the working folder has it, else as the archive does when
@@ -160,7 +160,7 @@ pub fn archived_run(plan: &Plan, key: &str, c: &Column) -> Option<RunDir> {
 pub fn dagger_state(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<crate::dagger::DaggerState> {
     let key = r.dagger_key()?;
     layout.dagger_run(&key, c).or_else(|| {
-        archived_run(plan, &r.base_key()?, c)?;
+        archived_run(plan, &r.base_key()?, &r.actor, c)?;
         Layout(plan.archive.clone()?).dagger_run(&key, c)
     })
 }
@@ -186,7 +186,7 @@ pub fn dagger_plan(plan: &Plan, r: &Row) -> crate::dagger::DaggerPlan {
         beta_decay,
         seed: 5000,
         execution: Execution::Chunk,
-        weights: plan.recipe.weights(),
+        weights: plan.recipe(&r.actor).weights(),
         val_episodes: plan.dagger_val_episodes,
         val_seed: 700,
         // The TE rows take the round the ensemble validates best.
@@ -221,7 +221,7 @@ pub fn row_config(plan: &Plan, layout: &Layout, r: &Row, c: &Column, steps: u64)
         .with_rollout_execution(modes[0])
         .with_rollout_also(modes[1..].to_vec())
         .with_ensemble_decay(plan.te_alpha);
-    plan.recipe.apply(config)
+    plan.recipe(&r.actor).apply(config)
 }
 
 /// The executions network row `r` and the plan's other rows of its network score it in, chunk

@@ -4,10 +4,10 @@
 use super::archive::cell_part;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state, row_config};
-use super::plan::{Plan, equal_steps_folder};
-use super::table::{Actor, COLUMNS, Column, ROWS, Row};
+use super::plan::{Averaging, Plan, equal_steps_folder};
+use super::table::{Actor, COLUMNS, Column, RECIPE_EMA_DECAY, ROWS, Row};
 use crate::eval::report::Report;
-use crate::run::{RunDir, metrics};
+use crate::run::{RunDir, Weights, metrics};
 use std::path::Path;
 
 /// The hand-written reading of the table, a file of the archive folder.
@@ -63,21 +63,24 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
             String::new()
         },
         plan.image_size,
-        if plan.recipe.trim_idle {
+        if plan.trim_idle {
             " and on no frame of an episode's idle tail (the expert staying put after its plan)"
         } else {
             " and on every frame, idle tails included (`--keep-idle`)"
         },
         plan.rollout_episodes,
         plan.rollout_checks,
-        if plan.recipe.averaged() {
-            format!(
-                "keeping a moving average of its weights (decay {}), validated; the average's last weights \
-                 evaluated (its validation scores rise to the end of the budget)",
-                plan.recipe.ema_decay
-            )
-        } else {
-            "the best-scoring weights evaluated".to_string()
+        match plan.averaging {
+            Averaging::Every(decay) if decay > 0.0 => format!(
+                "keeping a moving average of its weights (decay {decay}), validated; the average's last weights \
+                 evaluated (its validation scores rise to the end of the budget)"
+            ),
+            Averaging::ByRow if plan.rows().any(|r| plan.recipe(&r.actor).averaged()) => format!(
+                "the best-scoring weights evaluated; the recipe's rows keep a moving average of their weights \
+                 (decay {RECIPE_EMA_DECAY}), validated, and the average's last weights are evaluated (its \
+                 validation scores rise to the end of the budget)"
+            ),
+            _ => "the best-scoring weights evaluated".to_string(),
         },
         plan.te_alpha,
     );
@@ -124,6 +127,9 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
                 if untracked { " --no-memory-grad" } else { "" },
                 if r.seed > 0 { format!(" --train-seed {}", r.seed) } else { String::new() }
             );
+            let averaged = plan.recipe(&r.actor).averaged();
+            let memory = if averaged { format!("{memory} --ema-decay {}", config.ema_decay) } else { memory };
+            let weights = if averaged { " --weights last" } else { "" };
             out += &format!(
                 "mact train --preset {} --T {t} --K {k}{}{memory} --max-steps {steps} --val-every {} --val-episodes {} --execution {}{} --ensemble-decay {} --data {} --out {}\n",
                 plan.preset.name(),
@@ -137,7 +143,7 @@ pub fn results_markdown(plan: &Plan, layout: &Layout, times: &Times, folder: &Pa
                 layout.run(&r.run_key().expect("network row"), c).display()
             );
             out += &format!(
-                "mact eval --policy {} --task {} --tissue {} --episodes {} --seed {} --execution chunk --out {}   # TE rows: --execution ensemble --ensemble-decay {}\n",
+                "mact eval --policy {}{weights} --task {} --tissue {} --episodes {} --seed {} --execution chunk --out {}   # TE rows: --execution ensemble --ensemble-decay {}\n",
                 layout.run(&r.run_key().expect("network row"), c).display(),
                 c.task,
                 c.tissue,
@@ -192,14 +198,14 @@ fn cell_report(plan: &Plan, layout: &Layout, r: &Row, c: &Column) -> Option<Repo
     Report::new(cell_part(plan, layout, r, c)?).ok()
 }
 
-/// A network's run: the working folder's, else the archive's small files when they are of a
-/// network trained on the plan's recipe.
-fn run_of(plan: &Plan, layout: &Layout, key: &str, c: &Column) -> RunDir {
+/// A network's run (`key`, of a row with `actor`): the working folder's, else the archive's
+/// small files when they are of a network trained on the recipe the plan gives that row.
+fn run_of(plan: &Plan, layout: &Layout, key: &str, actor: &Actor, c: &Column) -> RunDir {
     let here = RunDir(layout.run(key, c));
     if here.state().is_some() {
         return here;
     }
-    archived_run(plan, key, c).unwrap_or(here)
+    archived_run(plan, key, actor, c).unwrap_or(here)
 }
 
 /// The rows the table shows, each with its selected seeds (itself first): one line per family.
@@ -295,7 +301,7 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
     for c in columns {
         for r in plan.training_rows() {
             let key = r.run_key().expect("network row");
-            let run = run_of(plan, layout, &key, c);
+            let run = run_of(plan, layout, &key, &r.actor, c);
             let Actor::Net { .. } = r.actor else { continue };
             let steps = plan.steps(&r.actor);
             let Some(state) = run.state() else {
@@ -310,7 +316,11 @@ fn budgets_table(plan: &Plan, layout: &Layout, columns: &[&Column]) -> String {
                 .map(|b| format!("best {}: step {}, score {:.1} on {} seeds", b.execution, b.step, b.score, b.episodes))
                 .collect::<Vec<_>>()
                 .join("; ");
-            let weights = if weights.is_empty() { "last".to_string() } else { weights };
+            let weights = match (plan.recipe(&r.actor).weights(), weights.is_empty()) {
+                (_, true) => "last".to_string(),
+                (Weights::Last, false) => format!("last, the moving average (validation: {weights})"),
+                (Weights::Best, false) => weights,
+            };
             // The run's own clock: it counts every resumed session, also interrupted ones.
             out += &format!(
                 "| {key} | {} | {} / {steps} | {} | {l1} | {val} | {weights} | {:.1} min |\n",
@@ -363,7 +373,6 @@ fn equal_steps_section(plan: &Plan, layout: &Layout, columns: &[&Column], scores
 /// (within 10 of the expert; MACT + DAgger above its control), when DAgger rows are selected.
 fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Path) -> String {
     let report = |r: &Row, c: &Column| cell_report(plan, layout, r, c);
-    let run_of = |key: &str, c: &Column| run_of(plan, layout, key, c);
     let archive = plan.archive.clone().map(Layout);
     let archive = archive.as_ref();
     let rows: Vec<&Row> = plan.rows().filter(|r| matches!(r.actor, Actor::Dagger { .. })).collect();
@@ -420,7 +429,7 @@ fn dagger_section(plan: &Plan, layout: &Layout, columns: &[&Column], folder: &Pa
             let here = crate::dagger::DaggerDir(layout.dagger(&key, c));
             let state = dagger_state(plan, layout, r, c);
             let Some(state) = state.filter(|s| !s.rounds.is_empty()) else { continue };
-            let base_run = run_of(&r.base_key().expect("a DAgger row"), c);
+            let base_run = run_of(plan, layout, &r.base_key().expect("a DAgger row"), &r.actor, c);
             let base = base_run.state().unwrap_or_default();
             let base_lr = base_run.load_config().map_or("?".into(), |config| format!("{:e}", config.lr));
             let marked = |score: f64, round: usize, best: Option<usize>| {

@@ -2,7 +2,7 @@
 //! training budget, a step count fixed from the training rates measured on this machine
 //! ([`Rates`]), so that a rerun anywhere trains the same rows the same way.
 
-use super::table::{Actor, COLUMNS, Column, ROWS, Row};
+use super::table::{Actor, COLUMNS, Column, RECIPE_EMA_DECAY, ROWS, Row};
 use crate::eval::part::Shard;
 use crate::learn::config::{Preset, TrainConfig};
 use std::path::PathBuf;
@@ -52,18 +52,29 @@ pub struct Plan {
     /// The part of the plan's cells this process runs (`--shard I/N`; the whole plan by
     /// default): see [`Plan::in_shard`].
     pub shard: Shard,
-    /// The training switches every network of the plan shares (flattened: its fields serialise
-    /// as the plan's own, as they were before they became one struct).
-    #[serde(flatten)]
-    pub recipe: Recipe,
+    /// No frame of an episode's idle tail is trained on (the default; `--keep-idle`: every
+    /// frame, the recipe of the superseded tables in `docs/results/untrimmed/`).
+    pub trim_idle: bool,
+    /// Which networks keep a moving average of their weights (`--ema-decay`).
+    pub averaging: Averaging,
 }
 
-/// The training switches every network of a table shares beyond its row's network. Listed once
-/// ([`Recipe::switches`]), so the whole-table check, the command line and the refusal of a kept
+/// Which networks of a plan keep a moving average of their weights.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub enum Averaging {
+    /// The rows that ask for one (the kept recipe's, [`RECIPE_EMA_DECAY`]); the paper's rows
+    /// train without.
+    ByRow,
+    /// Every network, with this decay (`--ema-decay D`; 0: none).
+    Every(f64),
+}
+
+/// The training switches of one network beyond its model and data: the plan's, as its row
+/// takes them ([`Plan::recipe`]). Listed once ([`Recipe::switches`]), so the refusal of a kept
 /// run of another recipe cannot miss one.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Recipe {
-    /// The moving average's decay (`--ema-decay`; 0: off, the tables' recipe).
+    /// The moving average's decay (0: none).
     pub ema_decay: f64,
     /// No frame of an episode's idle tail is trained on (the default; `--keep-idle`: every
     /// frame, the recipe of the superseded tables in `docs/results/untrimmed/`).
@@ -71,9 +82,6 @@ pub struct Recipe {
 }
 
 impl Recipe {
-    /// The tables' recipe when no switch is given.
-    pub const DEFAULT: Recipe = Recipe { ema_decay: 0.0, trim_idle: true };
-
     /// The recipe a training config runs with.
     pub fn of(config: &TrainConfig) -> Recipe {
         Recipe { ema_decay: config.ema_decay, trim_idle: config.trim_idle }
@@ -96,19 +104,12 @@ impl Recipe {
         config.with_ema_decay(self.ema_decay).with_trim_idle(self.trim_idle)
     }
 
-    /// Each switch: its name (with the flag that changes it), its value, the flag asking for it.
-    fn switches(&self) -> [(&'static str, String, String); 2] {
-        let idle_flag = if self.trim_idle { "--trim-idle" } else { "--keep-idle" };
+    /// Each switch: its name (with the flag that changes it) and its value.
+    fn switches(&self) -> [(&'static str, String); 2] {
         [
-            ("trim_idle (`--keep-idle` trains on idle tails)", self.trim_idle.to_string(), idle_flag.into()),
-            ("ema_decay (`--ema-decay`)", self.ema_decay.to_string(), format!("--ema-decay {}", self.ema_decay)),
+            ("trim_idle (`--keep-idle` trains on idle tails)", self.trim_idle.to_string()),
+            ("ema_decay (`--ema-decay`)", self.ema_decay.to_string()),
         ]
-    }
-
-    /// The `mact reproduce` flags that turn the default recipe into this one, each after a space.
-    pub fn flags(&self) -> String {
-        let default = Recipe::DEFAULT.switches();
-        self.switches().into_iter().zip(default).filter(|(s, d)| s.1 != d.1).map(|(s, _)| format!(" {}", s.2)).collect()
     }
 
     /// How this recipe (a run's) differs from `wanted` (a plan's), one phrase per switch.
@@ -149,7 +150,8 @@ impl Plan {
                 equal_steps: false,
                 rates: Rates::archived(),
                 shard: Shard::WHOLE,
-                recipe: Recipe::DEFAULT,
+                trim_idle: true,
+                averaging: Averaging::ByRow,
             }
         } else {
             Plan {
@@ -172,7 +174,8 @@ impl Plan {
                 equal_steps: false,
                 rates: Rates::archived(),
                 shard: Shard::WHOLE,
-                recipe: Recipe::DEFAULT,
+                trim_idle: true,
+                averaging: Averaging::ByRow,
             }
         }
     }
@@ -276,20 +279,49 @@ impl Plan {
         Ok(())
     }
 
-    /// Sets the moving average's decay (`--ema-decay`), in [0, 1).
+    /// Gives every network a moving average of this decay (`--ema-decay`), in [0, 1) (0: none).
     pub fn set_ema_decay(&mut self, decay: f64) -> Result<(), String> {
         if !(0.0..1.0).contains(&decay) {
             return Err(format!("invalid `--ema-decay` {decay}: in [0, 1)"));
         }
-        self.recipe.ema_decay = decay;
+        self.averaging = Averaging::Every(decay);
         self.name_archive();
         Ok(())
     }
 
-    /// The variant's part of its folders' names: `-ema` for a moving average (its cells are
-    /// another recipe's, kept apart from the table's), `-equal-steps` after it.
+    /// The training switches of the network of a row with `actor` (a DAgger row: of the network
+    /// it starts from).
+    pub fn recipe(&self, actor: &Actor) -> Recipe {
+        if let Actor::Dagger { base, .. } = *actor {
+            let base = ROWS.iter().find(|r| r.key == base).expect("a DAgger row's base is a row");
+            return self.recipe(&base.actor);
+        }
+        let ema_decay = match self.averaging {
+            Averaging::Every(decay) => decay,
+            Averaging::ByRow if matches!(actor, Actor::Net { averaged: true, .. }) => RECIPE_EMA_DECAY,
+            Averaging::ByRow => 0.0,
+        };
+        Recipe { ema_decay, trim_idle: self.trim_idle }
+    }
+
+    /// The `mact reproduce` flags of the plan's switches that are not the defaults, each after a space.
+    fn switch_flags(&self) -> String {
+        let idle = if self.trim_idle { "" } else { " --keep-idle" };
+        match self.averaging {
+            Averaging::ByRow => idle.to_string(),
+            Averaging::Every(decay) => format!("{idle} --ema-decay {decay}"),
+        }
+    }
+
+    /// The variant's part of its folders' names: `-ema` when every network keeps a moving
+    /// average, `-constant` when none does (their cells are another recipe's, kept apart from
+    /// the table's), `-equal-steps` after it.
     fn variant_suffix(&self) -> String {
-        let averaged = if self.recipe.averaged() { "-ema" } else { "" };
+        let averaged = match self.averaging {
+            Averaging::ByRow => "",
+            Averaging::Every(decay) if decay > 0.0 => "-ema",
+            Averaging::Every(_) => "-constant",
+        };
         let steps = if self.equal_steps { "-equal-steps" } else { "" };
         format!("{averaged}{steps}")
     }
@@ -309,7 +341,7 @@ impl Plan {
         Ok(())
     }
 
-    /// The working folder when none is given: `out/reproduce-PRESET[-quick][-ema][-equal-steps]`
+    /// The working folder when none is given: `out/reproduce-PRESET[-quick][-ema|-constant][-equal-steps]`
     /// (the equal-steps one is the equal-compute one's [`equal_steps_folder`]).
     pub fn default_out(&self) -> PathBuf {
         let quick = if self.quick { "-quick" } else { "" };
@@ -327,7 +359,7 @@ impl Plan {
         let whole = Plan::new(self.preset, false);
         !self.quick
             && !self.equal_steps
-            && self.recipe == whole.recipe
+            && (self.trim_idle, self.averaging) == (whole.trim_idle, whole.averaging)
             && self.selected_rows() == whole.selected_rows()
             && self.columns == whole.columns
     }
@@ -357,7 +389,7 @@ impl Plan {
         if self.columns != unselected.columns {
             command += &format!(" --columns {}", self.columns.join(","));
         }
-        command + &self.recipe.flags()
+        command + &self.switch_flags()
     }
 
     /// The plan's units of work in the order they run: each column's networks (a network's
@@ -675,22 +707,55 @@ mod tests {
         assert_eq!(twin.command(), "mact reproduce --preset cpu --equal-steps --ema-decay 0.999");
         let error = averaged.set_ema_decay(1.0).unwrap_err();
         assert!(error.contains("`--ema-decay`"), "{error}");
-        assert_eq!(averaged.recipe.ema_decay, 0.999, "a refused decay changes nothing");
+        assert_eq!(averaged.averaging, Averaging::Every(0.999), "a refused decay changes nothing");
+        // No average anywhere is another recipe too: the recipe's rows keep one in the table.
+        let mut constant = Plan::new(Preset::Cpu, false);
+        constant.set_ema_decay(0.0).unwrap();
+        assert_eq!(constant.command(), "mact reproduce --preset cpu --ema-decay 0");
+        assert_eq!(constant.archive, Some(PathBuf::from("docs/results/cpu-constant")));
+        assert_eq!(constant.default_out(), PathBuf::from("out/reproduce-cpu-constant"));
+        assert!(!constant.is_whole());
         // So is training on the idle tails, the recipe of the tables before trimming them.
         let mut untrimmed = Plan::new(Preset::Cpu, false);
-        assert!(untrimmed.recipe.trim_idle && Plan::new(Preset::Cpu, true).recipe.trim_idle, "trimmed by default");
-        untrimmed.recipe.trim_idle = false;
+        assert!(untrimmed.trim_idle && Plan::new(Preset::Cpu, true).trim_idle, "trimmed by default");
+        untrimmed.trim_idle = false;
         assert_eq!(untrimmed.command(), "mact reproduce --preset cpu --keep-idle");
         assert!(!untrimmed.is_whole());
     }
 
     #[test]
-    fn a_recipe_names_every_switch_it_changes_in_its_flags_and_its_differences() {
-        assert_eq!(Recipe::DEFAULT.flags(), "");
-        assert!(Recipe::DEFAULT.differences(&Recipe::DEFAULT).is_empty());
+    fn the_recipe_rows_average_their_weights_and_the_paper_rows_do_not() {
+        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap();
+        let plan = Plan::new(Preset::Cpu, false);
+        let paper = Recipe { ema_decay: 0.0, trim_idle: true };
+        let kept = Recipe { ema_decay: RECIPE_EMA_DECAY, trim_idle: true };
+        for (key, recipe) in [
+            ("act_t1_k5", paper),
+            ("mact_t15_k5_depth_te", paper),
+            ("mact_t5_k5_dagger", paper),
+            ("act_t1_k5_d400", kept),
+            ("mact_t5_k5_s4_u_d400_te_seed2", kept),
+            ("mact_t5_k5_s4_u_d400_dagger", kept),
+        ] {
+            assert_eq!(plan.recipe(&row(key).actor), recipe, "{key}");
+        }
+        // The paper's rows evaluate the best weights by validation, the recipe's the average's last.
+        assert_eq!(plan.recipe(&row("mact_t5_k5").actor).weights(), crate::run::Weights::Best);
+        assert_eq!(plan.recipe(&row("mact_t5_k5_s4_u_d400").actor).weights(), crate::run::Weights::Last);
+        // `--ema-decay` sets every network's, the recipe's rows too.
+        let mut every = Plan::new(Preset::Cpu, false);
+        every.set_ema_decay(0.99).unwrap();
+        assert_eq!(every.recipe(&row("act_t1_k5").actor).ema_decay, 0.99);
+        every.set_ema_decay(0.0).unwrap();
+        assert_eq!(every.recipe(&row("mact_t5_k5_s4_u_d400").actor), paper);
+    }
+
+    #[test]
+    fn a_recipe_names_every_switch_it_changes_in_its_differences() {
+        let default = Recipe { ema_decay: 0.0, trim_idle: true };
+        assert!(default.differences(&default).is_empty());
         let other = Recipe { ema_decay: 0.99, trim_idle: false };
-        assert_eq!(other.flags(), " --keep-idle --ema-decay 0.99");
-        let differ = other.differences(&Recipe::DEFAULT);
+        let differ = other.differences(&default);
         assert_eq!(differ.len(), 2, "{differ:?}");
         assert!(
             differ[0].contains("trim_idle") && differ[0].contains("has false") && differ[0].contains("asks for true")

@@ -105,7 +105,7 @@ pub fn reproduce(
                 let needs = |x: &Row| [x.run_key(), x.base_key()].contains(&Some(run_key.clone()));
                 let here = RunDir(layout.run(&run_key, c));
                 if here.exists() {
-                    same_recipe(&here, &plan.recipe).map_err(|e| stage_error(&name)(&e))?;
+                    same_recipe(&here, &plan.recipe(&r.actor)).map_err(|e| stage_error(&name)(&e))?;
                 }
                 if here.exists() || unreported(&needs) {
                     if train_row(plan, layout, r, c, steps, servers, device).map_err(|e| stage_error(&name)(&e))? {
@@ -264,7 +264,9 @@ pub fn measure_rates(
             .with_max_steps(steps)
             .with_memory_grad(!untracked);
         let options = TrainOptions { resume: false, progress: false, device: device.clone() };
-        let summary = train(&dir, plan.recipe.apply(config), &options).map_err(|e| stage(&e))?;
+        // The paper's rows' switches: a moving average adds about 2 ms to a step, inside the spread.
+        let switches = plan.recipe(&super::table::net(t, k, depth, false));
+        let summary = train(&dir, switches.apply(config), &options).map_err(|e| stage(&e))?;
         println!("  {name}: {:.1} windows/s", summary.samples_per_s);
         Ok(summary.samples_per_s)
     };

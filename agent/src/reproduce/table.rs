@@ -45,6 +45,9 @@ pub enum Actor {
         untracked: bool,
         /// Demonstrations it trains on (0: the plan's).
         demos: usize,
+        /// Trained keeping a moving average of its weights ([`RECIPE_EMA_DECAY`]), whose last
+        /// weights its rows evaluate (the kept recipe's; the paper's rows train without one).
+        averaged: bool,
     },
     /// The network of row `base` (its best weights) improved by interactive imitation
     /// ([`crate::dagger`]), or its fair control (`control`: the expert acts at every step, so the
@@ -140,17 +143,31 @@ impl Row {
 /// A network of the paper's recipe: `t` consecutive frames, chunk `k`, `depth`, executed with the
 /// temporal ensemble where `te`.
 pub const fn net(t: usize, k: usize, depth: bool, te: bool) -> Actor {
-    Actor::Net { t, k, depth, te, posemb: true, stride: 1, untracked: false, demos: 0 }
+    Actor::Net { t, k, depth, te, posemb: true, stride: 1, untracked: false, demos: 0, averaged: false }
 }
 
 /// The kept recipe's network: `t` frames `stride` steps apart, memory frames untracked, on
-/// [`RECIPE_DEMOS`] demonstrations.
+/// [`RECIPE_DEMOS`] demonstrations, with a moving average of its weights.
 const fn recipe(t: usize, stride: usize, te: bool) -> Actor {
-    Actor::Net { t, k: 5, depth: false, te, posemb: true, stride, untracked: t > 1, demos: RECIPE_DEMOS }
+    Actor::Net {
+        t,
+        k: 5,
+        depth: false,
+        te,
+        posemb: true,
+        stride,
+        untracked: t > 1,
+        demos: RECIPE_DEMOS,
+        averaged: true,
+    }
 }
 
 /// The kept recipe's demonstrations per setting.
 pub const RECIPE_DEMOS: usize = 400;
+
+/// The kept recipe's moving-average decay: with it the validation scores rise to the end of the
+/// budget, where constant weights swing 26-38 points between checkpoints (docs/agent.md).
+pub const RECIPE_EMA_DECAY: f64 = 0.999;
 
 /// Every row, seed 0 of each in the table's order, then each further seed of the rows trained
 /// with several (`NAME_seed1`, ..., all seed 1s before any seed 2).
@@ -251,6 +268,7 @@ const TABLE: [Row; 24] = [
             stride: 1,
             untracked: false,
             demos: 0,
+            averaged: false,
         },
         paper: [None; 3],
         ..ROW
