@@ -132,11 +132,11 @@ mod tests {
     use super::*;
     use crate::eval::policy::Execution;
     use crate::learn::config::Preset;
-    use crate::reproduce::table::{COLUMNS, ROWS};
+    use crate::reproduce::table::{COLUMNS, row};
 
     #[test]
     fn under_a_moving_average_only_a_report_of_the_last_weights_is_the_cell() {
-        let row = ROWS.iter().find(|r| r.key == "mact_t5_k5_s4_u_d400_seed1").unwrap();
+        let row = row("mact_t5_k5_s4_u_d400_seed1");
         let column = COLUMNS.iter().find(|c| c.key == "raster_5").unwrap();
         let mut plan = Plan::new(Preset::Cpu, false);
         plan.set_ema_decay(0.999).unwrap();

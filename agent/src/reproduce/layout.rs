@@ -252,8 +252,7 @@ mod tests {
     fn each_network_validates_in_every_execution_its_rows_are_scored_in() {
         use super::*;
         use crate::learn::config::Preset;
-        use crate::reproduce::table::{COLUMNS, ROWS};
-        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap();
+        use crate::reproduce::table::{COLUMNS, row};
         let (plan, layout) = (Plan::new(Preset::Cpu, false), Layout("out".into()));
         let config = |key: &str| row_config(&plan, &layout, row(key), &COLUMNS[0], 100);
         // T = 5 has a chunk row and a TE row: chunk first, the ensemble beside it.
@@ -271,8 +270,7 @@ mod tests {
     fn a_row_evaluates_the_best_weights_by_validation_or_the_moving_average_s_last() {
         use super::*;
         use crate::learn::config::Preset;
-        use crate::reproduce::table::{COLUMNS, ROWS};
-        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap();
+        use crate::reproduce::table::{COLUMNS, row};
         let layout = Layout("out".into());
         let weights = |plan: &Plan, key: &str| match row_spec(plan, &layout, row(key), &COLUMNS[1]) {
             PolicySpec::Run { weights, .. } => weights,
@@ -292,8 +290,7 @@ mod tests {
     fn a_recipe_row_trains_its_memory_on_its_own_demonstrations_and_each_seed_apart() {
         use super::*;
         use crate::learn::config::Preset;
-        use crate::reproduce::table::{COLUMNS, ROWS};
-        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap_or_else(|| panic!("{key}"));
+        use crate::reproduce::table::{COLUMNS, row};
         let (plan, layout) = (Plan::new(Preset::Cpu, false), Layout("out".into()));
         let raster = &COLUMNS[1];
         let recipe = row("mact_t5_k5_s4_u_d400_seed2");

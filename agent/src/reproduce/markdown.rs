@@ -5,7 +5,7 @@ use super::archive::cell_part;
 use super::layout::rollout_every;
 use super::layout::{Layout, Times, archived_run, cpu_model, dagger_state, row_config};
 use super::plan::{Averaging, Plan, equal_steps_folder};
-use super::table::{Actor, COLUMNS, Column, RECIPE_EMA_DECAY, ROWS, Row};
+use super::table::{Actor, COLUMNS, Column, RECIPE_EMA_DECAY, Row};
 use crate::eval::report::Report;
 use crate::run::{RunDir, Weights, metrics};
 use std::path::Path;
@@ -215,7 +215,7 @@ fn families(plan: &Plan) -> Vec<(&'static Row, Vec<&'static Row>)> {
         match out.iter_mut().find(|(shown, _)| shown.key == r.family()) {
             Some((_, seeds)) => seeds.push(r),
             None => {
-                let shown = ROWS.iter().find(|x| x.key == r.family()).expect("a family's first seed is a row");
+                let shown = super::table::row(r.family());
                 out.push((shown, vec![r]));
             }
         }

@@ -261,10 +261,7 @@ impl Plan {
     fn compute_steps(&self, actor: &Actor) -> u64 {
         let rate = match *actor {
             Actor::Net { t, k, depth, untracked, .. } => self.rates.rate(t, k, depth, untracked),
-            Actor::Dagger { base, .. } => {
-                let base = super::table::ROWS.iter().find(|r| r.key == base).expect("a DAgger row's base is a row");
-                return self.compute_steps(&base.actor);
-            }
+            Actor::Dagger { .. } => return self.compute_steps(&actor.base().expect("a DAgger row").actor),
             Actor::Script | Actor::Still => panic!("{actor:?} trains no network"),
         };
         budget_steps(self.preset, self.budget_minutes, rate)
@@ -292,13 +289,22 @@ impl Plan {
     /// The training switches of the network of a row with `actor` (a DAgger row: of the network
     /// it starts from).
     pub fn recipe(&self, actor: &Actor) -> Recipe {
-        if let Actor::Dagger { base, .. } = *actor {
-            let base = ROWS.iter().find(|r| r.key == base).expect("a DAgger row's base is a row");
-            return self.recipe(&base.actor);
+        match actor.base() {
+            Some(base) => self.recipe(&base.actor),
+            None => self.switches(matches!(actor, Actor::Net { averaged: true, .. })),
         }
+    }
+
+    /// The training switches of the paper's rows' networks (no moving average of their own).
+    pub fn paper_recipe(&self) -> Recipe {
+        self.switches(false)
+    }
+
+    /// The switches of a network that keeps a moving average by its row (`averaged`) or not.
+    fn switches(&self, averaged: bool) -> Recipe {
         let ema_decay = match self.averaging {
             Averaging::Every(decay) => decay,
-            Averaging::ByRow if matches!(actor, Actor::Net { averaged: true, .. }) => RECIPE_EMA_DECAY,
+            Averaging::ByRow if averaged => RECIPE_EMA_DECAY,
             Averaging::ByRow => 0.0,
         };
         Recipe { ema_decay, trim_idle: self.trim_idle }
@@ -582,7 +588,7 @@ pub fn budget_steps(preset: Preset, minutes: f64, rate: f64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reproduce::table::net;
+    use crate::reproduce::table::{net, row};
 
     #[test]
     fn budgets_follow_the_measured_rates() {
@@ -725,7 +731,6 @@ mod tests {
 
     #[test]
     fn the_recipe_rows_average_their_weights_and_the_paper_rows_do_not() {
-        let row = |key: &str| ROWS.iter().find(|r| r.key == key).unwrap();
         let plan = Plan::new(Preset::Cpu, false);
         let paper = Recipe { ema_decay: 0.0, trim_idle: true };
         let kept = Recipe { ema_decay: RECIPE_EMA_DECAY, trim_idle: true };
@@ -739,6 +744,7 @@ mod tests {
         ] {
             assert_eq!(plan.recipe(&row(key).actor), recipe, "{key}");
         }
+        assert_eq!(plan.paper_recipe(), paper, "the rates are measured with the paper's switches");
         // The paper's rows evaluate the best weights by validation, the recipe's the average's last.
         assert_eq!(plan.recipe(&row("mact_t5_k5").actor).weights(), crate::run::Weights::Best);
         assert_eq!(plan.recipe(&row("mact_t5_k5_s4_u_d400").actor).weights(), crate::run::Weights::Last);

@@ -265,7 +265,7 @@ pub fn measure_rates(
             .with_memory_grad(!untracked);
         let options = TrainOptions { resume: false, progress: false, device: device.clone() };
         // The paper's rows' switches: a moving average adds about 2 ms to a step, inside the spread.
-        let switches = plan.recipe(&super::table::net(t, k, depth, false));
+        let switches = plan.paper_recipe();
         let summary = train(&dir, switches.apply(config), &options).map_err(|e| stage(&e))?;
         println!("  {name}: {:.1} windows/s", summary.samples_per_s);
         Ok(summary.samples_per_s)

@@ -62,6 +62,16 @@ pub enum Actor {
     },
 }
 
+impl Actor {
+    /// The network row a DAgger actor starts from.
+    pub fn base(&self) -> Option<&'static Row> {
+        match *self {
+            Actor::Dagger { base, .. } => Some(row(base)),
+            _ => None,
+        }
+    }
+}
+
 /// A row of the table: one training seed of it (see [`ROWS`]).
 #[derive(Clone, Copy, Debug)]
 pub struct Row {
@@ -116,12 +126,7 @@ impl Row {
 
     /// The network row a DAgger row starts from.
     pub fn base(&self) -> Option<&'static Row> {
-        match self.actor {
-            Actor::Dagger { base, .. } => {
-                Some(TABLE.iter().find(|r| r.key == base).expect("a DAgger row's base is a row"))
-            }
-            _ => None,
-        }
+        self.actor.base()
     }
 
     /// The network a DAgger row starts from (its base row's run key).
@@ -182,6 +187,12 @@ pub static ROWS: std::sync::LazyLock<Vec<Row>> = std::sync::LazyLock::new(|| {
     }
     rows
 });
+
+/// The row (any seed of it) named `key`, a key the tables themselves name (a user's keys are
+/// checked against [`ROWS`] first).
+pub fn row(key: &str) -> &'static Row {
+    ROWS.iter().find(|r| r.key == key).unwrap_or_else(|| panic!("no row named {key}"))
+}
 
 /// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
