@@ -27,6 +27,12 @@ pub struct BenchResult {
     /// Whether the backbone trains through the memory frames (training; true for the policy).
     #[serde(default)]
     pub memory_grad: bool,
+    /// Side of the images the network sees.
+    #[serde(default)]
+    pub input_size: usize,
+    /// Side of each frame's feature map (its tokens: the square of it).
+    #[serde(default)]
+    pub feature_side: usize,
     /// The moving average's decay each training step also updates (0: none).
     #[serde(default)]
     pub ema_decay: f64,
@@ -63,22 +69,34 @@ fn unit_norm() -> Normalisation {
     Normalisation { state_mean: [0.0; 3], state_std: [0.05; 3], offset_mean: [0.0; 3], offset_std: [0.01; 3] }
 }
 
-/// The memory a measurement runs: T frames, `frame_stride` steps apart, the backbone trained
-/// through them or (`grad` false) through each window's current frame only.
+/// The network a measurement runs: T frames, `frame_stride` steps apart, the backbone trained
+/// through them or (`grad` false) through each window's current frame only, seen at
+/// `input_size` through `backbone_stages` ResNet stages (`None`: the preset's).
 #[derive(Clone, Copy, Debug)]
-pub struct Memory {
+pub struct Network {
     /// T.
     pub history: usize,
     /// Steps between memory frames.
     pub frame_stride: usize,
     /// Gradients through the memory frames.
     pub grad: bool,
+    /// Side of the images the network sees.
+    pub input_size: Option<usize>,
+    /// ResNet stages kept.
+    pub backbone_stages: Option<usize>,
 }
 
-impl Memory {
-    /// The `cpu` preset's network with this memory (K = 5, no depth).
+impl Network {
+    /// The `cpu` preset's network with this memory and perception (K = 5, no depth).
     fn model(self) -> crate::learn::model::MactConfig {
-        Preset::Cpu.model(self.history, 5, false).with_frame_stride(self.frame_stride)
+        let mut model = Preset::Cpu.model(self.history, 5, false).with_frame_stride(self.frame_stride);
+        if let Some(s) = self.input_size {
+            model.image_size = s;
+        }
+        if let Some(n) = self.backbone_stages {
+            model.backbone.stages = n;
+        }
+        model
     }
 }
 
@@ -87,7 +105,7 @@ impl Memory {
 /// (the PyTorch twin augments nothing, so the comparison with it passes false), with a moving
 /// average of the weights updated after each step as training does when `ema_decay > 0`.
 pub fn train_rate(
-    memory: Memory,
+    network: Network,
     batching: &str,
     steps: usize,
     workers: usize,
@@ -96,8 +114,8 @@ pub fn train_rate(
     device: &Device,
 ) -> BenchResult {
     let preset = Preset::Cpu;
-    let model_config = memory.model();
-    let history = memory.history;
+    let model_config = network.model();
+    let history = network.history;
     let store = FrameStore::synthetic(model_config.image_size, 20, 150, 1);
     let norm = unit_norm();
     let augment = match augmented {
@@ -113,7 +131,7 @@ pub fn train_rate(
         store: &store,
         norm: &norm,
         model: &model_config,
-        memory_grad: memory.grad,
+        memory_grad: network.grad,
         share_frames: share,
         augment,
         augment_scope: AugmentScope::Window,
@@ -154,7 +172,9 @@ pub fn train_rate(
         what: "train".into(),
         history,
         span: model_config.span(),
-        memory_grad: memory.grad,
+        input_size: model_config.image_size,
+        feature_side: model_config.backbone.out_side(model_config.image_size),
+        memory_grad: network.grad,
         ema_decay,
         batching: batching.into(),
         workers,
@@ -167,9 +187,9 @@ pub fn train_rate(
 
 /// Policy latency: mean over `steps` steps of one episode (after its first, which compiles
 /// nothing here but fills caches).
-pub fn policy_latency(memory: Memory, steps: usize, device: &Device) -> BenchResult {
-    let model_config = memory.model();
-    let history = memory.history;
+pub fn policy_latency(network: Network, steps: usize, device: &Device) -> BenchResult {
+    let model_config = network.model();
+    let history = network.history;
     let size = 240;
     let config = TrainConfig::new(model_config.clone(), 16, vec![], size);
     let model = model_config.init(device);
@@ -186,6 +206,8 @@ pub fn policy_latency(memory: Memory, steps: usize, device: &Device) -> BenchRes
         what: "policy".into(),
         history,
         span: model_config.span(),
+        input_size: model_config.image_size,
+        feature_side: model_config.backbone.out_side(model_config.image_size),
         memory_grad: true,
         ema_decay: 0.0,
         batching: String::new(),
@@ -223,11 +245,15 @@ pub fn pytorch(
         .find(|l| l.trim_start().starts_with('{'))
         .ok_or_else(|| format!("{}: no JSON line in {text:?}", script.display()))?;
     let v: serde_json::Value = serde_json::from_str(line).map_err(|e| format!("{}: {e}: {line}", script.display()))?;
+    // The twin is the `cpu` preset's network.
+    let twin = Preset::Cpu.model(history, 5, false);
     Ok(BenchResult {
         what: format!("pytorch-{what}"),
         history,
         span: history,
         memory_grad: true,
+        input_size: twin.image_size,
+        feature_side: twin.backbone.out_side(twin.image_size),
         ema_decay: 0.0,
         batching: if what == "train" { "naive".into() } else { String::new() },
         workers: 0,

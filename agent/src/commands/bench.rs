@@ -1,7 +1,7 @@
 //! `mact bench`.
 
 use burn::prelude::Device;
-use mact::bench::{BenchResult, Memory, policy_latency, pytorch, train_rate};
+use mact::bench::{BenchResult, Network, policy_latency, pytorch, train_rate};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -22,6 +22,12 @@ pub struct Args {
     /// forward without gradients.
     #[arg(long)]
     no_memory_grad: bool,
+    /// Side of the images the network sees (default: the preset's 64).
+    #[arg(long)]
+    input_size: Option<usize>,
+    /// ResNet stages kept, 1-4 (default: the preset's 4; 3 gives 64 px a 4 x 4 feature map).
+    #[arg(long)]
+    backbone_stages: Option<usize>,
     /// Also update a moving average of the weights of this decay after each training step, as
     /// `mact train --ema-decay` does (0: none), to measure what it adds to a step.
     #[arg(long, default_value_t = 0.0)]
@@ -62,9 +68,21 @@ pub fn run(a: Args) -> super::Result {
     if !(0.0..1.0).contains(&a.ema_decay) {
         return Err(format!("invalid `--ema-decay` {}: in [0, 1)", a.ema_decay).into());
     }
+    if a.backbone_stages.is_some_and(|n| !(1..=4).contains(&n)) {
+        return Err(format!("invalid `--backbone-stages` {}: 1 to 4", a.backbone_stages.unwrap_or(0)).into());
+    }
+    if a.input_size == Some(0) {
+        return Err("invalid `--input-size` 0: at least 1".into());
+    }
+    if a.vs_pytorch && (a.input_size.is_some() || a.backbone_stages.is_some()) {
+        return Err(
+            "`--vs-pytorch` measures the preset's network: leave out `--input-size` and `--backbone-stages`".into()
+        );
+    }
+    let (input_size, backbone_stages) = (a.input_size, a.backbone_stages);
     let memory = |history: usize| match history {
-        1 => Memory { history, frame_stride: 1, grad: true },
-        _ => Memory { history, frame_stride: a.frame_stride, grad: !a.no_memory_grad },
+        1 => Network { history, frame_stride: 1, grad: true, input_size, backbone_stages },
+        _ => Network { history, frame_stride: a.frame_stride, grad: !a.no_memory_grad, input_size, backbone_stages },
     };
     for &history in &a.history {
         for &workers in &a.workers {
@@ -146,7 +164,7 @@ fn print(r: &BenchResult, json: bool) {
     } else if let Some(rate) = r.samples_per_s {
         let cores = r.cores.map(|c| format!(", {c:.2} cores busy")).unwrap_or_default();
         println!(
-            "train  {who:<7} T={:<2} {:<11} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone{cores})",
+            "train  {who:<7} T={:<2} {:<26} {:<15} workers {} {rate:7.1} samples/s  ({:.0} frames/batch through the backbone{cores})",
             r.history,
             memory_label(r),
             r.batching,
@@ -154,14 +172,15 @@ fn print(r: &BenchResult, json: bool) {
             r.frames_per_batch.unwrap_or(0.0)
         );
     } else {
-        let span = format!("span {}", r.span);
-        println!("policy {who:<7} T={:<2} {span:<11} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
+        let span = format!("span {} {}px {s}x{s}", r.span, r.input_size, s = r.feature_side);
+        println!("policy {who:<7} T={:<2} {span:<18} {:>7.1} ms/step", r.history, r.ms_per_step.unwrap_or(0.0));
     }
 }
 
-/// "span 13", with "untracked" when the backbone trains through the current frame only.
+/// "span 13", with "untracked" when the backbone trains through the current frame only, and
+/// the input and feature map ("64px 2x2").
 fn memory_label(r: &BenchResult) -> String {
     let untracked = if r.memory_grad || r.history == 1 { "" } else { " untracked" };
     let averaged = if r.ema_decay > 0.0 { " ema" } else { "" };
-    format!("span {}{untracked}{averaged}", r.span)
+    format!("span {}{untracked}{averaged} {}px {s}x{s}", r.span, r.input_size, s = r.feature_side)
 }

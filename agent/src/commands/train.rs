@@ -54,6 +54,10 @@ pub struct Args {
     /// Backbone width (default: the preset's).
     #[arg(long)]
     backbone_width: Option<usize>,
+    /// ResNet stages kept, 1-4 (default: the preset's 4): each one fewer doubles the feature
+    /// map's side (64 px: 2 x 2 with 4, 4 x 4 with 3) and halves its channels.
+    #[arg(long)]
+    backbone_stages: Option<usize>,
     /// Windows per batch (default: the preset's).
     #[arg(long)]
     batch_size: Option<usize>,
@@ -159,6 +163,12 @@ pub fn run(a: Args) -> super::Result {
     }
     if let Some(w) = a.backbone_width {
         model.backbone.width = w;
+    }
+    if let Some(n) = a.backbone_stages {
+        if !(1..=4).contains(&n) {
+            return Err(format!("invalid `--backbone-stages` {n}: 1 to 4").into());
+        }
+        model.backbone.stages = n;
     }
     if a.group_norm {
         model.backbone.norm = NormKind::Group;

@@ -257,12 +257,15 @@ impl Plan {
         self.compute_steps(&super::table::net(1, 5, false, false))
     }
 
-    /// The network's share of the budget's compute, in steps at its rate.
+    /// The network's share of the budget's compute, in steps at its rate (a DAgger row's: of
+    /// the network it starts from).
     fn compute_steps(&self, actor: &Actor) -> u64 {
+        if let Some(base) = actor.base() {
+            return self.compute_steps(&base.actor);
+        }
         let rate = match *actor {
             Actor::Net { t, k, depth, untracked, .. } => self.rates.rate(t, k, depth, untracked),
-            Actor::Dagger { .. } => return self.compute_steps(&actor.base().expect("a DAgger row").actor),
-            Actor::Script | Actor::Still => panic!("{actor:?} trains no network"),
+            _ => panic!("{actor:?} trains no network"),
         };
         budget_steps(self.preset, self.budget_minutes, rate)
     }

@@ -124,14 +124,9 @@ impl Row {
         }
     }
 
-    /// The network row a DAgger row starts from.
-    pub fn base(&self) -> Option<&'static Row> {
-        self.actor.base()
-    }
-
     /// The network a DAgger row starts from (its base row's run key).
     pub fn base_key(&self) -> Option<String> {
-        self.base()?.run_key()
+        self.actor.base()?.run_key()
     }
 
     /// The DAgger run of a DAgger row (the TE row shares its row's).
