@@ -32,7 +32,7 @@ pub fn table(root: &Path) -> Result<String, String> {
     out.push_str(
         "Made by `mact ablation-table` from the reports in `docs/results/ablation/` (kept there by `scripts/ablate.sh`, or \
          `scripts/ablate-weights.sh` for the weights alone). Each variant is one training run (seed 0 unless named) of the `cpu` preset on \
-         the expert demonstrations of its row (TISSUE, 240 px recordings, 64 px input; `noise σ` where the expert's executed actions had Gaussian noise of σ m added, the labels staying the expert's), trained for the steps of \
+         the expert demonstrations of its row (TISSUE, 240 px recordings; `noise σ` where the expert's executed actions had Gaussian noise of σ m added, the labels staying the expert's), trained for the steps of \
          its row (one count for every variant, or each variant's share of equal compute where its flags \
          set it), evaluated with the weights its weights column names (the last, or the best by \
          validation rollouts) on the held-out seeds from 1000 with each execution: first (the newest chunk's first action, a chunk every step), chunk (ACT's open loop, \
@@ -41,17 +41,19 @@ pub fn table(root: &Path) -> Result<String, String> {
          episodes that end with under half the region covered; the training seed's own spread is not in it (see the `_seed1` rows and, below the table, each \
          variant's range over its seeds, and over its checkpoints for `_stepN` rows). Memory: T frames, `stride` steps apart (span \
          (T - 1) x stride + 1), `untracked` where the backbone trains through the current frame only, \
-         `P past tips` where past tip positions are tokens of their own.\n\n",
+         `P past tips` where past tip positions are tokens of their own. Input: the side of the images \
+         the network sees and of each frame's feature map (its tokens: the square), with `depth` and \
+         `GroupNorm` where set.\n\n",
     );
     let evaluated = modes_in(root);
     let modes: Vec<&str> = evaluated.iter().map(|m| m.name()).collect();
     writeln!(
         out,
-        "| variant | memory | demos | steps | window group | augment | weights | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
+        "| variant | memory | input | demos | steps | window group | augment | weights | episodes | {} | validation rollouts (10 seeds from 700) by step | train windows/s |",
         modes.join(" | ")
     )
     .expect("writing to a String");
-    writeln!(out, "|---|---|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len()))
+    writeln!(out, "|---|---|---|---|---|---|---|---|---|{}---|---|", "---|".repeat(evaluated.len()))
         .expect("writing to a String");
     let runs = root.join("runs");
     let mut names: Vec<String> = std::fs::read_dir(&runs)
@@ -121,8 +123,9 @@ fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Opti
     };
     let checks = if checks.is_empty() { "-".to_string() } else { checks.join(", ") };
     let line = format!(
-        "| {name} | {} | {} | {steps} | {} | {augment} | {weights} | {episodes} | {} | {checks} | {rate} |\n",
+        "| {name} | {} | {} | {} | {steps} | {} | {augment} | {weights} | {episodes} | {} | {checks} | {rate} |\n",
         memory(&config),
+        input(&config.model),
         demonstrations(&root.join("runs").join(format!("{name}.data.json")))?,
         config.window_group,
         cells.join(" | ")
@@ -245,6 +248,19 @@ pub fn memory(config: &crate::learn::config::TrainConfig) -> String {
         if m.position_stride > 1 {
             out += &format!(" x{}", m.position_stride);
         }
+    }
+    out
+}
+
+/// What a run's network sees, in a few words: "64 px, 2 x 2 map", "+ depth", "GroupNorm".
+pub fn input(model: &crate::learn::model::MactConfig) -> String {
+    let side = model.backbone.out_side(model.image_size);
+    let mut out = format!("{} px, {side} x {side} map", model.image_size);
+    if model.depth {
+        out += " + depth";
+    }
+    if model.backbone.norm == crate::learn::model::resnet::NormKind::Group {
+        out += ", GroupNorm";
     }
     out
 }
