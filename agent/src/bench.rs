@@ -135,6 +135,7 @@ pub fn train_rate(
         share_frames: share,
         augment,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     let device = device.clone().autodiff();
     let mut model = model_config.init(&device);

@@ -59,6 +59,7 @@ fn shared_frame_batches_give_the_naive_loss_and_gradients() {
         share_frames: share,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     let naive = sampler(false).batch(&windows, None, &device);
     let shared = sampler(true).batch(&windows, None, &device);
@@ -108,6 +109,7 @@ fn untracked_memory_frames_keep_the_loss_and_train_the_backbones_through_current
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     let (tracked, untracked) =
         (sampler(true).batch(&windows, None, &device), sampler(false).batch(&windows, None, &device));
@@ -162,6 +164,7 @@ fn history_before_the_episode_start_repeats_its_first_frame() {
         share_frames: false,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     let batch = sampler.batch(&[(1, 1)], None, &device);
     let rows: Vec<Vec<f32>> =
@@ -196,6 +199,7 @@ fn a_saved_model_loads_to_identical_outputs() {
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     let batch = sampler.batch(&[(0, 2), (1, 9)], None, &device);
     let fresh = config.init(&device);

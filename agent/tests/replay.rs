@@ -59,6 +59,7 @@ fn replay(memory: impl FnOnce(MactConfig) -> MactConfig) {
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     let steps = store.episodes[episode].len();
     let windows: Vec<(usize, usize)> = (0..steps).map(|t| (episode, t)).collect();

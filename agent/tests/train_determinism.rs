@@ -103,6 +103,7 @@ fn a_data_parallel_step_takes_the_single_worker_step() {
         share_frames: true,
         augment: 0.0,
         augment_scope: AugmentScope::Window,
+        shift: 0,
     };
     // Uneven parts (4 + 3) and padded chunks at episode ends.
     let windows = [(0, 1), (0, 2), (0, 11), (1, 0), (1, 5), (1, 10), (1, 11)];

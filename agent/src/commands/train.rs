@@ -89,6 +89,10 @@ pub struct Args {
     /// One augmentation per window (the same transform on its T frames) or per frame.
     #[arg(long, value_enum, default_value = "window")]
     augment_scope: AugmentScope,
+    /// Random translation of the network's input by up to this many pixels on each axis, edges
+    /// repeated, drawn as the augmentation is (per window or per frame; 0: none).
+    #[arg(long, default_value_t = 0)]
+    shift: usize,
     /// Consecutive windows per batch group (1: independent random windows).
     #[arg(long, default_value_t = 1)]
     window_group: usize,
@@ -170,6 +174,9 @@ pub fn run(a: Args) -> super::Result {
         }
         model.backbone.stages = n;
     }
+    if a.shift >= model.image_size {
+        return Err(format!("invalid `--shift` {}: under the input's side, {}", a.shift, model.image_size).into());
+    }
     if a.group_norm {
         model.backbone.norm = NormKind::Group;
     }
@@ -183,6 +190,7 @@ pub fn run(a: Args) -> super::Result {
         .with_kl_weight(a.kl_weight)
         .with_augment(a.augment)
         .with_augment_scope(a.augment_scope)
+        .with_shift(a.shift)
         .with_window_group(a.window_group)
         .with_share_frames(!a.no_shared_frames)
         .with_memory_grad(!a.no_memory_grad)

@@ -69,6 +69,10 @@ pub struct TrainConfig {
     /// One augmentation per window (all T frames alike) or one per frame.
     #[config(default = "AugmentScope::Window")]
     pub augment_scope: AugmentScope,
+    /// Random translation of the network's input by up to this many pixels on each axis, edges
+    /// repeated, drawn with the augmentation (per window or per frame; 0: none).
+    #[config(default = 0)]
+    pub shift: usize,
     /// Consecutive windows per group in a batch (1: independent random windows).
     #[config(default = 1)]
     pub window_group: usize,

@@ -529,6 +529,7 @@ pub fn train_judged(
         share_frames: config.share_frames,
         augment: config.augment,
         augment_scope: config.augment_scope,
+        shift: config.shift,
     };
     let train_frames: usize = prepared.train_episodes.iter().map(|&e| prepared.store.episodes[e].steps.len()).sum();
     let steps_per_epoch = train_frames.div_ceil(config.batch_size).max(1);
@@ -599,6 +600,7 @@ pub fn l1_on_episodes(
         share_frames: config.share_frames,
         augment: 0.0,
         augment_scope: config.augment_scope,
+        shift: 0,
     };
     validate(model, &sampler, &sampler.all(episodes, 1), device).map(|(l1, _)| l1)
 }

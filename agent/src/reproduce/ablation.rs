@@ -88,7 +88,11 @@ fn row(root: &Path, name: &str, modes: &[ExecutionMode]) -> Result<(String, Opti
     let config = run.load_config().map_err(|e| e.to_string())?;
     let steps = run.state().map_or("training".to_string(), |s| s.step.to_string());
     let scope = format!("{:?}", config.augment_scope).to_lowercase();
-    let augment = if config.augment == 0.0 { "none".to_string() } else { format!("{:?} per {scope}", config.augment) };
+    let augment = match (config.augment, config.shift) {
+        (0.0, 0) => "none".to_string(),
+        (strength, 0) => format!("{strength:?} per {scope}"),
+        (strength, px) => format!("{strength:?} + shift {px} px per {scope}"),
+    };
     let (mut cells, mut episodes, mut weights, mut tissue) = (Vec::new(), Vec::new(), Vec::new(), None);
     for &mode in modes {
         let report = root.join("eval").join(format!("{name}-{mode}")).join("report.json");

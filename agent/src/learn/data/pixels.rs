@@ -49,6 +49,32 @@ pub fn resize_depth_mm(depth: &[u16], from: usize, to: usize) -> Vec<u16> {
     resize(&wide, from, to, 1, true).into_iter().map(|v| v.round() as u16).collect()
 }
 
+/// A random translation of up to `max` pixels on each axis (0: none, and no draw).
+pub fn draw_shift(max: usize, rng: &mut tissue_scan_core::rng::Rng) -> (isize, isize) {
+    if max == 0 {
+        return (0, 0);
+    }
+    let mut axis = || rng.below(2 * max + 1) as isize - max as isize;
+    (axis(), axis())
+}
+
+/// Moves a square image of side `n` (`channels` interleaved values per pixel) by `(dx, dy)`
+/// pixels in place, repeating its edge pixels into the uncovered border.
+pub fn shift_pixels<T: Copy>(image: &mut [T], n: usize, channels: usize, (dx, dy): (isize, isize)) {
+    if (dx, dy) == (0, 0) {
+        return;
+    }
+    let src = image.to_vec();
+    let from = |v: usize, d: isize| (v as isize - d).clamp(0, n as isize - 1) as usize;
+    for y in 0..n {
+        for x in 0..n {
+            let (sx, sy) = (from(x, dx), from(y, dy));
+            let (to, at) = (channels * (y * n + x), channels * (sy * n + sx));
+            image[to..to + channels].copy_from_slice(&src[at..at + channels]);
+        }
+    }
+}
+
 /// ImageNet mean and std (the backbone's usual input scaling), per RGB channel.
 const RGB_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 const RGB_STD: [f32; 3] = [0.229, 0.224, 0.225];
@@ -66,4 +92,27 @@ pub fn push_depth(out: &mut Vec<f32>, depth_mm: &[u16], size: usize) {
     out.extend(depth_mm[..size * size].iter().map(|&d| (d as f32 / 300.0 - 0.5) / 0.25));
     out.extend_from_within(start..start + size * size);
     out.extend_from_within(start..start + size * size);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shift_moves_the_content_and_repeats_the_edge() {
+        // 3 x 3, one channel: 0 1 2 / 3 4 5 / 6 7 8, moved one right and one down.
+        let mut image: Vec<u8> = (0..9).collect();
+        shift_pixels(&mut image, 3, 1, (1, 1));
+        assert_eq!(image, vec![0, 0, 1, 0, 0, 1, 3, 3, 4]);
+        let mut rgb: Vec<u8> = (0..27).collect();
+        let before = rgb.clone();
+        shift_pixels(&mut rgb, 3, 3, (-1, 0));
+        assert_eq!(&rgb[0..3], &before[3..6], "pixel (0, 0) takes (1, 0)'s three channels");
+        assert_eq!(&rgb[6..9], &before[6..9], "the right edge repeats");
+        let mut rng = tissue_scan_core::rng::Rng::new(3);
+        assert_eq!(draw_shift(0, &mut rng), (0, 0));
+        let draws: Vec<(isize, isize)> = (0..200).map(|_| draw_shift(2, &mut rng)).collect();
+        assert!(draws.iter().all(|&(x, y)| x.abs() <= 2 && y.abs() <= 2));
+        assert!(draws.contains(&(2, -2)) && draws.contains(&(-2, 2)), "both extremes are drawn");
+    }
 }

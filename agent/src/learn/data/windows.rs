@@ -4,7 +4,7 @@
 
 use super::frames::FrameStore;
 use super::normalise::Normalisation;
-use super::pixels::{push_depth, push_rgb};
+use super::pixels::{draw_shift, push_depth, push_rgb, shift_pixels};
 use crate::learn::model::MactConfig;
 use burn::prelude::*;
 use std::collections::HashMap;
@@ -62,6 +62,8 @@ pub struct WindowSampler<'a> {
     pub augment: f32,
     /// One augmentation per window (the same transform on its T frames) or one per frame.
     pub augment_scope: AugmentScope,
+    /// Random translation by up to this many pixels per axis, drawn with the augmentation (0: none).
+    pub shift: usize,
 }
 
 /// What one augmentation draw covers.
@@ -129,7 +131,7 @@ impl WindowSampler<'_> {
     /// The tensors of `windows`; augmentations drawn from `rng` (None: no augmentation).
     pub fn batch(&self, windows: &[Window], rng: Option<&mut Rng>, device: &Device) -> Batch {
         let s = self.store.size;
-        let augmenting = rng.is_some() && self.augment > 0.0;
+        let augmenting = rng.is_some() && (self.augment > 0.0 || self.shift > 0);
         let per_window = augmenting && self.augment_scope == AugmentScope::Window;
         // With `share_frames`, a frame's row is shared by every window that shows it with the
         // same pixels: within a window (the padding repeats the first frame), and across windows
@@ -184,14 +186,25 @@ impl WindowSampler<'_> {
         for &(owner, e, t) in &order {
             let ep = &self.store.episodes[e];
             scratch.copy_from_slice(&ep.rgb[t * s * s * 3..(t + 1) * s * s * 3]);
-            if per_window {
-                augment(&mut scratch, s, self.augment, &mut Rng::new(window_seeds[owner]));
-            } else if let Some(rng) = rng.as_deref_mut().filter(|_| augmenting) {
+            // The augmentation's draws, then the shift's, from one generator: per window, the
+            // same for all its frames; the depth frame moves with its RGB frame.
+            let mut transform = |rng: &mut Rng| {
                 augment(&mut scratch, s, self.augment, rng);
-            }
+                draw_shift(self.shift, rng)
+            };
+            let moved = if per_window {
+                transform(&mut Rng::new(window_seeds[owner]))
+            } else if let Some(rng) = rng.as_deref_mut().filter(|_| augmenting) {
+                transform(rng)
+            } else {
+                (0, 0)
+            };
+            shift_pixels(&mut scratch, s, 3, moved);
             push_rgb(&mut rgb, &scratch, s);
             if self.model.depth {
-                push_depth(&mut depth, &ep.depth[t * s * s..(t + 1) * s * s], s);
+                let mut frame = ep.depth[t * s * s..(t + 1) * s * s].to_vec();
+                shift_pixels(&mut frame, s, 1, moved);
+                push_depth(&mut depth, &frame, s);
             }
         }
         let (b, k) = (windows.len(), self.model.chunk);
@@ -251,6 +264,7 @@ mod tests {
             share_frames: true,
             augment: 0.0,
             augment_scope: AugmentScope::Window,
+            shift: 0,
         }
     }
 
@@ -298,5 +312,35 @@ mod tests {
                 .past_positions
                 .is_none()
         );
+    }
+
+    /// A shift moves every frame of a window alike (per-window scope), windows differently, and
+    /// nothing without a generator.
+    #[test]
+    fn a_window_is_shifted_as_one_and_only_when_augmenting() {
+        // Constant frames show no shift; a gradient image does.
+        let mut store = FrameStore::synthetic(8, 2, 10, 3);
+        for ep in &mut store.episodes {
+            for (i, v) in ep.rgb.iter_mut().enumerate() {
+                *v = ((i / 3) % 64 * 4) as u8;
+            }
+        }
+        let norm = UNIT;
+        let model = MactConfig::new().with_history(3).with_chunk(2);
+        let sampler = WindowSampler { shift: 2, share_frames: false, ..plain_sampler(&store, &norm, &model) };
+        let pixels = |b: &Batch| b.rgb.clone().into_data().try_to_vec::<f32>().unwrap();
+        let windows = [(0, 5), (1, 5)];
+        let plain = pixels(&sampler.batch(&windows, None, &Device::default()));
+        let frame = 3 * 8 * 8;
+        let frames = |v: &[f32]| v.chunks(frame).map(|c| c.to_vec()).collect::<Vec<_>>();
+        let mut differs = false;
+        for seed in 0..10 {
+            let shifted = frames(&pixels(&sampler.batch(&windows, Some(&mut Rng::new(seed)), &Device::default())));
+            let (a, b) = (&shifted[..3], &shifted[3..]);
+            assert!(a.iter().all(|f| f == &a[0]) && b.iter().all(|f| f == &b[0]), "seed {seed}: one window, one shift");
+            differs |= a[0] != b[0];
+        }
+        assert!(differs, "two windows drew the same shift ten times");
+        assert!(frames(&plain).iter().all(|f| f == &frames(&plain)[0]), "no generator, no shift");
     }
 }
