@@ -2,6 +2,7 @@
 
 use burn::prelude::Device;
 use mact::bench::{BenchResult, Network, policy_latency, pytorch, train_rate};
+use mact::learn::model::resnet::ResNetConfig;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -68,8 +69,8 @@ pub fn run(a: Args) -> super::Result {
     if !(0.0..1.0).contains(&a.ema_decay) {
         return Err(format!("invalid `--ema-decay` {}: in [0, 1)", a.ema_decay).into());
     }
-    if a.backbone_stages.is_some_and(|n| !(1..=4).contains(&n)) {
-        return Err(format!("invalid `--backbone-stages` {}: 1 to 4", a.backbone_stages.unwrap_or(0)).into());
+    if let Some(n) = a.backbone_stages {
+        ResNetConfig::checked_stages(n)?;
     }
     if a.input_size == Some(0) {
         return Err("invalid `--input-size` 0: at least 1".into());
@@ -80,7 +81,7 @@ pub fn run(a: Args) -> super::Result {
         );
     }
     let (input_size, backbone_stages) = (a.input_size, a.backbone_stages);
-    let memory = |history: usize| match history {
+    let network = |history: usize| match history {
         1 => Network { history, frame_stride: 1, grad: true, input_size, backbone_stages },
         _ => Network { history, frame_stride: a.frame_stride, grad: !a.no_memory_grad, input_size, backbone_stages },
     };
@@ -90,7 +91,7 @@ pub fn run(a: Args) -> super::Result {
                 let mut ratios = Vec::with_capacity(rounds);
                 for _ in 0..rounds {
                     let ours =
-                        train_rate(memory(history), batching, a.train_steps, workers, augmented, a.ema_decay, &device);
+                        train_rate(network(history), batching, a.train_steps, workers, augmented, a.ema_decay, &device);
                     print(&ours, a.json);
                     if a.vs_pytorch {
                         ratios.push(compare(
@@ -107,7 +108,7 @@ pub fn run(a: Args) -> super::Result {
     for &history in &a.history {
         let mut ratios = Vec::with_capacity(rounds);
         for _ in 0..rounds {
-            let ours = policy_latency(memory(history), a.policy_steps, &device);
+            let ours = policy_latency(network(history), a.policy_steps, &device);
             print(&ours, a.json);
             if a.vs_pytorch {
                 ratios.push(compare(&ours, &pytorch(&a.python, &a.twin, "policy", history, a.policy_steps)?, a.json));

@@ -4,7 +4,7 @@ use burn::prelude::Device;
 use mact::eval::validation::ValidationRollouts;
 use mact::learn::config::{LrSchedule, Preset, TrainConfig};
 use mact::learn::data::windows::AugmentScope;
-use mact::learn::model::resnet::NormKind;
+use mact::learn::model::resnet::{NormKind, ResNetConfig};
 use mact::learn::training::{RolloutJudge, TrainOptions, prepare, train_judged};
 use std::path::PathBuf;
 
@@ -169,10 +169,7 @@ pub fn run(a: Args) -> super::Result {
         model.backbone.width = w;
     }
     if let Some(n) = a.backbone_stages {
-        if !(1..=4).contains(&n) {
-            return Err(format!("invalid `--backbone-stages` {n}: 1 to 4").into());
-        }
-        model.backbone.stages = n;
+        model.backbone.stages = ResNetConfig::checked_stages(n)?;
     }
     if a.shift >= model.image_size {
         return Err(format!("invalid `--shift` {}: under the input's side, {}", a.shift, model.image_size).into());

@@ -603,12 +603,23 @@ fn memory_aims(columns: &[&Column], scores: &[Scores], episodes: usize) -> Strin
             None => out += &format!("- {}: best learned row: pending.\n", c.label),
         }
         let cell = |key: &str| scores.iter().find(|(r, _)| r.key == key).and_then(|(_, s)| s[i]);
-        if c.task == "raster"
-            && let (Some(long), Some(short)) = (cell("mact_t5_k5_s4_u_d400"), cell("mact_t5_k5_u_d400"))
-        {
+        // The recipe's span-17 memory against its span-5 twin, each execution against its own.
+        let twins = [
+            ("mact_t5_k5_s4_u_d400", "mact_t5_k5_u_d400", ""),
+            ("mact_t5_k5_s4_u_d400_te", "mact_t5_k5_u_d400_te", " (+ TE)"),
+        ];
+        for (long, short, execution) in twins.into_iter().filter(|_| c.task == "raster") {
+            let (Some(long), Some(short)) = (cell(long), cell(short)) else { continue };
             let margin = long.mean - short.mean;
+            // Where T = 5 is within 5 points of the expert, the aim asks more than the expert does.
+            let ceiling = match cell("script") {
+                Some(expert) if short.mean + 5.0 > expert.mean => {
+                    format!("; T = 5 + 5 is above the expert's {:.1}", expert.mean)
+                }
+                _ => String::new(),
+            };
             out += &format!(
-                "- {}: the recipe's span-17 memory {:.1} ({}) vs its T = 5 {:.1} ({}): {margin:+.1} points (aim: >= +5) - {}.\n",
+                "- {}: the recipe's span-17 memory{execution} {:.1} ({}) vs its T = 5 {:.1} ({}): {margin:+.1} points (aim: >= +5{ceiling}) - {}.\n",
                 c.label,
                 long.mean,
                 seeds(&long),
@@ -630,4 +641,37 @@ fn last_losses(run: &RunDir) -> (String, String) {
     let rows = metrics::read(&run.metrics()).unwrap_or_default();
     let show = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.4}"));
     (show(rows.last().map(|r| r.train_l1)), show(rows.iter().rev().find_map(|r| r.val_l1)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reproduce::table::{COLUMNS, row};
+
+    /// Each execution of the span-17 recipe is checked against its span-5 twin's, and an aim
+    /// above the expert is said to be.
+    #[test]
+    fn the_long_memory_is_checked_against_its_twin_in_each_execution() {
+        let cell = |mean: f64, seeds: usize| Cell { mean, low: 0.0, seeds: (seeds, 3), range: (mean, mean) };
+        let raster_1 = COLUMNS.iter().find(|c| c.key == "raster_1").expect("raster/1");
+        let raster_5 = COLUMNS.iter().find(|c| c.key == "raster_5").expect("raster/5");
+        let scores: Vec<Scores> = [
+            ("script", [99.2, 99.1]),
+            ("mact_t5_k5_s4_u_d400", [96.7, 88.0]),
+            ("mact_t5_k5_u_d400", [97.0, 82.0]),
+            ("mact_t5_k5_s4_u_d400_te", [97.3, 86.1]),
+            ("mact_t5_k5_u_d400_te", [97.1, 85.0]),
+        ]
+        .into_iter()
+        .map(|(key, means)| (row(key), means.iter().map(|&m| Some(cell(m, 3))).collect()))
+        .collect();
+        let text = memory_aims(&[raster_1, raster_5], &scores, 50);
+        let lines: Vec<&str> = text.lines().filter(|l| l.contains("span-17 memory")).collect();
+        assert_eq!(lines.len(), 4, "{text}");
+        assert!(lines[0].contains("-0.3 points") && lines[0].contains("above the expert's 99.2"), "{}", lines[0]);
+        assert!(lines[1].starts_with("- Raster, 1 tissue: the recipe's span-17 memory (+ TE) 97.3"), "{}", lines[1]);
+        assert!(lines[2].contains("+6.0 points") && lines[2].ends_with("- met."), "{}", lines[2]);
+        assert!(!lines[2].contains("expert"), "82 + 5 is under the expert's 99.1: {}", lines[2]);
+        assert!(lines[3].contains("+1.1 points") && lines[3].ends_with("- not met."), "{}", lines[3]);
+    }
 }

@@ -193,7 +193,7 @@ pub fn row(key: &str) -> &'static Row {
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
 /// ablation, the kept recipe's rows, our still floor, and interactive imitation (DAgger, its
 /// own table). The rows compared (ACT, MACT T = 5, T = 15, the recipe's) train 3 seeds.
-const TABLE: [Row; 24] = [
+const TABLE: [Row; 25] = [
     Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)], ..ROW },
     Row {
         key: "act_t1_k5",
@@ -291,6 +291,14 @@ const TABLE: [Row; 24] = [
         key: "mact_t5_k5_u_d400",
         method: "MACT T = 5, untracked memory, 400 demonstrations (recipe)",
         actor: recipe(5, 1, false),
+        paper: [None; 3],
+        seeds: 3,
+        ..ROW
+    },
+    Row {
+        key: "mact_t5_k5_u_d400_te",
+        method: "MACT T = 5, untracked, 400 demonstrations (recipe, + TE)",
+        actor: recipe(5, 1, true),
         paper: [None; 3],
         seeds: 3,
         ..ROW

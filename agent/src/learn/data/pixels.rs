@@ -58,21 +58,28 @@ pub fn draw_shift(max: usize, rng: &mut tissue_scan_core::rng::Rng) -> (isize, i
     (axis(), axis())
 }
 
-/// Moves a square image of side `n` (`channels` interleaved values per pixel) by `(dx, dy)`
-/// pixels in place, repeating its edge pixels into the uncovered border.
-pub fn shift_pixels<T: Copy>(image: &mut [T], n: usize, channels: usize, (dx, dy): (isize, isize)) {
+/// A square image of side `n` (`channels` interleaved values per pixel) moved by `(dx, dy)`
+/// pixels, its edge pixels repeated into the uncovered border: `image` itself when the shift is
+/// none, else written into `scratch` (the image's size), which is returned.
+pub fn shifted<'a, T: Copy>(
+    image: &'a [T],
+    scratch: &'a mut [T],
+    n: usize,
+    channels: usize,
+    (dx, dy): (isize, isize),
+) -> &'a [T] {
     if (dx, dy) == (0, 0) {
-        return;
+        return image;
     }
-    let src = image.to_vec();
     let from = |v: usize, d: isize| (v as isize - d).clamp(0, n as isize - 1) as usize;
     for y in 0..n {
         for x in 0..n {
             let (sx, sy) = (from(x, dx), from(y, dy));
             let (to, at) = (channels * (y * n + x), channels * (sy * n + sx));
-            image[to..to + channels].copy_from_slice(&src[at..at + channels]);
+            scratch[to..to + channels].copy_from_slice(&image[at..at + channels]);
         }
     }
+    scratch
 }
 
 /// ImageNet mean and std (the backbone's usual input scaling), per RGB channel.
@@ -101,14 +108,15 @@ mod tests {
     #[test]
     fn a_shift_moves_the_content_and_repeats_the_edge() {
         // 3 x 3, one channel: 0 1 2 / 3 4 5 / 6 7 8, moved one right and one down.
-        let mut image: Vec<u8> = (0..9).collect();
-        shift_pixels(&mut image, 3, 1, (1, 1));
-        assert_eq!(image, vec![0, 0, 1, 0, 0, 1, 3, 3, 4]);
-        let mut rgb: Vec<u8> = (0..27).collect();
-        let before = rgb.clone();
-        shift_pixels(&mut rgb, 3, 3, (-1, 0));
-        assert_eq!(&rgb[0..3], &before[3..6], "pixel (0, 0) takes (1, 0)'s three channels");
-        assert_eq!(&rgb[6..9], &before[6..9], "the right edge repeats");
+        let image: Vec<u8> = (0..9).collect();
+        let mut scratch = vec![0u8; 9];
+        assert_eq!(shifted(&image, &mut scratch, 3, 1, (1, 1)), &[0, 0, 1, 0, 0, 1, 3, 3, 4]);
+        assert_eq!(shifted(&image, &mut scratch, 3, 1, (0, 0)), &image[..], "no shift: the image itself");
+        let rgb: Vec<u8> = (0..27).collect();
+        let mut scratch = vec![0u8; 27];
+        let moved = shifted(&rgb, &mut scratch, 3, 3, (-1, 0));
+        assert_eq!(&moved[0..3], &rgb[3..6], "pixel (0, 0) takes (1, 0)'s three channels");
+        assert_eq!(&moved[6..9], &rgb[6..9], "the right edge repeats");
         let mut rng = tissue_scan_core::rng::Rng::new(3);
         assert_eq!(draw_shift(0, &mut rng), (0, 0));
         let draws: Vec<(isize, isize)> = (0..200).map(|_| draw_shift(2, &mut rng)).collect();

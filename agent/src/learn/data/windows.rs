@@ -4,7 +4,7 @@
 
 use super::frames::FrameStore;
 use super::normalise::Normalisation;
-use super::pixels::{draw_shift, push_depth, push_rgb, shift_pixels};
+use super::pixels::{draw_shift, push_depth, push_rgb, shifted};
 use crate::learn::model::MactConfig;
 use burn::prelude::*;
 use std::collections::HashMap;
@@ -183,6 +183,7 @@ impl WindowSampler<'_> {
         };
         let (mut rgb, mut depth) = (Vec::with_capacity(order.len() * 3 * s * s), Vec::new());
         let mut scratch = vec![0u8; s * s * 3];
+        let (mut shifted_rgb, mut shifted_depth) = (vec![0u8; s * s * 3], vec![0u16; s * s]);
         for &(owner, e, t) in &order {
             let ep = &self.store.episodes[e];
             scratch.copy_from_slice(&ep.rgb[t * s * s * 3..(t + 1) * s * s * 3]);
@@ -199,12 +200,10 @@ impl WindowSampler<'_> {
             } else {
                 (0, 0)
             };
-            shift_pixels(&mut scratch, s, 3, moved);
-            push_rgb(&mut rgb, &scratch, s);
+            push_rgb(&mut rgb, shifted(&scratch, &mut shifted_rgb, s, 3, moved), s);
             if self.model.depth {
-                let mut frame = ep.depth[t * s * s..(t + 1) * s * s].to_vec();
-                shift_pixels(&mut frame, s, 1, moved);
-                push_depth(&mut depth, &frame, s);
+                let frame = &ep.depth[t * s * s..(t + 1) * s * s];
+                push_depth(&mut depth, shifted(frame, &mut shifted_depth, s, 1, moved), s);
             }
         }
         let (b, k) = (windows.len(), self.model.chunk);

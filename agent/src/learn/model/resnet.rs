@@ -132,6 +132,12 @@ pub struct ResNet {
 }
 
 impl ResNetConfig {
+    /// `n` when a ResNet-18 layout can keep that many stages (1-4), else the error naming
+    /// `--backbone-stages`.
+    pub fn checked_stages(n: usize) -> Result<usize, String> {
+        if (1..=4).contains(&n) { Ok(n) } else { Err(format!("invalid `--backbone-stages` {n}: 1 to 4")) }
+    }
+
     /// Channels of the output feature map.
     pub fn out_channels(&self) -> usize {
         self.width << (self.stages - 1)
