@@ -33,6 +33,9 @@ pub struct BenchResult {
     /// Side of each frame's feature map (its tokens: the square of it).
     #[serde(default)]
     pub feature_side: usize,
+    /// Whether a depth backbone runs beside the RGB one (its tokens beside the RGB tokens).
+    #[serde(default)]
+    pub depth: bool,
     /// The moving average's decay each training step also updates (0: none).
     #[serde(default)]
     pub ema_decay: f64,
@@ -84,12 +87,14 @@ pub struct Network {
     pub input_size: Option<usize>,
     /// ResNet stages kept.
     pub backbone_stages: Option<usize>,
+    /// A depth backbone beside the RGB one.
+    pub depth: bool,
 }
 
 impl Network {
-    /// The `cpu` preset's network with this memory and perception (K = 5, no depth).
+    /// The `cpu` preset's network with this memory and perception (K = 5).
     fn model(self) -> crate::learn::model::MactConfig {
-        let mut model = Preset::Cpu.model(self.history, 5, false).with_frame_stride(self.frame_stride);
+        let mut model = Preset::Cpu.model(self.history, 5, self.depth).with_frame_stride(self.frame_stride);
         if let Some(s) = self.input_size {
             model.image_size = s;
         }
@@ -175,6 +180,7 @@ pub fn train_rate(
         span: model_config.span(),
         input_size: model_config.image_size,
         feature_side: model_config.backbone.out_side(model_config.image_size),
+        depth: model_config.depth,
         memory_grad: network.grad,
         ema_decay,
         batching: batching.into(),
@@ -197,7 +203,9 @@ pub fn policy_latency(network: Network, steps: usize, device: &Device) -> BenchR
     let mut policy = Policy::new(model, config, unit_norm(), Execution::TemporalEnsemble { alpha: 0.1 }, device);
     let mut rng = Rng::new(3);
     let rgb: Vec<u8> = (0..size * size * 3).map(|_| rng.below(256) as u8).collect();
-    let input = PolicyInput { position: [0.0, 0.0, 0.05], rgb: &rgb, depth: None, side: size };
+    let depth: Vec<f32> = (0..size * size).map(|_| (70 + rng.below(230)) as f32 / 1000.0).collect();
+    let depth = model_config.depth.then_some(&depth[..]);
+    let input = PolicyInput { position: [0.0, 0.0, 0.05], rgb: &rgb, depth, side: size };
     policy.act(&input).expect("policy step");
     let start = Instant::now();
     for _ in 0..steps {
@@ -209,6 +217,7 @@ pub fn policy_latency(network: Network, steps: usize, device: &Device) -> BenchR
         span: model_config.span(),
         input_size: model_config.image_size,
         feature_side: model_config.backbone.out_side(model_config.image_size),
+        depth: model_config.depth,
         memory_grad: true,
         ema_decay: 0.0,
         batching: String::new(),
@@ -255,6 +264,7 @@ pub fn pytorch(
         memory_grad: true,
         input_size: twin.image_size,
         feature_side: twin.backbone.out_side(twin.image_size),
+        depth: false,
         ema_decay: 0.0,
         batching: if what == "train" { "naive".into() } else { String::new() },
         workers: 0,
@@ -263,4 +273,30 @@ pub fn pytorch(
         ms_per_step: v["ms_per_step"].as_f64(),
         cores: v["cores"].as_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A depth network is measured on depth frames and says so (its policy refuses a step
+    /// without them).
+    #[test]
+    fn a_depth_network_is_measured_with_its_depth_frames() {
+        let network = Network {
+            history: 2,
+            frame_stride: 1,
+            grad: false,
+            input_size: Some(32),
+            backbone_stages: None,
+            depth: true,
+        };
+        let device = Device::default();
+        let policy = policy_latency(network, 2, &device);
+        assert!(policy.depth && policy.ms_per_step.is_some_and(|ms| ms > 0.0), "{policy:?}");
+        let train = train_rate(network, "shared", 1, 1, false, 0.0, &device);
+        assert!(train.depth && train.samples_per_s.is_some_and(|r| r > 0.0), "{train:?}");
+        let plain = train_rate(Network { depth: false, ..network }, "shared", 1, 1, false, 0.0, &device);
+        assert!(!plain.depth);
+    }
 }

@@ -29,6 +29,9 @@ pub struct Args {
     /// ResNet stages kept, 1-4 (default: the preset's 4; 3 gives 64 px a 4 x 4 feature map).
     #[arg(long)]
     backbone_stages: Option<usize>,
+    /// Add a depth backbone, as `mact train --depth` does.
+    #[arg(long)]
+    depth: bool,
     /// Also update a moving average of the weights of this decay after each training step, as
     /// `mact train --ema-decay` does (0: none), to measure what it adds to a step.
     #[arg(long, default_value_t = 0.0)]
@@ -75,15 +78,22 @@ pub fn run(a: Args) -> super::Result {
     if a.input_size == Some(0) {
         return Err("invalid `--input-size` 0: at least 1".into());
     }
-    if a.vs_pytorch && (a.input_size.is_some() || a.backbone_stages.is_some()) {
-        return Err(
-            "`--vs-pytorch` measures the preset's network: leave out `--input-size` and `--backbone-stages`".into()
-        );
+    if a.vs_pytorch && (a.input_size.is_some() || a.backbone_stages.is_some() || a.depth) {
+        return Err("`--vs-pytorch` measures the preset's network: leave out `--input-size`, `--backbone-stages` \
+                    and `--depth`"
+            .into());
     }
-    let (input_size, backbone_stages) = (a.input_size, a.backbone_stages);
+    let (input_size, backbone_stages, depth) = (a.input_size, a.backbone_stages, a.depth);
     let network = |history: usize| match history {
-        1 => Network { history, frame_stride: 1, grad: true, input_size, backbone_stages },
-        _ => Network { history, frame_stride: a.frame_stride, grad: !a.no_memory_grad, input_size, backbone_stages },
+        1 => Network { history, frame_stride: 1, grad: true, input_size, backbone_stages, depth },
+        _ => Network {
+            history,
+            frame_stride: a.frame_stride,
+            grad: !a.no_memory_grad,
+            input_size,
+            backbone_stages,
+            depth,
+        },
     };
     for &history in &a.history {
         for &workers in &a.workers {
@@ -183,5 +193,6 @@ fn print(r: &BenchResult, json: bool) {
 fn memory_label(r: &BenchResult) -> String {
     let untracked = if r.memory_grad || r.history == 1 { "" } else { " untracked" };
     let averaged = if r.ema_decay > 0.0 { " ema" } else { "" };
-    format!("span {}{untracked}{averaged} {}px {s}x{s}", r.span, r.input_size, s = r.feature_side)
+    let depth = if r.depth { " + depth" } else { "" };
+    format!("span {}{untracked}{averaged} {}px {s}x{s}{depth}", r.span, r.input_size, s = r.feature_side)
 }
