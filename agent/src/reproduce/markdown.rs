@@ -558,8 +558,8 @@ fn aims(columns: &[&Column], scores: &[Scores]) -> String {
 /// What memory must earn at equal compute (the 10-minute table), checked on the cells present:
 /// per column the best learned row against its aim (96 / 90 / 80 on contour/1, raster/1,
 /// raster/5) with its episodes left under half covered (raster/5: at most 5 in 50), and the
-/// recipe's long memory (span 17) against its T = 5 (at least 5 points ahead on raster), each
-/// over its seeds.
+/// recipe's long memory (span 17) against its T = 5 (at least 5 points ahead on raster), in
+/// chunk execution and with TE, each over its seeds.
 fn memory_aims(columns: &[&Column], scores: &[Scores], episodes: usize) -> String {
     let mut out = String::from("\n## What memory must earn at equal compute, checked\n\n");
     let seeds = |c: &Cell| {

@@ -191,8 +191,9 @@ pub fn row(key: &str) -> &'static Row {
 
 /// Table I's rows (and MACT T=5 with the temporal ensemble, not in the paper: the same network
 /// as the row above it), then ACT with K = 20 (the paper's real-world table), the PosEmb
-/// ablation, the kept recipe's rows, our still floor, and interactive imitation (DAgger, its
-/// own table). The rows compared (ACT, MACT T = 5, T = 15, the recipe's) train 3 seeds.
+/// ablation, the kept recipe's rows (ACT, its span-5 twin and the span-17 memory, the MACT ones
+/// each with a TE row sharing its network), our still floor, and interactive imitation (DAgger,
+/// its own table). The rows compared (ACT, MACT T = 5, T = 15, the recipe's) train 3 seeds.
 const TABLE: [Row; 25] = [
     Row { key: "script", method: "Script", actor: Actor::Script, paper: [Some(95.9), Some(88.1), Some(85.2)], ..ROW },
     Row {
