@@ -33,7 +33,8 @@ pub struct Args {
     #[arg(long)]
     local_servers: Option<usize>,
     /// Only these rows (keys, comma-separated: script, act_t1_k5, mact_t5_k5, ... still), their
-    /// networks run in the order given.
+    /// networks run in the order given. A row trained with several seeds brings its other seeds
+    /// (`KEY_seed1`, ...; their networks trained where absent); a seed's own key brings only it.
     #[arg(long, value_delimiter = ',')]
     rows: Vec<String>,
     /// Only these settings (raster_1, contour_1, raster_5), run in the order given.
